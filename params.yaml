@@ -1,0 +1,57 @@
+# Every knob of the pipeline. Parsed and validated by vggtdp/config.py (its dataclasses document each key).
+# Per-task overrides of `demos` go under the task's name; changing one reruns only that task's stages.
+tasks:
+  disassemble-v3: {}
+  peg-unplug-side-v3: {}
+  pick-out-of-hole-v3: {}
+  shelf-place-v3: {}
+  reach-v3: {}
+  soccer-v3: {}
+  sweep-into-v3: {}
+  hand-insert-v3: {}
+  pick-place-v3: {}
+  stick-pull-v3: {}
+
+env:
+  cameras: [corner, corner2, corner3]   # the V views every method records
+  image_size: 112                       # pixels, square; VGGT needs a multiple of 14 (see encoder.image_size)
+  fast_render: true                     # MSAA, shadows and reflections off
+  max_depth: 3.0                        # metres; the background beyond is stored as depth 0
+
+point_cloud:                            # DP3's input
+  cameras: [corner2]
+  num_points: 512
+  use_rgb: false
+  workspace_min: [-0.6, 0.25, -0.01]    # metres, world frame; the table top is z = 0
+  workspace_max: [0.6, 1.0, 0.6]
+  presample: 8192
+
+demos:
+  n_episodes: 10             # paper: 10 scripted demos per task
+  max_attempts: 50           # running out of attempts is an error naming how many succeeded
+  min_success_steps: 5       # keep an episode only if it is successful for at least this many steps
+  max_steps: 300
+  stop_after_success: 20     # stop 20 steps after the first success (null: run to max_steps)
+  seed: 0                    # attempt i uses episode seed seed + i
+  chunk_steps: 100
+
+encoder:
+  arch: cpu-small            # preset of vggtdp.encoders.vggt (vggt-1b: the official model)
+  checkpoint: null           # local weight file (.pt or .safetensors, official layout); null: random weights
+  seed: 0
+  image_size: 112
+  layer: -1
+  keep_register_tokens: false
+  view_mode: joint
+  dtype: auto
+
+policy:
+  horizon: 16
+  n_obs_steps: 2
+  n_action_steps: 8
+  prune_ratio: 0.5
+  condition_dim: 64
+
+tracking:
+  uri: null                  # null: $MLFLOW_TRACKING_URI, else sqlite:///mlflow.db in the project root
+  experiment: vggtdp

@@ -1,0 +1,53 @@
+"""DVC stage `demos@<task>`: scripted-expert demonstrations of one task -> data/demos/<task>.zarr."""
+
+import argparse
+import json
+import sys
+import tempfile
+from dataclasses import asdict
+from pathlib import Path
+
+import vggtdp.envs  # noqa: F401  (headless GL settings, before mujoco loads)
+from vggtdp.config import load_params
+from vggtdp.data.demo_store import open_demo_store
+from vggtdp.data.demos import generate_demos
+from vggtdp.report.figures import demo_preview
+from vggtdp.tracking import stage_run
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--task", required=True)
+    parser.add_argument("--params", default="params.yaml")
+    parser.add_argument("--out-dir", default="data/demos")
+    parser.add_argument("--metrics-dir", default="metrics/demos")
+    args = parser.parse_args()
+
+    params = load_params(args.params)
+    if args.task not in params.tasks:
+        sys.exit(f"task {args.task!r} is not under `tasks` in {args.params} ({sorted(params.tasks)})")
+    demos = params.demos_for(args.task)
+    out = Path(args.out_dir) / f"{args.task}.zarr"
+    logged = {"task": args.task, "demos": asdict(demos), "env": asdict(params.env),
+              "point_cloud": asdict(params.point_cloud)}
+    inputs = [args.params, "stages/demos.py", "vggtdp/envs", "vggtdp/data", "vggtdp/config.py"]
+
+    import mlflow
+
+    with stage_run(f"demos@{args.task}", params.tracking, params=logged, inputs=inputs):
+        summary = generate_demos(args.task, out, demos=demos, env_cfg=params.env, point_cloud=params.point_cloud)
+        mlflow.log_metrics({k: v for k, v in asdict(summary).items() if isinstance(v, (int, float))})
+        store = open_demo_store(out)
+        with tempfile.TemporaryDirectory() as tmp:
+            mlflow.log_artifact(str(demo_preview(store, Path(tmp) / f"{args.task}_frames.png")))
+        metrics = Path(args.metrics_dir) / f"{args.task}.json"
+        metrics.parent.mkdir(parents=True, exist_ok=True)
+        metrics.write_text(json.dumps(asdict(summary), indent=2) + "\n")
+    print(f"{args.task}: kept {summary.episodes_kept}/{summary.attempts} attempts, mean length "
+          f"{summary.mean_length:.0f}, {summary.recorded_steps_per_s:.1f} recorded steps/s, "
+          f"{summary.wall_s:.0f} s -> {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,293 @@
+"""params.yaml -> typed, validated config objects. The only reader of params.
+
+Every section is a dataclass; `load_params` builds them recursively from the YAML, checking unknown
+keys and types, and each dataclass checks its own values in `__post_init__`. Every error is a
+`ConfigError` that names the key path, the bad value and what is allowed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+PAPER_TASKS = (
+    "disassemble-v3",
+    "peg-unplug-side-v3",
+    "pick-out-of-hole-v3",
+    "shelf-place-v3",
+    "reach-v3",
+    "soccer-v3",
+    "sweep-into-v3",
+    "hand-insert-v3",
+    "pick-place-v3",
+    "stick-pull-v3",
+)
+CAMERAS = ("topview", "corner", "corner2", "corner3", "corner4", "behindGripper", "gripperPOV")
+# MetaWorld's SawyerXYZEnv refuses to step past its max_path_length.
+METAWORLD_MAX_PATH_LENGTH = 500
+VGGT_PATCH_SIZE = 14
+
+
+class ConfigError(ValueError):
+    """A bad params value: the message names the key, the value and what is allowed."""
+
+    def __init__(self, key: str, value: Any, allowed: str):
+        self.key, self.value, self.allowed = key, value, allowed
+        super().__init__(f"params: `{key}` = {value!r} is invalid: {allowed}")
+
+
+def _check(ok: bool, key: str, value: Any, allowed: str) -> None:
+    if not ok:
+        raise ConfigError(key, value, allowed)
+
+
+def _at_least(key: str, value: int | float, minimum: int | float) -> None:
+    _check(value >= minimum, key, value, f"must be >= {minimum}")
+
+
+def metaworld_task_names() -> list[str]:
+    from metaworld.env_dict import ALL_V3_ENVIRONMENTS  # heavy import (mujoco): only when needed
+
+    return list(ALL_V3_ENVIRONMENTS)
+
+
+@dataclass
+class EnvConfig:
+    """How the simulator is observed. `cameras` are the views every method records."""
+
+    cameras: list[str] = field(default_factory=lambda: ["corner", "corner2", "corner3"])
+    image_size: int = 112  # square images, pixels
+    fast_render: bool = True  # MSAA, shadows and reflections off (about 8x faster)
+    max_depth: float = 3.0  # metres; farther pixels (the background) are stored as 0 = no surface
+
+    def __post_init__(self):
+        _check(len(self.cameras) > 0, "env.cameras", self.cameras, "list at least one camera")
+        for cam in self.cameras:
+            _check(cam in CAMERAS, "env.cameras", cam, f"unknown camera; choose from {list(CAMERAS)}")
+        _check(len(set(self.cameras)) == len(self.cameras), "env.cameras", self.cameras, "no duplicates")
+        _check(8 <= self.image_size <= 640, "env.image_size", self.image_size, "must be in [8, 640]")
+        _check(self.max_depth > 0, "env.max_depth", self.max_depth, "must be > 0")
+
+
+@dataclass
+class PointCloudConfig:
+    """DP3's point cloud: depth of `cameras` back-projected, fused, cropped, farthest-point-sampled."""
+
+    cameras: list[str] = field(default_factory=lambda: ["corner2"])
+    num_points: int = 512
+    use_rgb: bool = False  # store xyzrgb instead of xyz
+    workspace_min: list[float] = field(default_factory=lambda: [-0.6, 0.25, -0.01])
+    workspace_max: list[float] = field(default_factory=lambda: [0.6, 1.0, 0.6])
+    presample: int = 8192  # random subset before farthest-point sampling, to bound its cost
+
+    def __post_init__(self):
+        _check(len(self.cameras) > 0, "point_cloud.cameras", self.cameras, "list at least one camera")
+        for cam in self.cameras:
+            _check(cam in CAMERAS, "point_cloud.cameras", cam, f"unknown camera; choose from {list(CAMERAS)}")
+        _at_least("point_cloud.num_points", self.num_points, 1)
+        _check(self.presample >= self.num_points, "point_cloud.presample", self.presample,
+               f"must be >= point_cloud.num_points ({self.num_points})")
+        for name in ("workspace_min", "workspace_max"):
+            value = getattr(self, name)
+            _check(len(value) == 3, f"point_cloud.{name}", value, "must be [x, y, z] in metres")
+        for axis in range(3):
+            _check(self.workspace_min[axis] < self.workspace_max[axis], "point_cloud.workspace_min",
+                   self.workspace_min, f"must be below workspace_max {self.workspace_max} on every axis")
+
+
+@dataclass
+class DemosConfig:
+    """Scripted-expert demonstrations (paper: 10 per task)."""
+
+    n_episodes: int = 10
+    max_attempts: int = 50  # bound on tried seeds: running out is an error, never a hang
+    min_success_steps: int = 5  # DP3's rule: keep an episode only with this many success steps
+    max_steps: int = 300
+    stop_after_success: int | None = 20  # stop this many steps after the first success; None: run to max_steps
+    seed: int = 0  # attempt i uses episode seed `seed + i`
+    chunk_steps: int = 100  # zarr chunk length along time
+
+    def __post_init__(self):
+        _at_least("demos.n_episodes", self.n_episodes, 1)
+        _check(self.max_attempts >= self.n_episodes, "demos.max_attempts", self.max_attempts,
+               f"must be >= demos.n_episodes ({self.n_episodes})")
+        _at_least("demos.min_success_steps", self.min_success_steps, 1)
+        _check(1 <= self.max_steps <= METAWORLD_MAX_PATH_LENGTH, "demos.max_steps", self.max_steps,
+               f"must be in [1, {METAWORLD_MAX_PATH_LENGTH}] (MetaWorld's episode limit)")
+        if self.stop_after_success is not None:
+            _check(self.stop_after_success >= self.min_success_steps - 1, "demos.stop_after_success",
+                   self.stop_after_success,
+                   f"must be >= demos.min_success_steps - 1 ({self.min_success_steps - 1}) or null")
+        _at_least("demos.seed", self.seed, 0)
+        _at_least("demos.chunk_steps", self.chunk_steps, 1)
+
+
+@dataclass
+class TaskConfig:
+    """Per-task overrides of `demos` (null: use the `demos` value)."""
+
+    n_episodes: int | None = None
+    max_attempts: int | None = None
+    min_success_steps: int | None = None
+    max_steps: int | None = None
+    stop_after_success: int | None = None
+
+
+@dataclass
+class EncoderConfig:
+    """The frozen VGGT aggregator that turns camera views into tokens."""
+
+    arch: str = "cpu-small"  # a preset of vggtdp.encoders.vggt
+    checkpoint: str | None = None  # local weight file; null: seeded random weights (labelled as such)
+    seed: int = 0  # seed of the random weights when no checkpoint is given
+    image_size: int = 112  # views are resized to this; VGGT needs a multiple of 14
+    layer: int = -1  # which aggregator layer's tokens (-1: the last)
+    keep_register_tokens: bool = False
+    view_mode: Literal["joint", "separate"] = "joint"  # joint: the V views are the S frames of one call
+    dtype: Literal["auto", "bf16", "fp32"] = "auto"
+
+    def __post_init__(self):
+        _check(self.image_size % VGGT_PATCH_SIZE == 0 and self.image_size > 0, "encoder.image_size",
+               self.image_size, f"must be a positive multiple of {VGGT_PATCH_SIZE} (VGGT's patch size)")
+
+
+@dataclass
+class PolicyConfig:
+    """The diffusion policy's horizons and VGGT-DP's token pruning."""
+
+    horizon: int = 16
+    n_obs_steps: int = 2
+    n_action_steps: int = 8
+    prune_ratio: float = 0.5  # fraction of patch tokens dropped per view in training (camera token kept)
+    condition_dim: int = 64
+
+    def __post_init__(self):
+        _at_least("policy.horizon", self.horizon, 1)
+        _at_least("policy.n_obs_steps", self.n_obs_steps, 1)
+        _at_least("policy.n_action_steps", self.n_action_steps, 1)
+        _at_least("policy.condition_dim", self.condition_dim, 1)
+        limit = self.horizon - self.n_obs_steps + 1
+        _check(self.n_action_steps <= limit, "policy.n_action_steps", self.n_action_steps,
+               f"must be <= horizon - n_obs_steps + 1 = {limit}")
+        _check(0.0 <= self.prune_ratio < 1.0, "policy.prune_ratio", self.prune_ratio, "must be in [0, 1)")
+
+
+@dataclass
+class TrackingConfig:
+    """MLflow. `uri` null: $MLFLOW_TRACKING_URI, else sqlite:///mlflow.db in the project root."""
+
+    uri: str | None = None
+    experiment: str = "vggtdp"
+
+    def __post_init__(self):
+        _check(bool(self.experiment.strip()), "tracking.experiment", self.experiment, "must not be empty")
+
+
+@dataclass
+class Params:
+    tasks: dict[str, TaskConfig] = field(default_factory=lambda: {t: TaskConfig() for t in PAPER_TASKS})
+    env: EnvConfig = field(default_factory=EnvConfig)
+    point_cloud: PointCloudConfig = field(default_factory=PointCloudConfig)
+    demos: DemosConfig = field(default_factory=DemosConfig)
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+
+    def __post_init__(self):
+        _check(len(self.tasks) > 0, "tasks", self.tasks, "list at least one MetaWorld v3 task")
+        known = set(metaworld_task_names())
+        for task in self.tasks:
+            _check(task in known, f"tasks.{task}", task,
+                   f"not a MetaWorld v3 env; choose from {sorted(known)}")
+
+    def demos_for(self, task: str) -> DemosConfig:
+        """`demos` with the task's overrides applied (validated again)."""
+        overrides = {k: v for k, v in dataclasses.asdict(self.tasks[task]).items() if v is not None}
+        try:
+            return dataclasses.replace(self.demos, **overrides)
+        except ConfigError as err:  # name the override, not the global key
+            raise ConfigError(err.key.replace("demos.", f"tasks.{task}.", 1), err.value, err.allowed) from None
+
+
+# ---------------------------------------------------------------- building from plain data
+
+
+def _type_name(tp: Any) -> str:
+    return getattr(tp, "__name__", str(tp)).replace("typing.", "")
+
+
+def _convert(tp: Any, value: Any, key: str) -> Any:
+    """Check `value` against the annotation `tp`, recursing into dataclasses, lists and dicts."""
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        options = typing.get_args(tp)
+        if value is None:
+            _check(type(None) in options, key, value, "must not be null")
+            return None
+        (inner,) = [o for o in options if o is not type(None)]
+        return _convert(inner, value, key)
+    if origin is Literal:
+        allowed = typing.get_args(tp)
+        _check(value in allowed, key, value, f"must be one of {list(allowed)}")
+        return value
+    if dataclasses.is_dataclass(tp):
+        if value is None:  # `section:` with nothing under it means all defaults
+            value = {}
+        _check(isinstance(value, dict), key, value, f"must be a mapping of {tp.__name__} fields")
+        return build(tp, value, key)
+    if origin is list:
+        _check(isinstance(value, list), key, value, "must be a list")
+        (inner,) = typing.get_args(tp)
+        return [_convert(inner, v, f"{key}[{i}]") for i, v in enumerate(value)]
+    if origin is dict:
+        _check(isinstance(value, dict), key, value, "must be a mapping")
+        _, inner = typing.get_args(tp)
+        return {str(k): _convert(inner, v, f"{key}.{k}") for k, v in value.items()}
+    _check(value is not None, key, value, f"must be a {_type_name(tp)}, not null")
+    if tp is float:
+        _check(isinstance(value, (int, float)) and not isinstance(value, bool), key, value, "must be a number")
+        return float(value)
+    if tp is int:
+        _check(isinstance(value, int) and not isinstance(value, bool), key, value, "must be an integer")
+        return value
+    _check(isinstance(value, tp), key, value, f"must be a {_type_name(tp)}")
+    return value
+
+
+def build(cls: type, data: dict, prefix: str = "") -> Any:
+    """Build dataclass `cls` from a mapping, refusing unknown keys; missing keys take defaults."""
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    for key in data:
+        _check(key in names, f"{prefix}.{key}".lstrip("."), data[key],
+               f"unknown key; `{prefix or 'params'}` takes {names}")
+    kwargs = {k: _convert(hints[k], v, f"{prefix}.{k}".lstrip(".")) for k, v in data.items()}
+    return cls(**kwargs)
+
+
+def parse_params(data: dict | None) -> Params:
+    _check(isinstance(data, dict) or data is None, "params", data, "params.yaml must hold a mapping")
+    return build(Params, data or {})
+
+
+def load_params(path: str | Path = "params.yaml") -> Params:
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"params file {path} not found: run from the project root or pass --params")
+    with path.open() as f:
+        try:
+            data = yaml.safe_load(f)
+        except yaml.YAMLError as err:
+            raise ConfigError("params", str(path), f"is not valid YAML: {err}") from None
+    return parse_params(data)
+
+
+def to_dict(section: Any) -> dict:
+    """A config object back to plain data (for MLflow params and zarr attributes)."""
+    return dataclasses.asdict(section)

@@ -1,0 +1,1 @@
+"""Datasets on disk: demo stores (zarr) and their generation."""

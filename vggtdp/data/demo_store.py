@@ -1,0 +1,214 @@
+"""The zarr (v3) demo store: atomic writing, and a reader that validates before anything is used.
+
+Layout of `<task>.zarr` (N steps in all, E episodes, V cameras, H = W = image size, P points):
+    data/state               float32 [N, 39]   MetaWorld observation
+    data/proprio             float32 [N, 10]   p_t = [q_t (7 arm joints, rad), x_t (end effector, m)]
+    data/gripper             float32 [N, 1]    gripper opening in [0, 1]
+    data/action              float32 [N, 4]    expert action (dx, dy, dz, grip), clipped to [-1, 1]
+    data/success             bool    [N]       info['success'] after the step's action
+    data/rgb/<camera>        uint8   [N, H, W, 3]  upright
+    data/depth/<camera>      float16 [N, H, W] metres along the optical axis, 0 = nothing seen
+    data/extrinsics/<camera> float32 [N, 4, 4] camera-to-world, OpenCV axes (moving cameras move)
+    data/point_cloud         float32 [N, P, 3 or 6]  world xyz (+ rgb in [0, 1])
+    meta/episode_ends        int64   [E]       exclusive end index of each episode
+    meta/episode_seeds       int64   [E]       the seed that reproduces each episode
+Root attributes: format, format_version, complete, task, cameras (intrinsics per camera), image_size,
+point_cloud settings, the params used, package versions and a summary of the generation.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import zarr
+
+FORMAT = "vggtdp-demos"
+FORMAT_VERSION = 1
+_COMPRESSOR = zarr.codecs.BloscCodec(cname="zstd", clevel=3, shuffle="bitshuffle")
+
+
+class DemoStoreError(ValueError):
+    """A demo store that is missing, half-written or inconsistent; the message says what and how to fix."""
+
+
+def _per_step_arrays(cameras: list[str], image_size: int, cloud_shape: tuple[int, int]) -> dict:
+    """name -> (per-step shape, dtype) of every time-indexed array."""
+    h = w = image_size
+    arrays = {
+        "data/state": ((39,), "float32"),
+        "data/proprio": ((10,), "float32"),
+        "data/gripper": ((1,), "float32"),
+        "data/action": ((4,), "float32"),
+        "data/success": ((), "bool"),
+        "data/point_cloud": (tuple(cloud_shape), "float32"),
+    }
+    for cam in cameras:
+        arrays[f"data/rgb/{cam}"] = ((h, w, 3), "uint8")
+        arrays[f"data/depth/{cam}"] = ((h, w), "float16")
+        arrays[f"data/extrinsics/{cam}"] = ((4, 4), "float32")
+    return arrays
+
+
+def partial_path(path: Path) -> Path:
+    return path.with_name(path.name + ".partial")
+
+
+class DemoStoreWriter:
+    """Writes episodes to `<path>.partial` and renames it to `path` only on `commit()`.
+
+    A killed writer leaves only the `.partial` directory, whose root is not marked complete, so it
+    can never be mistaken for a valid store; the next writer removes it.
+    """
+
+    def __init__(self, path: str | Path, *, cameras: list[str], image_size: int,
+                 cloud_shape: tuple[int, int], chunk_steps: int, attrs: dict):
+        self.path = Path(path)
+        self.tmp = partial_path(self.path)
+        if self.tmp.exists():
+            shutil.rmtree(self.tmp)
+        self.tmp.parent.mkdir(parents=True, exist_ok=True)
+        self.root = zarr.open_group(self.tmp, mode="w", zarr_format=3)
+        self.root.attrs.update({**attrs, "format": FORMAT, "format_version": FORMAT_VERSION,
+                                "complete": False, "cameras_order": list(cameras)})
+        self.arrays = {}
+        for name, (shape, dtype) in _per_step_arrays(cameras, image_size, cloud_shape).items():
+            self.arrays[name] = self.root.create_array(
+                name, shape=(0, *shape), chunks=(chunk_steps, *shape), dtype=dtype, compressors=_COMPRESSOR,
+                # every chunk gets a file, so a deleted chunk is detectable (not silently read as zeros)
+                config={"write_empty_chunks": True})
+        self.episode_ends: list[int] = []
+        self.episode_seeds: list[int] = []
+        self.n_steps = 0
+
+    def add_episode(self, steps: dict[str, np.ndarray], seed: int) -> None:
+        """steps: array name -> [L, ...] for every per-step array of the layout."""
+        missing = set(self.arrays) - set(steps)
+        if missing:
+            raise KeyError(f"episode is missing arrays {sorted(missing)}")
+        lengths = {name: len(value) for name, value in steps.items()}
+        if len(set(lengths.values())) != 1:
+            raise ValueError(f"episode arrays differ in length: {lengths}")
+        for name, array in self.arrays.items():
+            array.append(np.asarray(steps[name], dtype=array.dtype), axis=0)
+        self.n_steps += next(iter(lengths.values()))
+        self.episode_ends.append(self.n_steps)
+        self.episode_seeds.append(int(seed))
+
+    def commit(self, summary: dict) -> Path:
+        self.root.create_array("meta/episode_ends", data=np.array(self.episode_ends, dtype=np.int64))
+        self.root.create_array("meta/episode_seeds", data=np.array(self.episode_seeds, dtype=np.int64))
+        self.root.attrs.update({"summary": summary, "complete": True})
+        if self.path.exists():  # os.replace cannot replace a non-empty directory
+            old = self.path.with_name(self.path.name + f".old-{os.getpid()}")
+            os.replace(self.path, old)
+            os.replace(self.tmp, self.path)
+            shutil.rmtree(old)
+        else:
+            os.replace(self.tmp, self.path)
+        return self.path
+
+    def abort(self) -> None:
+        shutil.rmtree(self.tmp, ignore_errors=True)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is not None:
+            self.abort()
+        return False
+
+
+@dataclass
+class DemoStore:
+    """A validated, read-only demo store."""
+
+    path: Path
+    root: zarr.Group
+
+    @property
+    def attrs(self) -> dict:
+        return dict(self.root.attrs)
+
+    @property
+    def cameras(self) -> list[str]:
+        return list(self.root.attrs["cameras_order"])
+
+    @property
+    def episode_ends(self) -> np.ndarray:
+        return self.root["meta/episode_ends"][:]
+
+    @property
+    def n_episodes(self) -> int:
+        return len(self.episode_ends)
+
+    @property
+    def n_steps(self) -> int:
+        return int(self.episode_ends[-1])
+
+    def __getitem__(self, name: str) -> zarr.Array:
+        return self.root[name]
+
+    def episode_slice(self, index: int) -> slice:
+        ends = self.episode_ends
+        return slice(int(ends[index - 1]) if index > 0 else 0, int(ends[index]))
+
+
+def open_demo_store(path: str | Path) -> DemoStore:
+    """Open and validate a store; every problem is named with a hint on how to fix it."""
+    path = Path(path)
+    regenerate = f"delete it and rerun its stage (`dvc repro demos@{path.stem}`)"
+    if not path.exists():
+        hint = " (a `.partial` copy exists: its writer was interrupted)" if partial_path(path).exists() else ""
+        raise DemoStoreError(f"demo store {path} does not exist{hint}; run `dvc repro demos@{path.stem}`")
+    try:
+        root = zarr.open_group(path, mode="r")
+    except Exception as err:  # zarr raises several types for unreadable metadata
+        raise DemoStoreError(f"demo store {path} is not a readable zarr group ({err}); {regenerate}") from None
+    attrs = dict(root.attrs)
+    if attrs.get("format") != FORMAT:
+        raise DemoStoreError(f"{path} is not a vggtdp demo store (format={attrs.get('format')!r}); {regenerate}")
+    if attrs.get("format_version") != FORMAT_VERSION:
+        raise DemoStoreError(f"{path} has format_version {attrs.get('format_version')}, this code reads "
+                             f"{FORMAT_VERSION}; {regenerate}")
+    if not attrs.get("complete"):
+        raise DemoStoreError(f"demo store {path} is incomplete (its writer did not finish); {regenerate}")
+    cameras = attrs["cameras_order"]
+    expected = _per_step_arrays(cameras, attrs["image_size"], tuple(attrs["point_cloud"]["shape"]))
+    try:
+        ends = root["meta/episode_ends"][:]
+    except Exception as err:
+        raise DemoStoreError(f"{path}: meta/episode_ends is unreadable ({err}); {regenerate}") from None
+    if len(ends) == 0 or np.any(np.diff(ends) <= 0) or ends[0] <= 0:
+        raise DemoStoreError(f"{path}: meta/episode_ends {ends.tolist()} must be positive and increasing")
+    n_steps = int(ends[-1])
+    for name, (shape, dtype) in expected.items():
+        if name not in root:
+            raise DemoStoreError(f"{path}: array {name} is missing; {regenerate}")
+        array = root[name]
+        if array.shape != (n_steps, *shape) or str(array.dtype) != dtype:
+            raise DemoStoreError(f"{path}: array {name} has shape {array.shape} {array.dtype}, expected "
+                                 f"{(n_steps, *shape)} {dtype} (episode_ends says {n_steps} steps); {regenerate}")
+        n_chunks = -(-n_steps // array.chunks[0])
+        chunk_dir = path / name / "c"
+        found = sum(len(files) for _, _, files in os.walk(chunk_dir))
+        if found != n_chunks:
+            raise DemoStoreError(f"{path}: array {name} has {found} chunk files, expected {n_chunks}; {regenerate}")
+    return DemoStore(path, root)
+
+
+def verify_chunks(store: DemoStore) -> None:
+    """Read every array once (slow for big stores): catches truncated or corrupt chunk files."""
+    for name in _per_step_arrays(store.cameras, store.attrs["image_size"],
+                                 tuple(store.attrs["point_cloud"]["shape"])):
+        try:
+            array = store[name]
+            for start in range(0, array.shape[0], array.chunks[0]):
+                array[start:start + array.chunks[0]]
+        except Exception as err:
+            raise DemoStoreError(f"{store.path}: array {name} has a corrupt chunk ({err}); delete the store "
+                                 f"and rerun `dvc repro demos@{store.path.stem}`") from None

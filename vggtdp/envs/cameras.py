@@ -1,0 +1,118 @@
+"""Offscreen cameras: fast upright RGB, metric depth, OpenCV intrinsics/extrinsics, orientation noise."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+# These cameras render upside-down in MetaWorld: a 180-degree rotation (not a flip) makes them upright.
+UPSIDE_DOWN_CAMERAS = frozenset({"corner", "corner2", "corner3", "corner4"})
+# MuJoCo cameras look down -z with y up; OpenCV cameras look down +z with y down.
+_MUJOCO_TO_OPENCV = np.diag([1.0, -1.0, -1.0])
+# Rotating the image by 180 degrees = rotating the camera by 180 degrees about its optical axis.
+_ROTATE_180 = np.diag([-1.0, -1.0, 1.0])
+
+
+@dataclass
+class CameraFrame:
+    rgb: np.ndarray  # [H, W, 3] uint8, upright
+    depth: np.ndarray | None  # [H, W] float32 metres along the optical axis, 0 where nothing is seen
+    extrinsics: np.ndarray  # [4, 4] float64 camera-to-world, OpenCV axes, for the upright image
+
+
+def rotation_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Rotation about the camera's own axes, degrees: roll about the optical axis, pitch about x, yaw about y."""
+    r, p, y = np.deg2rad([roll, pitch, yaw])
+    rz = np.array([[np.cos(r), -np.sin(r), 0], [np.sin(r), np.cos(r), 0], [0, 0, 1]])
+    rx = np.array([[1, 0, 0], [0, np.cos(p), -np.sin(p)], [0, np.sin(p), np.cos(p)]])
+    ry = np.array([[np.cos(y), 0, np.sin(y)], [0, 1, 0], [-np.sin(y), 0, np.cos(y)]])
+    return rz @ rx @ ry
+
+
+class CameraRig:
+    """Renders a fixed set of named cameras of one MuJoCo model. One GL context per rig (and process)."""
+
+    def __init__(self, model: mujoco.MjModel, cameras: list[str], image_size: int, *,
+                 fast: bool = True, max_depth: float = 3.0):
+        self.model = model
+        self.cameras = list(cameras)
+        self.height = self.width = image_size
+        self.max_depth = max_depth
+        self.ids = {}
+        for name in self.cameras:
+            cid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, name)
+            if cid < 0:
+                raise ValueError(f"camera {name!r} is not in the MuJoCo model")
+            self.ids[name] = cid
+        self.fast = fast
+        if fast:
+            model.vis.quality.offsamples = 0  # MSAA off; must happen before the GL context exists
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
+        self.renderer = mujoco.Renderer(model, self.height, self.width)
+        self.noise_degrees: dict[str, float] = {}
+        self.noise_rng = np.random.default_rng(0)
+
+    def intrinsics(self, name: str) -> np.ndarray:
+        """3x3 pinhole matrix in OpenCV convention (pixel centres at integer coordinates)."""
+        fovy = np.deg2rad(self.model.cam_fovy[self.ids[name]])
+        f = 0.5 * self.height / np.tan(fovy / 2)
+        return np.array([[f, 0, (self.width - 1) / 2], [0, f, (self.height - 1) / 2], [0, 0, 1.0]])
+
+    def extrinsics(self, data: mujoco.MjData, name: str) -> np.ndarray:
+        """Camera-to-world 4x4 in OpenCV axes, matching the upright image."""
+        cid = self.ids[name]
+        rot = data.cam_xmat[cid].reshape(3, 3) @ _MUJOCO_TO_OPENCV
+        if name in UPSIDE_DOWN_CAMERAS:
+            rot = rot @ _ROTATE_180
+        pose = np.eye(4)
+        pose[:3, :3], pose[:3, 3] = rot, data.cam_xpos[cid]
+        return pose
+
+    def set_orientation_noise(self, degrees: dict[str, float], seed: int) -> None:
+        """Per-render roll/pitch/yaw noise, each uniform in [-d, +d] degrees, for the named cameras."""
+        for name in degrees:
+            if name not in self.ids:
+                raise ValueError(f"noise camera {name!r} is not rendered by this rig ({self.cameras})")
+        self.noise_degrees = {k: float(v) for k, v in degrees.items() if v > 0}
+        self.noise_rng = np.random.default_rng(seed)
+
+    def render(self, data: mujoco.MjData, *, depth: bool = True) -> dict[str, CameraFrame]:
+        frames = {}
+        for name, cid in self.ids.items():
+            original = data.cam_xmat[cid].copy()
+            delta = self.noise_degrees.get(name, 0.0)
+            if delta:
+                # update_scene reads the camera pose from data.cam_xmat, so perturb it there for this
+                # render only; the next mj_forward/mj_step recomputes it anyway, we restore it now.
+                rpy = self.noise_rng.uniform(-delta, delta, size=3)
+                data.cam_xmat[cid] = (original.reshape(3, 3) @ rotation_from_rpy(*rpy)).ravel()
+            try:
+                frames[name] = self._render_one(data, name, cid, depth)
+            finally:
+                data.cam_xmat[cid] = original
+        return frames
+
+    def _render_one(self, data, name, cid, depth) -> CameraFrame:
+        self.renderer.update_scene(data, camera=cid)
+        if self.fast:
+            self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+            self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        rgb = self.renderer.render()
+        depth_map = None
+        if depth:
+            self.renderer.enable_depth_rendering()
+            depth_map = self.renderer.render().astype(np.float32)
+            self.renderer.disable_depth_rendering()
+            depth_map[depth_map > self.max_depth] = 0.0
+        if name in UPSIDE_DOWN_CAMERAS:
+            rgb = rgb[::-1, ::-1]
+            depth_map = depth_map[::-1, ::-1] if depth_map is not None else None
+        return CameraFrame(np.ascontiguousarray(rgb),
+                           None if depth_map is None else np.ascontiguousarray(depth_map),
+                           self.extrinsics(data, name))
+
+    def close(self) -> None:
+        self.renderer.close()
