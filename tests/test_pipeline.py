@@ -1,0 +1,87 @@
+"""One smoke run of the real pipeline (`dvc repro`) on tiny params, in a temporary git copy of the project."""
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from vggtdp.data.demo_store import open_demo_store
+
+ROOT = Path(__file__).resolve().parent.parent
+TASKS = ["reach-v3", "button-press-topdown-v3"]
+TINY = {
+    "tasks": {task: {} for task in TASKS},
+    "env": {"cameras": ["corner2"], "image_size": 28},
+    "point_cloud": {"num_points": 32, "presample": 512},
+    "demos": {"n_episodes": 1, "max_attempts": 5, "max_steps": 200, "stop_after_success": 5, "min_success_steps": 3},
+}
+
+
+def _run(args, cwd, env):
+    result = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True)
+    assert result.returncode == 0, f"{' '.join(args)} failed:\n{result.stdout}\n{result.stderr}"
+    return result.stdout + result.stderr
+
+
+@pytest.fixture(scope="module")
+def project(tmp_path_factory):
+    """A git + DVC copy of the project with tiny params, as a user's clone would be."""
+    copy = tmp_path_factory.mktemp("pipeline") / "vggtdp"
+    tracked = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard"], cwd=ROOT,
+                             capture_output=True, text=True, check=True).stdout.split()
+    for name in tracked:
+        if (ROOT / name).is_file():
+            (copy / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(ROOT / name, copy / name)
+    (copy / "params.yaml").write_text(yaml.safe_dump(TINY))
+    env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
+    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env['PATH']}"
+    for args in (["git", "init", "-q"], ["git", "add", "-A"],
+                 ["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "tiny"]):
+        _run(args, copy, env)
+    return copy, env
+
+
+def _mlflow_runs(copy: Path):
+    import mlflow
+
+    client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{copy / 'mlflow.db'}")
+    experiment = client.get_experiment_by_name("vggtdp")
+    return client.search_runs([experiment.experiment_id])
+
+
+@pytest.mark.slow
+def test_dvc_repro_writes_valid_stores_and_reruns_only_what_changed(project):
+    copy, env = project
+    out = _run(["dvc", "repro"], copy, env)
+    for task in TASKS:
+        assert f"demos@{task}" in out
+        store = open_demo_store(copy / "data" / "demos" / f"{task}.zarr")
+        assert store.n_episodes == 1
+    runs = _mlflow_runs(copy)
+    assert sorted(r.info.run_name for r in runs) == sorted(f"demos@{t}" for t in TASKS)
+    for run in runs:
+        assert run.info.status == "FINISHED"
+        assert len(run.data.tags["git_commit"]) >= 40
+        assert any(tag.startswith("input_hash.") for tag in run.data.tags)
+        assert run.data.metrics["episodes_kept"] == 1
+        assert run.data.params["demos.n_episodes"] == "1"
+    assert "up to date" in _run(["dvc", "status"], copy, env).lower()
+
+    _run(["git", "add", "-A"], copy, env)
+    _run(["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "first run"], copy, env)
+    params = yaml.safe_load((copy / "params.yaml").read_text())
+    params["tasks"]["reach-v3"] = {"stop_after_success": 7}
+    (copy / "params.yaml").write_text(yaml.safe_dump(params))
+
+    status = _run(["dvc", "status"], copy, env)
+    assert "demos@reach-v3" in status and "demos@button-press-topdown-v3" not in status
+    assert "tasks.reach-v3" in _run(["dvc", "params", "diff"], copy, env)
+    out = _run(["dvc", "repro"], copy, env)
+    assert "Stage 'demos@button-press-topdown-v3' didn't change, skipping" in out
+    assert "Running stage 'demos@reach-v3'" in out
+    assert len(_mlflow_runs(copy)) == 3
