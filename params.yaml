@@ -34,16 +34,21 @@ demos:
   stop_after_success: 20     # stop 20 steps after the first success (null: run to max_steps)
   seed: 0                    # attempt i uses episode seed seed + i
   chunk_steps: 100
+  workers: 2                 # processes rendering kept episodes in parallel (one per core)
 
-encoder:
+encoder:                     # the frozen VGGT aggregator (tokens stage, FTR, bench)
   arch: cpu-small            # preset of vggtdp.encoders.vggt (vggt-1b: the official model)
-  checkpoint: null           # local weight file (.pt or .safetensors, official layout); null: random weights
+  checkpoint: null           # local .pt/.safetensors in the official layout, or hf://facebook/VGGT-1B/model.pt;
+                             # null: seeded random weights (labelled "random-seed-N" in every output)
   seed: 0
-  image_size: 112
-  layer: -1
+  image_size: 112            # views are resized to this; a multiple of 14
+  layer: -1                  # aggregator layer whose tokens are used (-1: the last)
   keep_register_tokens: false
-  view_mode: joint
-  dtype: auto
+  view_mode: joint           # joint: the V views are the S frames of one aggregator call (the paper)
+  dtype: auto                # auto: bf16 autocast where fast (AMX CPUs, CUDA), else fp32
+  cameras: null              # views fed to the encoder (null: all of env.cameras)
+  batch_size: 32             # frames per call when precomputing tokens
+  device: auto
 
 policy:
   horizon: 16

@@ -112,9 +112,11 @@ class DemosConfig:
     stop_after_success: int | None = 20  # stop this many steps after the first success; None: run to max_steps
     seed: int = 0  # attempt i uses episode seed `seed + i`
     chunk_steps: int = 100  # zarr chunk length along time
+    workers: int = 2  # processes that render kept episodes in parallel (one GL context each)
 
     def __post_init__(self):
         _at_least("demos.n_episodes", self.n_episodes, 1)
+        _at_least("demos.workers", self.workers, 1)
         _check(self.max_attempts >= self.n_episodes, "demos.max_attempts", self.max_attempts,
                f"must be >= demos.n_episodes ({self.n_episodes})")
         _at_least("demos.min_success_steps", self.min_success_steps, 1)
@@ -150,9 +152,15 @@ class EncoderConfig:
     layer: int = -1  # which aggregator layer's tokens (-1: the last)
     keep_register_tokens: bool = False
     view_mode: Literal["joint", "separate"] = "joint"  # joint: the V views are the S frames of one call
-    dtype: Literal["auto", "bf16", "fp32"] = "auto"
+    dtype: Literal["auto", "bf16", "fp32"] = "auto"  # auto: bf16 autocast where the CPU/GPU does it fast
+    cameras: list[str] | None = None  # the views fed to the encoder (null: all of env.cameras)
+    batch_size: int = 32  # frames per encoder call when precomputing tokens
+    device: str = "auto"  # auto: cuda when available, else cpu
 
     def __post_init__(self):
+        _at_least("encoder.batch_size", self.batch_size, 1)
+        _check(self.device in ("auto", "cpu", "cuda") or self.device.startswith("cuda:"), "encoder.device",
+               self.device, "must be auto, cpu, cuda or cuda:N")
         _check(self.image_size % VGGT_PATCH_SIZE == 0 and self.image_size > 0, "encoder.image_size",
                self.image_size, f"must be a positive multiple of {VGGT_PATCH_SIZE} (VGGT's patch size)")
 
@@ -201,10 +209,17 @@ class Params:
 
     def __post_init__(self):
         _check(len(self.tasks) > 0, "tasks", self.tasks, "list at least one MetaWorld v3 task")
+        for cam in self.encoder.cameras or []:
+            _check(cam in self.env.cameras, "encoder.cameras", cam,
+                   f"must be one of env.cameras {self.env.cameras} (the recorded views)")
         known = set(metaworld_task_names())
         for task in self.tasks:
             _check(task in known, f"tasks.{task}", task,
                    f"not a MetaWorld v3 env; choose from {sorted(known)}")
+
+    @property
+    def encoder_cameras(self) -> list[str]:
+        return list(self.encoder.cameras or self.env.cameras)
 
     def demos_for(self, task: str) -> DemosConfig:
         """`demos` with the task's overrides applied (validated again)."""

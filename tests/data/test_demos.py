@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -8,7 +10,8 @@ from vggtdp.data.demos import DemoGenerationError, generate_demos
 
 ENV = EnvConfig(cameras=["corner2", "topview"], image_size=28)
 CLOUD = PointCloudConfig(cameras=["corner2"], num_points=32, presample=512)
-TINY = DemosConfig(n_episodes=2, max_attempts=6, max_steps=200, stop_after_success=6, min_success_steps=3)
+TINY = DemosConfig(n_episodes=2, max_attempts=6, max_steps=200, stop_after_success=6, min_success_steps=3,
+                   workers=1)
 
 
 @pytest.fixture(scope="module")
@@ -44,10 +47,11 @@ def test_episodes_follow_the_keep_and_stop_rules(reach_store):
         assert len(episode) == first + TINY.stop_after_success + 1  # stopped m steps after the first success
 
 
-def test_same_params_give_identical_arrays(reach_store, tmp_path):
+def test_same_params_give_identical_arrays_also_when_rendered_in_parallel(reach_store, tmp_path):
     store, _ = reach_store
     again = tmp_path / "reach-v3.zarr"
-    generate_demos("reach-v3", again, demos=TINY, env_cfg=ENV, point_cloud=CLOUD, progress=False)
+    parallel = dataclasses.replace(TINY, workers=2)
+    generate_demos("reach-v3", again, demos=parallel, env_cfg=ENV, point_cloud=CLOUD, progress=False)
     other = open_demo_store(again)
     names = [n for n, _ in store.root.arrays()] + ["data/" + n for n, _ in store.root["data"].arrays()]
     names += [f"data/{kind}/{cam}" for kind in ("rgb", "depth", "extrinsics") for cam in store.cameras]

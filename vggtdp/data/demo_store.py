@@ -18,17 +18,16 @@ point_cloud settings, the params used, package versions and a summary of the gen
 
 from __future__ import annotations
 
-import os
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import zarr
 
+from vggtdp.data.zarr_io import AtomicZarrGroup, count_chunk_files, expected_chunks, partial_path
+
 FORMAT = "vggtdp-demos"
 FORMAT_VERSION = 1
-_COMPRESSOR = zarr.codecs.BloscCodec(cname="zstd", clevel=3, shuffle="bitshuffle")
 
 
 class DemoStoreError(ValueError):
@@ -53,33 +52,16 @@ def _per_step_arrays(cameras: list[str], image_size: int, cloud_shape: tuple[int
     return arrays
 
 
-def partial_path(path: Path) -> Path:
-    return path.with_name(path.name + ".partial")
-
-
 class DemoStoreWriter:
-    """Writes episodes to `<path>.partial` and renames it to `path` only on `commit()`.
-
-    A killed writer leaves only the `.partial` directory, whose root is not marked complete, so it
-    can never be mistaken for a valid store; the next writer removes it.
-    """
+    """Appends episodes to an atomic store (see vggtdp.data.zarr_io): `commit()` makes it valid."""
 
     def __init__(self, path: str | Path, *, cameras: list[str], image_size: int,
                  cloud_shape: tuple[int, int], chunk_steps: int, attrs: dict):
-        self.path = Path(path)
-        self.tmp = partial_path(self.path)
-        if self.tmp.exists():
-            shutil.rmtree(self.tmp)
-        self.tmp.parent.mkdir(parents=True, exist_ok=True)
-        self.root = zarr.open_group(self.tmp, mode="w", zarr_format=3)
-        self.root.attrs.update({**attrs, "format": FORMAT, "format_version": FORMAT_VERSION,
-                                "complete": False, "cameras_order": list(cameras)})
-        self.arrays = {}
-        for name, (shape, dtype) in _per_step_arrays(cameras, image_size, cloud_shape).items():
-            self.arrays[name] = self.root.create_array(
-                name, shape=(0, *shape), chunks=(chunk_steps, *shape), dtype=dtype, compressors=_COMPRESSOR,
-                # every chunk gets a file, so a deleted chunk is detectable (not silently read as zeros)
-                config={"write_empty_chunks": True})
+        self.store = AtomicZarrGroup(path, {**attrs, "format": FORMAT, "format_version": FORMAT_VERSION,
+                                            "cameras_order": list(cameras)})
+        self.path, self.root = self.store.path, self.store.root
+        self.arrays = {name: self.store.create_timeseries(name, shape, dtype, chunk_steps)
+                       for name, (shape, dtype) in _per_step_arrays(cameras, image_size, cloud_shape).items()}
         self.episode_ends: list[int] = []
         self.episode_seeds: list[int] = []
         self.n_steps = 0
@@ -101,26 +83,16 @@ class DemoStoreWriter:
     def commit(self, summary: dict) -> Path:
         self.root.create_array("meta/episode_ends", data=np.array(self.episode_ends, dtype=np.int64))
         self.root.create_array("meta/episode_seeds", data=np.array(self.episode_seeds, dtype=np.int64))
-        self.root.attrs.update({"summary": summary, "complete": True})
-        if self.path.exists():  # os.replace cannot replace a non-empty directory
-            old = self.path.with_name(self.path.name + f".old-{os.getpid()}")
-            os.replace(self.path, old)
-            os.replace(self.tmp, self.path)
-            shutil.rmtree(old)
-        else:
-            os.replace(self.tmp, self.path)
-        return self.path
+        return self.store.commit({"summary": summary})
 
     def abort(self) -> None:
-        shutil.rmtree(self.tmp, ignore_errors=True)
+        self.store.abort()
 
     def __enter__(self):
         return self
 
     def __exit__(self, exc_type, exc, tb):
-        if exc_type is not None:
-            self.abort()
-        return False
+        return self.store.__exit__(exc_type, exc, tb)
 
 
 @dataclass
@@ -193,9 +165,7 @@ def open_demo_store(path: str | Path) -> DemoStore:
         if array.shape != (n_steps, *shape) or str(array.dtype) != dtype:
             raise DemoStoreError(f"{path}: array {name} has shape {array.shape} {array.dtype}, expected "
                                  f"{(n_steps, *shape)} {dtype} (episode_ends says {n_steps} steps); {regenerate}")
-        n_chunks = -(-n_steps // array.chunks[0])
-        chunk_dir = path / name / "c"
-        found = sum(len(files) for _, _, files in os.walk(chunk_dir))
+        n_chunks, found = expected_chunks(array), count_chunk_files(path, name)
         if found != n_chunks:
             raise DemoStoreError(f"{path}: array {name} has {found} chunk files, expected {n_chunks}; {regenerate}")
     return DemoStore(path, root)

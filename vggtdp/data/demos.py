@@ -9,7 +9,9 @@ are deterministic for a seed; the replay checks success again and refuses to kee
 from __future__ import annotations
 
 import importlib.metadata
+import multiprocessing
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -40,7 +42,7 @@ class DemoSummary:
     expert_success_rate: float  # kept / attempts under the keep rule
     mean_length: float
     steps: int
-    recorded_steps_per_s: float  # with rendering, depth and point clouds
+    recorded_steps_per_s: float  # with rendering, depth and point clouds, all workers together
     probe_steps_per_s: float  # simulator and expert only
     wall_s: float
 
@@ -89,6 +91,38 @@ def _versions() -> dict[str, str]:
     return out
 
 
+_worker_env: MetaWorldEnv | None = None
+
+
+def _start_worker(task: str, env_cfg: EnvConfig, point_cloud: PointCloudConfig) -> None:
+    global _worker_env
+    import vggtdp.envs  # noqa: F401  (headless GL settings in the fresh process)
+
+    _worker_env = MetaWorldEnv(task, env_cfg, point_cloud)
+
+
+def _record_in_worker(seed: int, demos: DemosConfig, names: list[str]):
+    record = {name: [] for name in names}
+    outcome = run_episode(_worker_env, seed, demos, render=True, record=record)
+    return record, outcome
+
+
+def _recordings(task, seeds, demos, env_cfg, point_cloud, names, env):
+    """(seed, record, outcome) for each seed, in seed order; rendered in `demos.workers` processes."""
+    if demos.workers == 1 or len(seeds) == 1:
+        for seed in seeds:
+            record = {name: [] for name in names}
+            yield seed, record, run_episode(env, seed, demos, render=True, record=record)
+        return
+    # One GL context per process: each worker owns an env and renders whole episodes in parallel.
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(min(demos.workers, len(seeds)), mp_context=context, initializer=_start_worker,
+                             initargs=(task, env_cfg, point_cloud)) as pool:
+        futures = [pool.submit(_record_in_worker, seed, demos, names) for seed in seeds]
+        for seed, future in zip(seeds, futures):
+            yield (seed, *future.result())
+
+
 def generate_demos(task: str, out: str | Path, *, demos: DemosConfig, env_cfg: EnvConfig,
                    point_cloud: PointCloudConfig, progress: bool = True) -> DemoSummary:
     start = time.perf_counter()
@@ -103,49 +137,49 @@ def generate_demos(task: str, out: str | Path, *, demos: DemosConfig, env_cfg: E
         "proprio_layout": "q_t: arm joints right_j0..right_j6 (rad), x_t: end-effector xyz (m)",
         "versions": _versions(),
     }
-    kept, attempts, lengths = 0, 0, []
-    probe_steps, probe_time, record_time = 0, 0.0, 0.0
-    bar = tqdm(total=demos.n_episodes, desc=f"demos {task}", unit="ep", disable=not progress)
     try:
-        with DemoStoreWriter(out, cameras=env.cameras, image_size=env_cfg.image_size, cloud_shape=cloud_shape,
-                             chunk_steps=demos.chunk_steps, attrs=attrs) as writer:
-            while kept < demos.n_episodes:
+        # 1. Probe seeds without rendering until enough episodes meet the keep rule.
+        probes: dict[int, EpisodeOutcome] = {}
+        attempts, probe_steps, t0 = 0, 0, time.perf_counter()
+        with tqdm(total=demos.n_episodes, desc=f"probe {task}", unit="ep", disable=not progress) as bar:
+            while len(probes) < demos.n_episodes:
                 if attempts == demos.max_attempts:
                     raise DemoGenerationError(
-                        f"{task}: only {kept} of {demos.n_episodes} expert episodes met the keep rule "
+                        f"{task}: only {len(probes)} of {demos.n_episodes} expert episodes met the keep rule "
                         f"(success for >= {demos.min_success_steps} steps within {demos.max_steps} steps) "
                         f"in {attempts} attempts (seeds {demos.seed}..{demos.seed + attempts - 1}). Raise "
                         f"`demos.max_attempts` (or `tasks.{task}.max_attempts`), or relax `min_success_steps`/"
                         f"`max_steps`.")
                 seed = demos.seed + attempts
                 attempts += 1
-                t0 = time.perf_counter()
-                probe = run_episode(env, seed, demos, render=False)
-                probe_time += time.perf_counter() - t0
-                probe_steps += probe.length
-                if probe.success_steps < demos.min_success_steps:
-                    bar.set_postfix(attempts=attempts)
-                    continue
-                record = {name: [] for name in writer.arrays}
-                t0 = time.perf_counter()
-                replay = run_episode(env, seed, demos, render=True, record=record)
-                record_time += time.perf_counter() - t0
-                if replay != probe:
-                    raise DemoGenerationError(f"{task}: seed {seed} replayed differently ({replay} vs {probe}): "
-                                              "the simulator is not deterministic here")
-                writer.add_episode(record, seed)
-                kept += 1
-                lengths.append(replay.length)
-                bar.update(1)
+                outcome = run_episode(env, seed, demos, render=False)
+                probe_steps += outcome.length
+                if outcome.success_steps >= demos.min_success_steps:
+                    probes[seed] = outcome
+                    bar.update(1)
                 bar.set_postfix(attempts=attempts)
+        probe_time = time.perf_counter() - t0
+
+        # 2. Replay the kept seeds with cameras and write them, in seed order.
+        t0 = time.perf_counter()
+        with DemoStoreWriter(out, cameras=env.cameras, image_size=env_cfg.image_size, cloud_shape=cloud_shape,
+                             chunk_steps=demos.chunk_steps, attrs=attrs) as writer, \
+                tqdm(total=len(probes), desc=f"record {task}", unit="ep", disable=not progress) as bar:
+            for seed, record, replay in _recordings(task, list(probes), demos, env_cfg, point_cloud,
+                                                    list(writer.arrays), env):
+                if replay != probes[seed]:
+                    raise DemoGenerationError(f"{task}: seed {seed} replayed differently ({replay} vs "
+                                              f"{probes[seed]}): the simulator is not deterministic here")
+                writer.add_episode(record, seed)
+                bar.update(1)
+            lengths = [p.length for p in probes.values()]
+            record_time = time.perf_counter() - t0
             summary = DemoSummary(
-                task=task, episodes_kept=kept, attempts=attempts, expert_success_rate=kept / attempts,
-                mean_length=float(np.mean(lengths)), steps=int(sum(lengths)),
-                recorded_steps_per_s=sum(lengths) / max(record_time, 1e-9),
-                probe_steps_per_s=probe_steps / max(probe_time, 1e-9),
-                wall_s=time.perf_counter() - start)
+                task=task, episodes_kept=len(probes), attempts=attempts,
+                expert_success_rate=len(probes) / attempts, mean_length=float(np.mean(lengths)),
+                steps=int(sum(lengths)), recorded_steps_per_s=sum(lengths) / max(record_time, 1e-9),
+                probe_steps_per_s=probe_steps / max(probe_time, 1e-9), wall_s=time.perf_counter() - start)
             writer.commit(asdict(summary))
     finally:
-        bar.close()
         env.close()
     return summary

@@ -38,7 +38,7 @@ class MetaWorldEnv:
     def __init__(self, task: str, env_cfg: EnvConfig, point_cloud: PointCloudConfig | None = None,
                  *, render: bool = True):
         self.task = task
-        made = gym.make("Meta-World/MT1", env_name=task, seed=0)
+        made = gym.make("Meta-World/MT1", env_name=task, seed=0, disable_env_checker=True)
         made.reset()  # MetaWorld's wrapper sets the task (goal visible to the expert) on reset
         self._env = made.unwrapped
         self.model, self.data = self._env.model, self._env.data
@@ -112,5 +112,5 @@ class MetaWorldEnv:
 
 def default_render_env(task: str, camera: str, image_size: int) -> gym.Env:
     """MetaWorld's own rendering path (MSAA, shadows, reflections), for the render benchmark."""
-    return gym.make("Meta-World/MT1", env_name=task, seed=0, render_mode="rgb_array",
-                    camera_name=camera, width=image_size, height=image_size)
+    return gym.make("Meta-World/MT1", env_name=task, seed=0, render_mode="rgb_array", camera_name=camera,
+                    width=image_size, height=image_size, disable_env_checker=True)
