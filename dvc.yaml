@@ -18,3 +18,48 @@ stages:
       metrics:
         - metrics/demos/${key}.json:
             cache: false
+
+  tokens:
+    foreach: ${tasks}
+    do:
+      cmd: python stages/tokens.py --task ${key}
+      deps:
+        - stages/tokens.py
+        - vggtdp/encoders
+        - vggtdp/data/token_store.py
+        - data/demos/${key}.zarr
+      params:
+        - encoder
+      outs:
+        - data/tokens/${key}.zarr
+      metrics:
+        - metrics/tokens/${key}.json:
+            cache: false
+
+  bench:
+    cmd: python stages/bench.py
+    deps:
+      - stages/bench.py
+      - vggtdp/benchmarks
+      - vggtdp/encoders
+    params:
+      - bench
+      - encoder
+      - env.cameras
+    outs:
+      - bench/latency.png:
+          cache: false
+      - bench/latency.json:
+          cache: false
+    metrics:
+      - bench/summary.json:
+          cache: false
+    plots:
+      - bench/latency_plot.json:
+          cache: false
+          x: batch_size
+          y: latency_ms
+      - bench/ftr_speedup.json:
+          cache: false
+          x: batch_size
+          y: speedup

@@ -57,6 +57,13 @@ policy:
   prune_ratio: 0.5
   condition_dim: 64
 
+bench:                       # encoder latency with/without FTR; the paper's grid: batch_sizes [1, 2, 4, ..., 128]
+  n_obs_steps: [1, 2, 3, 4, 5, 6]
+  batch_sizes: [1, 2, 4, 8, 16, 32]
+  warmup: 1
+  repeats: 3
+  threads: 2
+
 tracking:
   uri: null                  # null: $MLFLOW_TRACKING_URI, else sqlite:///mlflow.db in the project root
   experiment: vggtdp

@@ -1,5 +1,6 @@
 """One smoke run of the real pipeline (`dvc repro`) on tiny params, in a temporary git copy of the project."""
 
+import json
 import os
 import shutil
 import subprocess
@@ -10,6 +11,7 @@ import pytest
 import yaml
 
 from vggtdp.data.demo_store import open_demo_store
+from vggtdp.data.token_store import open_token_store
 
 ROOT = Path(__file__).resolve().parent.parent
 TASKS = ["reach-v3", "button-press-topdown-v3"]
@@ -18,6 +20,8 @@ TINY = {
     "env": {"cameras": ["corner2"], "image_size": 28},
     "point_cloud": {"num_points": 32, "presample": 512},
     "demos": {"n_episodes": 1, "max_attempts": 5, "max_steps": 200, "stop_after_success": 5, "min_success_steps": 3},
+    "encoder": {"image_size": 56, "batch_size": 16},
+    "bench": {"n_obs_steps": [1, 2], "batch_sizes": [1, 2], "warmup": 0, "repeats": 1, "threads": 1},
 }
 
 
@@ -62,15 +66,34 @@ def test_dvc_repro_writes_valid_stores_and_reruns_only_what_changed(project):
         assert f"demos@{task}" in out
         store = open_demo_store(copy / "data" / "demos" / f"{task}.zarr")
         assert store.n_episodes == 1
+        tokens = open_token_store(copy / "data" / "tokens" / f"{task}.zarr", demos=store)
+        assert tokens["tokens"].shape == (store.n_steps, 1, 1 + (56 // 14) ** 2, 768)
+        assert tokens.attrs["weights"] == "random-seed-0"
+    bench = json.loads((copy / "bench" / "latency.json").read_text())
+    assert {(r["n_obs_steps"], r["batch_size"]) for r in bench["records"]} == {(1, 1), (1, 2), (2, 1), (2, 2)}
+    assert (copy / "bench" / "latency.png").stat().st_size > 0
+
     runs = _mlflow_runs(copy)
-    assert sorted(r.info.run_name for r in runs) == sorted(f"demos@{t}" for t in TASKS)
+    stages = [f"{stage}@{t}" for t in TASKS for stage in ("demos", "tokens")] + ["bench"]
+    assert sorted(r.info.run_name for r in runs) == sorted(stages)
     for run in runs:
         assert run.info.status == "FINISHED"
         assert len(run.data.tags["git_commit"]) >= 40
         assert any(tag.startswith("input_hash.") for tag in run.data.tags)
-        assert run.data.metrics["episodes_kept"] == 1
-        assert run.data.params["demos.n_episodes"] == "1"
+    demo_run = next(r for r in runs if r.info.run_name == "demos@reach-v3")
+    assert demo_run.data.metrics["episodes_kept"] == 1
+    assert demo_run.data.params["demos.n_episodes"] == "1"
+    token_run = next(r for r in runs if r.info.run_name == "tokens@reach-v3")
+    assert token_run.data.metrics["frames_per_s"] > 0
+    assert token_run.data.tags["encoder_weights"] == "random-seed-0"
     assert "up to date" in _run(["dvc", "status"], copy, env).lower()
+
+    # the pruning ratio and the horizons are not encoder settings: tokens (and demos) stay valid
+    params = yaml.safe_load((copy / "params.yaml").read_text())
+    params["policy"] = {"prune_ratio": 0.25, "horizon": 12}
+    (copy / "params.yaml").write_text(yaml.safe_dump(params))
+    status = _run(["dvc", "status"], copy, env)
+    assert "tokens@" not in status and "demos@" not in status
 
     _run(["git", "add", "-A"], copy, env)
     _run(["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "first run"], copy, env)
@@ -83,5 +106,13 @@ def test_dvc_repro_writes_valid_stores_and_reruns_only_what_changed(project):
     assert "tasks.reach-v3" in _run(["dvc", "params", "diff"], copy, env)
     out = _run(["dvc", "repro"], copy, env)
     assert "Stage 'demos@button-press-topdown-v3' didn't change, skipping" in out
-    assert "Running stage 'demos@reach-v3'" in out
-    assert len(_mlflow_runs(copy)) == 3
+    assert "Stage 'tokens@button-press-topdown-v3' didn't change, skipping" in out
+    assert "Running stage 'demos@reach-v3'" in out and "Running stage 'tokens@reach-v3'" in out
+    assert len(_mlflow_runs(copy)) == len(stages) + 2
+
+    # a different encoder setting always recomputes the tokens, and only them
+    params = yaml.safe_load((copy / "params.yaml").read_text())
+    params["encoder"]["layer"] = 0
+    (copy / "params.yaml").write_text(yaml.safe_dump(params))
+    status = _run(["dvc", "status"], copy, env)
+    assert "tokens@reach-v3" in status and "demos@" not in status

@@ -187,6 +187,26 @@ class PolicyConfig:
 
 
 @dataclass
+class BenchConfig:
+    """The encoder latency grid, with and without frame-wise token reuse (paper: batch up to 128)."""
+
+    n_obs_steps: list[int] = field(default_factory=lambda: [1, 2, 3, 4, 5, 6])
+    batch_sizes: list[int] = field(default_factory=lambda: [1, 2, 4, 8, 16, 32])
+    warmup: int = 1
+    repeats: int = 3
+    threads: int = 2  # torch threads on CPU, set explicitly
+
+    def __post_init__(self):
+        for name in ("n_obs_steps", "batch_sizes"):
+            values = getattr(self, name)
+            _check(len(values) > 0 and all(v >= 1 for v in values), f"bench.{name}", values,
+                   "must be a non-empty list of integers >= 1")
+        _at_least("bench.warmup", self.warmup, 0)
+        _at_least("bench.repeats", self.repeats, 1)
+        _at_least("bench.threads", self.threads, 1)
+
+
+@dataclass
 class TrackingConfig:
     """MLflow. `uri` null: $MLFLOW_TRACKING_URI, else sqlite:///mlflow.db in the project root."""
 
@@ -205,6 +225,7 @@ class Params:
     demos: DemosConfig = field(default_factory=DemosConfig)
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     policy: PolicyConfig = field(default_factory=PolicyConfig)
+    bench: BenchConfig = field(default_factory=BenchConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
 
     def __post_init__(self):

@@ -1,0 +1,1 @@
+"""Latency and throughput measurements that write JSON."""
