@@ -1,0 +1,198 @@
+"""Diffusion Policy (Chi et al. 2023) with a swappable observation encoder.
+
+The policy predicts `horizon` normalised actions by denoising with a 1D U-Net conditioned on the
+encoding of the first `n_obs_steps` observation frames ("global cond"). Actions are executed from
+the last observed frame on: action_pred[n_obs_steps - 1 : n_obs_steps - 1 + n_action_steps].
+
+The normalizer lives inside the policy (buffers in its state_dict); batches come in, and actions go
+out, in dataset units. Training adds noise and sampling denoises with diffusers' DDIMScheduler,
+rebuilt from the policy's hyper-parameters, so `checkpoint_dict()` (hparams + state_dict) is all
+that evaluation needs.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from diffusers import DDIMScheduler
+from torch import Tensor, nn
+
+from vggtdp.policies.normalizer import NormalizerDict
+from vggtdp.policies.obs_encoders import ObservationEncoder, build_obs_encoder
+from vggtdp.policies.unet import ConditionalUnet1D
+
+CHECKPOINT_FORMAT = "vggtdp.diffusion_policy/1"
+PREDICTION_TYPES = ("epsilon", "sample")
+
+
+class DiffusionPolicy(nn.Module):
+    def __init__(self, obs_encoder: ObservationEncoder, action_dim: int = 4, horizon: int = 16,
+                 n_obs_steps: int = 2, n_action_steps: int = 8, down_dims: tuple[int, ...] = (64, 128, 256),
+                 kernel_size: int = 5, n_groups: int = 8, diffusion_step_embed_dim: int = 128,
+                 num_train_timesteps: int = 100, num_inference_steps: int = 10,
+                 beta_schedule: str = "squaredcos_cap_v2", clip_sample: bool = True,
+                 prediction_type: str = "epsilon", proprio_loss_weight: float = 1.0):
+        super().__init__()
+        if prediction_type not in PREDICTION_TYPES:
+            raise ValueError(f"prediction_type {prediction_type!r}; allowed: {list(PREDICTION_TYPES)}")
+        if not 1 <= n_obs_steps <= horizon:
+            raise ValueError(f"n_obs_steps {n_obs_steps} must be in [1, horizon={horizon}]")
+        if not 1 <= n_action_steps <= horizon - n_obs_steps + 1:
+            raise ValueError(f"n_action_steps {n_action_steps} must be in [1, horizon - n_obs_steps + 1 = "
+                             f"{horizon - n_obs_steps + 1}]")
+        if horizon % 2 ** (len(down_dims) - 1):
+            raise ValueError(f"horizon {horizon} must be a multiple of 2 ** (len(down_dims) - 1) = "
+                             f"{2 ** (len(down_dims) - 1)}")
+        if not 1 <= num_inference_steps <= num_train_timesteps:
+            raise ValueError(f"num_inference_steps {num_inference_steps} must be in [1, {num_train_timesteps}]")
+        if getattr(obs_encoder, "n_obs_steps", n_obs_steps) != n_obs_steps:
+            raise ValueError(f"obs encoder was built for n_obs_steps={obs_encoder.n_obs_steps}, "
+                             f"policy has {n_obs_steps}")
+        self.hparams: dict[str, Any] = dict(
+            action_dim=action_dim, horizon=horizon, n_obs_steps=n_obs_steps, n_action_steps=n_action_steps,
+            down_dims=[int(d) for d in down_dims], kernel_size=kernel_size, n_groups=n_groups,
+            diffusion_step_embed_dim=diffusion_step_embed_dim, num_train_timesteps=num_train_timesteps,
+            num_inference_steps=num_inference_steps, beta_schedule=beta_schedule, clip_sample=clip_sample,
+            prediction_type=prediction_type, proprio_loss_weight=proprio_loss_weight,
+            obs_encoder={"name": obs_encoder.name, "kwargs": copy.deepcopy(obs_encoder.hparams)})
+        self.action_dim, self.horizon = action_dim, horizon
+        self.n_obs_steps, self.n_action_steps = n_obs_steps, n_action_steps
+        self.num_inference_steps, self.prediction_type = num_inference_steps, prediction_type
+        self.proprio_loss_weight = proprio_loss_weight
+
+        self.obs_encoder = obs_encoder
+        self.unet = ConditionalUnet1D(action_dim, obs_encoder.output_dim, diffusion_step_embed_dim,
+                                      down_dims, kernel_size, n_groups)
+        self.normalizer = NormalizerDict()
+        # Not a module: no state beyond these arguments (set_timesteps only caches the step list).
+        self.noise_scheduler = DDIMScheduler(
+            num_train_timesteps=num_train_timesteps, beta_schedule=beta_schedule, clip_sample=clip_sample,
+            prediction_type=prediction_type, set_alpha_to_one=True, steps_offset=0)
+
+    # ---- normalisation -------------------------------------------------------------------------
+    @property
+    def normalized_fields(self) -> tuple[str, ...]:
+        return ("action",) + tuple(self.obs_encoder.normalized_keys)
+
+    def fit_normalizer(self, dataset_arrays: Mapping[str, Tensor]) -> None:
+        """Fit min-max stats on the training set: {"action": [N, action_dim], "proprio": [N, 10], ...}.
+        Only the fields the policy normalises are used (others, e.g. tokens, are ignored)."""
+        missing = [k for k in self.normalized_fields if k not in dataset_arrays]
+        if missing:
+            raise KeyError(f"fit_normalizer needs {list(self.normalized_fields)}; missing {missing}")
+        if torch.as_tensor(dataset_arrays["action"]).shape[-1] != self.action_dim:
+            raise ValueError(f"actions have {torch.as_tensor(dataset_arrays['action']).shape[-1]} dims, "
+                             f"policy action_dim is {self.action_dim}")
+        self.normalizer.fit({k: dataset_arrays[k] for k in self.normalized_fields})
+        self.normalizer.to(self.device)
+
+    def _prepare_obs(self, obs: Mapping[str, Tensor]) -> dict[str, Tensor]:
+        """Keep the first n_obs_steps frames of every field and normalise the encoder's state fields."""
+        out = {}
+        for key, value in obs.items():
+            if value.ndim < 2 or value.shape[1] < self.n_obs_steps:
+                raise ValueError(f"obs[{key!r}] must be [B, >= {self.n_obs_steps} frames, ...], "
+                                 f"got {tuple(value.shape)}")
+            value = value[:, :self.n_obs_steps]
+            if key in self.obs_encoder.normalized_keys:
+                value = self.normalizer.normalize(key, value)
+            out[key] = value
+        return out
+
+    @property
+    def device(self) -> torch.device:
+        return next(self.unet.parameters()).device
+
+    # ---- training -------------------------------------------------------------------------------
+    def compute_loss(self, batch: Mapping[str, Any]) -> dict[str, Tensor]:
+        """batch = {"obs": {...}, "action": [B, horizon, action_dim]} in dataset units ->
+        {"diffusion", "proprio", "total"} (+ any other auxiliary loss of the encoder, weight 1)."""
+        action = batch["action"]
+        if action.ndim != 3 or tuple(action.shape[1:]) != (self.horizon, self.action_dim):
+            raise ValueError(f"batch['action'] must be [B, {self.horizon}, {self.action_dim}], "
+                             f"got {tuple(action.shape)}")
+        action = self.normalizer.normalize("action", action)
+        cond, aux = self.obs_encoder.encode(self._prepare_obs(batch["obs"]), with_aux=True)
+
+        noise = torch.randn_like(action)
+        steps = torch.randint(0, self.noise_scheduler.config.num_train_timesteps, (action.shape[0],),
+                              device=action.device)
+        noisy = self.noise_scheduler.add_noise(action, noise, steps)
+        pred = self.unet(noisy, steps, cond)
+        target = noise if self.prediction_type == "epsilon" else action
+        losses = {"diffusion": F.mse_loss(pred, target)}
+        losses["proprio"] = aux.pop("proprio", torch.zeros((), device=action.device))
+        total = losses["diffusion"] + self.proprio_loss_weight * losses["proprio"]
+        for name, value in aux.items():
+            losses[name] = value
+            total = total + value
+        losses["total"] = total
+        return losses
+
+    # ---- inference ------------------------------------------------------------------------------
+    @torch.no_grad()
+    def predict_action(self, obs: Mapping[str, Tensor],
+                       generator: torch.Generator | None = None) -> dict[str, Tensor]:
+        """obs {key: [B, >= n_obs_steps, ...]} in dataset units -> {"action": [B, n_action_steps, A],
+        "action_pred": [B, horizon, A]} in dataset units. Call .eval() first (token pruning and other
+        training-only behaviour follow the module mode)."""
+        cond = self.obs_encoder(self._prepare_obs(obs))
+        scheduler = self.noise_scheduler
+        scheduler.set_timesteps(self.num_inference_steps)
+        traj = torch.randn((cond.shape[0], self.horizon, self.action_dim), generator=generator,
+                           device=cond.device, dtype=cond.dtype)
+        for t in scheduler.timesteps:
+            model_output = self.unet(traj, t, cond)
+            traj = scheduler.step(model_output, t, traj, generator=generator).prev_sample
+        action_pred = self.normalizer.unnormalize("action", traj)
+        start = self.n_obs_steps - 1
+        return {"action": action_pred[:, start:start + self.n_action_steps], "action_pred": action_pred}
+
+    # ---- bookkeeping ----------------------------------------------------------------------------
+    def parameter_counts(self) -> dict[str, int]:
+        def count(module: nn.Module) -> int:
+            return sum(p.numel() for p in module.parameters())
+
+        counts = {"obs_encoder": count(self.obs_encoder), "unet": count(self.unet), "total": count(self)}
+        for name, child in self.obs_encoder.named_children():
+            counts[f"obs_encoder.{name}"] = count(child)
+        direct = sum(p.numel() for p in self.obs_encoder.parameters(recurse=False))
+        if direct:
+            counts["obs_encoder.embeddings"] = direct
+        return counts
+
+    def checkpoint_dict(self) -> dict[str, Any]:
+        """Everything needed to rebuild the policy: `policy_from_checkpoint_dict(d)`."""
+        return {"format": CHECKPOINT_FORMAT, "hparams": copy.deepcopy(self.hparams),
+                "state_dict": {k: v.detach().cpu().clone() for k, v in self.state_dict().items()}}
+
+
+def policy_from_hparams(hparams: Mapping[str, Any]) -> DiffusionPolicy:
+    hparams = dict(hparams)
+    encoder_spec = hparams.pop("obs_encoder")
+    encoder = build_obs_encoder(encoder_spec["name"], **encoder_spec["kwargs"])
+    return DiffusionPolicy(encoder, **hparams)
+
+
+def policy_from_checkpoint_dict(d: Mapping[str, Any],
+                                map_location: str | torch.device = "cpu") -> DiffusionPolicy:
+    if d.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"not a policy checkpoint: format {d.get('format')!r}, expected {CHECKPOINT_FORMAT!r}")
+    policy = policy_from_hparams(d["hparams"])
+    policy.load_state_dict(d["state_dict"], strict=True)
+    return policy.to(map_location)
+
+
+def save_policy(policy: DiffusionPolicy, path: str | Path) -> None:
+    torch.save(policy.checkpoint_dict(), path)
+
+
+def load_policy(path: str | Path, map_location: str | torch.device = "cpu") -> DiffusionPolicy:
+    """Rebuild a policy saved by save_policy, in eval mode."""
+    d = torch.load(path, map_location="cpu", weights_only=True)
+    return policy_from_checkpoint_dict(d, map_location).eval()

@@ -1,0 +1,190 @@
+"""Observation encoders: the one swappable piece of the diffusion policy.
+
+An encoder turns a batch of observation windows (dict of [B, To, ...] tensors, To = n_obs_steps)
+into the U-Net's global condition [B, output_dim], and in the same pass any auxiliary losses
+(`encode`). Methods register under a name (`@register_obs_encoder`), so a checkpoint stores
+(name, hparams) and `build_obs_encoder(name, **hparams)` rebuilds the encoder.
+
+The policy min-max normalises the obs fields an encoder lists in `normalized_keys` before calling it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any, ClassVar
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+OBS_ENCODERS: dict[str, type[ObservationEncoder]] = {}
+
+
+def register_obs_encoder(name: str):
+    def register(cls: type[ObservationEncoder]) -> type[ObservationEncoder]:
+        if name in OBS_ENCODERS:
+            raise ValueError(f"observation encoder {name!r} is already registered ({OBS_ENCODERS[name]})")
+        cls.name = name
+        OBS_ENCODERS[name] = cls
+        return cls
+    return register
+
+
+def build_obs_encoder(name: str, **kwargs: Any) -> ObservationEncoder:
+    if name not in OBS_ENCODERS:
+        raise ValueError(f"unknown observation encoder {name!r}; registered: {sorted(OBS_ENCODERS)}")
+    return OBS_ENCODERS[name](**kwargs)
+
+
+class ObservationEncoder(nn.Module):
+    """Base class. Subclasses set `output_dim`, `n_obs_steps`, `hparams` (their constructor kwargs,
+    plain values) and implement `encode`."""
+
+    name: ClassVar[str] = ""  # set by @register_obs_encoder
+    normalized_keys: tuple[str, ...] = ()  # obs fields the policy normalises before encoding
+    output_dim: int
+    n_obs_steps: int
+    hparams: dict[str, Any]
+
+    def encode(self, obs: Mapping[str, Tensor], with_aux: bool = True) -> tuple[Tensor, dict[str, Tensor]]:
+        """-> (condition [B, output_dim], auxiliary losses {name: scalar}; empty when with_aux=False)."""
+        raise NotImplementedError
+
+    def forward(self, obs: Mapping[str, Tensor]) -> Tensor:
+        return self.encode(obs, with_aux=False)[0]
+
+
+def mlp(in_dim: int, hidden_dim: int, out_dim: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(in_dim, hidden_dim), nn.Mish(), nn.Linear(hidden_dim, out_dim))
+
+
+def _window(obs: Mapping[str, Tensor], key: str, n_obs_steps: int) -> Tensor:
+    if key not in obs:
+        raise KeyError(f"observation has no {key!r} (has {sorted(obs)})")
+    x = obs[key]
+    if x.ndim < 3 or x.shape[1] != n_obs_steps:
+        raise ValueError(f"obs[{key!r}] must be [B, {n_obs_steps} (n_obs_steps), ...], got {tuple(x.shape)}")
+    return x
+
+
+def _state(obs: Mapping[str, Tensor], keys: tuple[str, ...], n_obs_steps: int, dim: int) -> Tensor:
+    state = torch.cat([_window(obs, k, n_obs_steps).float() for k in keys], dim=-1)
+    if state.shape[-1] != dim:
+        raise ValueError(f"obs {list(keys)} concatenate to {state.shape[-1]} dims, encoder expects {dim}")
+    return state
+
+
+@register_obs_encoder("state")
+class LowDimEncoder(ObservationEncoder):
+    """Low-dimensional baseline: each frame's state (default proprio + gripper) through an MLP."""
+
+    def __init__(self, n_obs_steps: int, state_dim: int = 11, feature_dim: int = 64,
+                 keys: tuple[str, ...] = ("proprio", "gripper")):
+        super().__init__()
+        self.hparams = dict(n_obs_steps=n_obs_steps, state_dim=state_dim, feature_dim=feature_dim,
+                            keys=list(keys))
+        self.n_obs_steps, self.state_dim, self.keys = n_obs_steps, state_dim, tuple(keys)
+        self.normalized_keys = self.keys
+        self.output_dim = n_obs_steps * feature_dim
+        self.state_mlp = mlp(state_dim, feature_dim, feature_dim)
+
+    def encode(self, obs, with_aux=True):
+        state = _state(obs, self.keys, self.n_obs_steps, self.state_dim)
+        return self.state_mlp(state).flatten(1), {}
+
+
+@register_obs_encoder("vggt_dp")
+class VGGTDPEncoder(ObservationEncoder):
+    """VGGT-DP's trainable visual projector over precomputed frozen VGGT tokens, plus proprioception.
+
+    obs["tokens"] [B, To, V, 1 + N_p, token_dim]: per view the camera token, then N_p patch tokens.
+    obs["proprio"] [B, To, 10] and obs["gripper"] [B, To, 1], normalised by the policy.
+
+    Per frame: random token pruning (training) -> Linear to `width` -> + view and token-type
+    embeddings -> TransformerEncoder over the V * N_in tokens -> mean over tokens -> MLP -> C_t
+    [condition_dim]. The state goes through its own MLP to [proprio_dim]; the condition is
+    [C_t, state feature] for every frame, flattened: output_dim = To * (condition_dim + proprio_dim).
+    Auxiliary "proprio" loss: a decoder D predicts the (normalised) proprio + gripper from C_t alone,
+    never from the state input (that would let it copy instead of shaping the visual feature).
+    """
+
+    normalized_keys = ("proprio", "gripper")
+
+    def __init__(self, token_dim: int, n_views: int, n_obs_steps: int, n_patch_tokens: int,
+                 width: int = 128, layers: int = 2, heads: int = 4, condition_dim: int = 64,
+                 proprio_dim: int = 64, prune_ratio: float = 0.5, prune_at_inference: bool = False,
+                 proprio_input_dim: int = 11):
+        super().__init__()
+        if not 0.0 <= prune_ratio < 1.0:
+            raise ValueError(f"prune_ratio must be in [0, 1), got {prune_ratio}")
+        if width % heads:
+            raise ValueError(f"width {width} must be divisible by heads {heads}")
+        self.hparams = dict(token_dim=token_dim, n_views=n_views, n_obs_steps=n_obs_steps,
+                            n_patch_tokens=n_patch_tokens, width=width, layers=layers, heads=heads,
+                            condition_dim=condition_dim, proprio_dim=proprio_dim, prune_ratio=prune_ratio,
+                            prune_at_inference=prune_at_inference, proprio_input_dim=proprio_input_dim)
+        self.token_dim, self.n_views, self.n_obs_steps = token_dim, n_views, n_obs_steps
+        self.n_patch_tokens, self.prune_ratio = n_patch_tokens, prune_ratio
+        self.prune_at_inference = prune_at_inference
+        self.proprio_input_dim = proprio_input_dim
+        self.output_dim = n_obs_steps * (condition_dim + proprio_dim)
+        # N_in = (1 - r) N_p + 1 (paper); rounded with Python's round (half to even), at least 1 patch.
+        self.n_kept_patches = max(1, int(round((1.0 - prune_ratio) * n_patch_tokens)))
+
+        self.input_proj = nn.Linear(token_dim, width) if width != token_dim else nn.Identity()
+        # The transformer has no other way to know a token's view, or which token is the camera token.
+        self.view_embed = nn.Parameter(torch.randn(n_views, width) * 0.02)
+        self.type_embed = nn.Parameter(torch.randn(2, width) * 0.02)  # 0: camera token, 1: patch
+        layer = nn.TransformerEncoderLayer(width, heads, dim_feedforward=4 * width, dropout=0.0,
+                                           activation="gelu", batch_first=True, norm_first=True)
+        # Pre-norm layers leave the residual stream unnormalised: the final LayerNorm closes it.
+        self.transformer = nn.TransformerEncoder(layer, layers, norm=nn.LayerNorm(width),
+                                                 enable_nested_tensor=False)
+        self.condition_mlp = mlp(width, width, condition_dim)
+        self.proprio_mlp = mlp(proprio_input_dim, proprio_dim, proprio_dim)
+        self.proprio_decoder = mlp(condition_dim, proprio_dim, proprio_input_dim)
+
+    @property
+    def n_tokens_per_view(self) -> int:
+        """N_in: tokens per view that reach the transformer in training (camera token included)."""
+        return self.n_kept_patches + 1
+
+    def prune(self, tokens: Tensor) -> Tensor:
+        """[..., 1 + N_p, D] -> [..., 1 + N_kept, D]: keep the camera token and a random subset of
+        patches, drawn independently for every leading index (sample, frame, view). Identity when
+        pruning is off (prune_ratio 0, or eval mode without prune_at_inference)."""
+        active = self.prune_ratio > 0 and (self.training or self.prune_at_inference)
+        if not active:
+            return tokens
+        lead, n_patches, dim = tokens.shape[:-2], tokens.shape[-2] - 1, tokens.shape[-1]
+        patches = tokens[..., 1:, :].reshape(-1, n_patches, dim)
+        # A random permutation per row: argsort of uniform noise; keep the first n, in original order.
+        noise = torch.rand(patches.shape[:2], device=tokens.device)
+        keep = noise.argsort(dim=1)[:, :self.n_kept_patches].sort(dim=1).values
+        rows = torch.arange(patches.shape[0], device=tokens.device)[:, None]
+        kept = patches[rows, keep].reshape(*lead, self.n_kept_patches, dim)  # small index, no [.., D] expand
+        return torch.cat([tokens[..., :1, :], kept], dim=-2)
+
+    def visual_condition(self, tokens: Tensor) -> Tensor:
+        """tokens [B, To, V, 1 + N_p, D] -> C [B, To, condition_dim]."""
+        expected = (self.n_obs_steps, self.n_views, self.n_patch_tokens + 1, self.token_dim)
+        if tokens.ndim != 5 or tuple(tokens.shape[1:]) != expected:
+            raise ValueError(f"obs['tokens'] must be [B, {', '.join(map(str, expected))}] "
+                             f"(B, To, V, 1 + N_p, D), got {tuple(tokens.shape)}")
+        batch = tokens.shape[0]
+        tokens = self.prune(tokens)
+        x = self.input_proj(tokens.to(self.view_embed.dtype))  # [B, To, V, N_in, W]; cast after pruning
+        token_type = torch.ones(x.shape[-2], dtype=torch.long, device=x.device)
+        token_type[0] = 0
+        x = x + self.view_embed[:, None, :] + self.type_embed[token_type]
+        x = x.flatten(2, 3).flatten(0, 1)  # one sequence of V * N_in tokens per frame
+        pooled = self.transformer(x).mean(dim=1)  # camera tokens included in the average (paper)
+        return self.condition_mlp(pooled).reshape(batch, self.n_obs_steps, -1)
+
+    def encode(self, obs, with_aux=True):
+        visual = self.visual_condition(_window(obs, "tokens", self.n_obs_steps))
+        state = _state(obs, self.normalized_keys, self.n_obs_steps, self.proprio_input_dim)
+        cond = torch.cat([visual, self.proprio_mlp(state)], dim=-1).flatten(1)
+        # The state is only a target here: detached, so this loss trains the projector and D alone.
+        aux = {"proprio": F.mse_loss(self.proprio_decoder(visual), state.detach())} if with_aux else {}
+        return cond, aux
