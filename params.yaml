@@ -50,12 +50,46 @@ encoder:                     # the frozen VGGT aggregator (tokens stage, FTR, be
   batch_size: 32             # frames per call when precomputing tokens
   device: auto
 
-policy:
+policy:                      # the diffusion policy all methods share (paper: down_dims [512, 1024, 2048])
   horizon: 16
   n_obs_steps: 2
-  n_action_steps: 8
-  prune_ratio: 0.5
-  condition_dim: 64
+  n_action_steps: 8          # <= horizon - n_obs_steps + 1
+  down_dims: [64, 128, 256]  # a CPU-sized FiLM 1D U-Net
+  kernel_size: 5
+  n_groups: 8
+  diffusion_step_embed_dim: 128
+  num_train_timesteps: 100
+  num_inference_steps: 10    # DDIM
+  beta_schedule: squaredcos_cap_v2
+  clip_sample: true
+  prediction_type: sample    # or epsilon; sample (the public VGGT-DP code) learns faster on a CPU budget
+
+methods:                     # a method = an observation encoder and its settings
+  vggt_dp:
+    width: 128               # projector Transformer width
+    layers: 2
+    heads: 4
+    condition_dim: 64        # C_t
+    proprio_dim: 64
+    prune_ratio: 0.5         # r_prune: patch tokens dropped per view in training (camera token kept)
+    prune_at_inference: false
+    proprio_loss_weight: 1.0 # lambda of the proprioception reconstruction loss
+
+train:                       # paper: 3000 epochs, batch 128
+  epochs: 30
+  batch_size: 64
+  lr: 1.0e-4
+  betas: [0.95, 0.999]
+  eps: 1.0e-8
+  weight_decay: 1.0e-6
+  warmup_steps: 500
+  ema_power: 0.75
+  ema_max_decay: 0.9999
+  checkpoint_every: 5        # epochs; a killed stage resumes from the latest checkpoint
+  seed: 0
+  threads: 1
+  device: auto
+  log_every: 10
 
 bench:                       # encoder latency with/without FTR; the paper's grid: batch_sizes [1, 2, 4, ..., 128]
   n_obs_steps: [1, 2, 3, 4, 5, 6]

@@ -15,7 +15,7 @@ def test_project_params_parse_into_typed_sections():
     assert params.env.image_size == 112 and params.env.cameras == ["corner", "corner2", "corner3"]
     assert params.demos.n_episodes == 10
     assert (params.policy.horizon, params.policy.n_obs_steps, params.policy.n_action_steps) == (16, 2, 8)
-    assert isinstance(params.policy.prune_ratio, float)
+    assert isinstance(params.methods["vggt_dp"].prune_ratio, float)
 
 
 def test_missing_sections_take_defaults():
@@ -62,8 +62,10 @@ BAD_INPUTS = [
     ("point count below 1", _with("point_cloud.num_points", 0), "point_cloud.num_points", ">= 1"),
     ("attempt bound below the episode count", _with("demos.max_attempts", 5), "demos.max_attempts", ">= demos.n_episodes"),
     ("episode longer than MetaWorld allows", _with("demos.max_steps", 501), "demos.max_steps", "[1, 500]"),
-    ("pruning ratio of 1", _with("policy.prune_ratio", 1.0), "policy.prune_ratio", "[0, 1)"),
-    ("negative pruning ratio", _with("policy.prune_ratio", -0.1), "policy.prune_ratio", "[0, 1)"),
+    ("pruning ratio of 1", _with("methods.vggt_dp.prune_ratio", 1.0), "methods.vggt_dp.prune_ratio", "[0, 1)"),
+    ("negative pruning ratio", _with("methods.vggt_dp.prune_ratio", -0.1), "methods.vggt_dp.prune_ratio", "[0, 1)"),
+    ("unknown method", {**DEFAULT, "methods": {"dp4": {}}}, "methods.dp4", "unknown method"),
+    ("horizon the U-Net cannot halve", _with("policy.horizon", 18), "policy.horizon", "multiple of"),
     ("action steps beyond the horizon", _with("policy.n_action_steps", 16), "policy.n_action_steps",
      "horizon - n_obs_steps + 1 = 15"),
     ("VGGT image size not a multiple of 14", _with("encoder.image_size", 100), "encoder.image_size", "multiple of 14"),

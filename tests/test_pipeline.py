@@ -90,7 +90,8 @@ def test_dvc_repro_writes_valid_stores_and_reruns_only_what_changed(project):
 
     # the pruning ratio and the horizons are not encoder settings: tokens (and demos) stay valid
     params = yaml.safe_load((copy / "params.yaml").read_text())
-    params["policy"] = {"prune_ratio": 0.25, "horizon": 12}
+    params["methods"] = {"vggt_dp": {"prune_ratio": 0.25}}
+    params["policy"] = {"horizon": 12}
     (copy / "params.yaml").write_text(yaml.safe_dump(params))
     status = _run(["dvc", "status"], copy, env)
     assert "tokens@" not in status and "demos@" not in status

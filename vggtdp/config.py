@@ -167,23 +167,96 @@ class EncoderConfig:
 
 @dataclass
 class PolicyConfig:
-    """The diffusion policy's horizons and VGGT-DP's token pruning."""
+    """The diffusion policy every method shares: horizons, the FiLM 1D U-Net and the DDIM scheduler."""
 
     horizon: int = 16
     n_obs_steps: int = 2
     n_action_steps: int = 8
-    prune_ratio: float = 0.5  # fraction of patch tokens dropped per view in training (camera token kept)
-    condition_dim: int = 64
+    down_dims: list[int] = field(default_factory=lambda: [64, 128, 256])  # paper: [512, 1024, 2048]
+    kernel_size: int = 5
+    n_groups: int = 8
+    diffusion_step_embed_dim: int = 128
+    num_train_timesteps: int = 100
+    num_inference_steps: int = 10
+    beta_schedule: Literal["squaredcos_cap_v2", "linear", "scaled_linear"] = "squaredcos_cap_v2"
+    clip_sample: bool = True
+    prediction_type: Literal["epsilon", "sample"] = "sample"
 
     def __post_init__(self):
         _at_least("policy.horizon", self.horizon, 1)
         _at_least("policy.n_obs_steps", self.n_obs_steps, 1)
         _at_least("policy.n_action_steps", self.n_action_steps, 1)
-        _at_least("policy.condition_dim", self.condition_dim, 1)
         limit = self.horizon - self.n_obs_steps + 1
         _check(self.n_action_steps <= limit, "policy.n_action_steps", self.n_action_steps,
                f"must be <= horizon - n_obs_steps + 1 = {limit}")
-        _check(0.0 <= self.prune_ratio < 1.0, "policy.prune_ratio", self.prune_ratio, "must be in [0, 1)")
+        _check(len(self.down_dims) > 0 and all(d >= 1 for d in self.down_dims), "policy.down_dims",
+               self.down_dims, "must be a non-empty list of channel counts >= 1")
+        factor = 2 ** (len(self.down_dims) - 1)
+        _check(self.horizon % factor == 0, "policy.horizon", self.horizon,
+               f"must be a multiple of 2 ** (len(down_dims) - 1) = {factor} (the U-Net halves it per level)")
+        for dim in self.down_dims:
+            _check(dim % self.n_groups == 0, "policy.n_groups", self.n_groups,
+                   f"must divide every down_dims channel count ({self.down_dims})")
+        _check(1 <= self.num_inference_steps <= self.num_train_timesteps, "policy.num_inference_steps",
+               self.num_inference_steps, f"must be in [1, num_train_timesteps = {self.num_train_timesteps}]")
+
+
+@dataclass
+class VGGTDPMethodConfig:
+    """VGGT-DP's projector over frozen tokens, token pruning and proprioception loss."""
+
+    width: int = 128  # Transformer encoder width (an input projection maps the 2C-wide tokens to it)
+    layers: int = 2
+    heads: int = 4
+    condition_dim: int = 64  # C_t (paper: 64)
+    proprio_dim: int = 64  # feature of p_t concatenated with C_t
+    prune_ratio: float = 0.5  # fraction of patch tokens dropped per view in training; the camera token stays
+    prune_at_inference: bool = False
+    proprio_loss_weight: float = 1.0  # lambda of L_proprio
+
+    def __post_init__(self):
+        for name in ("width", "layers", "heads", "condition_dim", "proprio_dim"):
+            _at_least(f"methods.vggt_dp.{name}", getattr(self, name), 1)
+        _check(self.width % self.heads == 0, "methods.vggt_dp.heads", self.heads,
+               f"must divide methods.vggt_dp.width ({self.width})")
+        _check(0.0 <= self.prune_ratio < 1.0, "methods.vggt_dp.prune_ratio", self.prune_ratio, "must be in [0, 1)")
+        _check(self.proprio_loss_weight >= 0, "methods.vggt_dp.proprio_loss_weight", self.proprio_loss_weight,
+               "must be >= 0")
+
+
+# method name -> its config dataclass; a method is an observation encoder plus this config
+METHOD_CONFIGS: dict[str, type] = {"vggt_dp": VGGTDPMethodConfig}
+
+
+@dataclass
+class TrainConfig:
+    """One trainer for every method (paper: 3000 epochs, batch 128, 500 warm-up steps)."""
+
+    epochs: int = 30
+    batch_size: int = 64
+    lr: float = 1.0e-4
+    betas: list[float] = field(default_factory=lambda: [0.95, 0.999])
+    eps: float = 1.0e-8
+    weight_decay: float = 1.0e-6
+    warmup_steps: int = 500
+    ema_power: float = 0.75
+    ema_max_decay: float = 0.9999
+    checkpoint_every: int = 5  # epochs; a killed run resumes from the latest checkpoint
+    seed: int = 0
+    threads: int = 1  # torch threads per process, set explicitly
+    device: str = "auto"
+    log_every: int = 10  # steps between MLflow loss logs
+
+    def __post_init__(self):
+        for name in ("epochs", "batch_size", "checkpoint_every", "threads", "log_every"):
+            _at_least(f"train.{name}", getattr(self, name), 1)
+        _check(self.lr > 0, "train.lr", self.lr, "must be > 0")
+        _check(len(self.betas) == 2 and all(0 <= b < 1 for b in self.betas), "train.betas", self.betas,
+               "must be two numbers in [0, 1)")
+        _at_least("train.warmup_steps", self.warmup_steps, 0)
+        _check(0 < self.ema_max_decay < 1, "train.ema_max_decay", self.ema_max_decay, "must be in (0, 1)")
+        _check(self.device in ("auto", "cpu", "cuda") or self.device.startswith("cuda:"), "train.device",
+               self.device, "must be auto, cpu, cuda or cuda:N")
 
 
 @dataclass
@@ -225,11 +298,18 @@ class Params:
     demos: DemosConfig = field(default_factory=DemosConfig)
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     policy: PolicyConfig = field(default_factory=PolicyConfig)
+    methods: dict[str, dict | None] = field(default_factory=lambda: {"vggt_dp": {}})
+    train: TrainConfig = field(default_factory=TrainConfig)
     bench: BenchConfig = field(default_factory=BenchConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
 
     def __post_init__(self):
         _check(len(self.tasks) > 0, "tasks", self.tasks, "list at least one MetaWorld v3 task")
+        _check(len(self.methods) > 0, "methods", self.methods, f"list at least one of {sorted(METHOD_CONFIGS)}")
+        for name, raw in list(self.methods.items()):
+            _check(name in METHOD_CONFIGS, f"methods.{name}", name, f"unknown method; choose from {sorted(METHOD_CONFIGS)}")
+            if not dataclasses.is_dataclass(raw):
+                self.methods[name] = _convert(METHOD_CONFIGS[name], raw, f"methods.{name}")
         for cam in self.encoder.cameras or []:
             _check(cam in self.env.cameras, "encoder.cameras", cam,
                    f"must be one of env.cameras {self.env.cameras} (the recorded views)")
