@@ -36,6 +36,29 @@ stages:
         - metrics/tokens/${key}.json:
             cache: false
 
+  train:
+    matrix:
+      method: ${methods}
+      task: ${tasks}
+    cmd: python stages/train.py --method ${item.method} --task ${item.task}
+    deps:
+      - stages/train.py
+      - vggtdp/policies
+      - vggtdp/training
+      - vggtdp/data/sequence.py
+      - data/demos/${item.task}.zarr
+      - data/tokens/${item.task}.zarr
+    params:
+      - policy
+      - train
+      - methods.${item.method}
+    outs:
+      - models/${item.method}/${item.task}:
+          persist: true      # keeps checkpoint.pt across reruns: a killed stage resumes from it
+    metrics:
+      - metrics/train/${item.method}/${item.task}.json:
+          cache: false
+
   bench:
     cmd: python stages/bench.py
     deps:

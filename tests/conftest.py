@@ -1,12 +1,16 @@
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
+# A VGGT aggregator small enough for unit tests: 28 px -> 2 x 2 patches, tokens 64 wide.
+TINY_AGGREGATOR = {"img_size": 28, "patch_size": 14, "embed_dim": 32, "depth": 2, "num_heads": 2, "mlp_ratio": 2.0,
+                   "num_register_tokens": 4, "patch_embed": "conv"}
 
 
 @pytest.fixture(autouse=True, scope="session")
@@ -18,3 +22,41 @@ def _one_torch_thread():
         torch.set_num_threads(1)
     except ImportError:
         pass
+
+
+def write_synthetic_demos(path: Path, lengths=(20, 14), cameras=("corner2",), size=28, seed=0) -> Path:
+    """A small but valid demo store whose actions follow the proprioception smoothly."""
+    from vggtdp.data.demo_store import DemoStoreWriter
+
+    rng = np.random.default_rng(seed)
+    writer = DemoStoreWriter(path, cameras=list(cameras), image_size=size, cloud_shape=(16, 3), chunk_steps=8,
+                             attrs={"task": "reach-v3", "image_size": size, "point_cloud": {"shape": [16, 3]}})
+    for e, n in enumerate(lengths):
+        t = np.linspace(0, 1, n)[:, None]
+        proprio = np.concatenate([np.sin(3 * t + e + np.arange(7)), np.cos(2 * t + np.arange(3))], axis=1)
+        steps = {
+            "data/state": rng.normal(size=(n, 39)), "data/proprio": proprio, "data/gripper": t,
+            "data/action": np.tanh(np.concatenate([proprio[:, 7:], 2 * t - 1], axis=1)),
+            "data/success": t[:, 0] > 0.8, "data/point_cloud": rng.normal(size=(n, 16, 3)),
+        }
+        for cam in cameras:
+            steps[f"data/rgb/{cam}"] = rng.integers(0, 256, size=(n, size, size, 3))
+            steps[f"data/depth/{cam}"] = rng.uniform(0.5, 2, size=(n, size, size))
+            steps[f"data/extrinsics/{cam}"] = np.tile(np.eye(4), (n, 1, 1))
+        writer.add_episode(steps, seed=e)
+    return writer.commit({"episodes_kept": len(lengths)})
+
+
+@pytest.fixture(scope="session")
+def synthetic_task(tmp_path_factory):
+    """(demo store path, token store path) of a synthetic task, tokens from a tiny random aggregator."""
+    from vggtdp.data.demo_store import open_demo_store
+    from vggtdp.data.token_store import precompute_tokens
+    from vggtdp.encoders.tokens import build_frozen_encoder
+
+    root = tmp_path_factory.mktemp("synthetic")
+    demos = write_synthetic_demos(root / "demos" / "reach-v3.zarr")
+    encoder = build_frozen_encoder(TINY_AGGREGATOR, None, seed=0, image_size=28, dtype="fp32")
+    tokens = root / "tokens" / "reach-v3.zarr"
+    precompute_tokens(encoder, open_demo_store(demos), ["corner2"], tokens, batch_size=8, progress=False)
+    return demos, tokens

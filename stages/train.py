@@ -1,0 +1,85 @@
+"""DVC stage `train@<method>-<task>`: train one method on one task's demos -> models/<method>/<task>/.
+
+Multi-process data parallel: `torchrun --nproc_per_node N stages/train.py --method M --task T`.
+"""
+
+import argparse
+import contextlib
+import json
+import logging
+import os
+import sys
+from dataclasses import asdict
+from pathlib import Path
+
+import torch
+import torch.distributed as dist
+
+from vggtdp.config import load_params
+from vggtdp.data.demo_store import open_demo_store
+from vggtdp.data.sequence import WindowDataset
+from vggtdp.policies.methods import METHODS, build_policy
+from vggtdp.training.trainer import train_policy
+from vggtdp.tracking import stage_run
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--method", required=True, choices=sorted(METHODS))
+    parser.add_argument("--task", required=True)
+    parser.add_argument("--params", default="params.yaml")
+    parser.add_argument("--demos-dir", default="data/demos")
+    parser.add_argument("--tokens-dir", default="data/tokens")
+    parser.add_argument("--out-dir", default="models")
+    parser.add_argument("--metrics-dir", default="metrics/train")
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+
+    params = load_params(args.params)
+    cfg = params.train
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1:
+        dist.init_process_group("nccl" if torch.cuda.is_available() and cfg.device != "cpu" else "gloo")
+    rank = dist.get_rank() if world > 1 else 0
+
+    demos = open_demo_store(Path(args.demos_dir) / f"{args.task}.zarr")
+    method = METHODS[args.method]
+    data = WindowDataset(demos, method.obs_keys, horizon=params.policy.horizon,
+                         n_obs_steps=params.policy.n_obs_steps, n_action_steps=params.policy.n_action_steps,
+                         tokens_path=Path(args.tokens_dir) / f"{args.task}.zarr" if "tokens" in method.obs_keys else None)
+    identity = {"demos": demos.attrs.get("summary"), "episode_seeds": demos["meta/episode_seeds"][:].tolist(),
+                "tokens": getattr(data, "token_attrs", {}).get("fingerprint_hash")}
+    torch.manual_seed(cfg.seed)  # the policy's initial weights
+    policy = build_policy(args.method, params, data)
+    out = Path(args.out_dir) / args.method / args.task
+    name = f"train@{args.method}-{args.task}"
+    logged = {"method": args.method, "task": args.task, "policy": asdict(params.policy), "train": asdict(cfg),
+              "method_config": asdict(params.methods[args.method]), "world_size": world, "windows": len(data)}
+
+    import mlflow
+
+    tags = {"encoder_weights": data.token_attrs["weights"]} if hasattr(data, "token_attrs") else {}
+    run = (stage_run(name, params.tracking, params=logged, tags=tags,
+                     inputs=[args.params, str(demos.path), "stages/train.py", "vggtdp/policies", "vggtdp/training"])
+           if rank == 0 else contextlib.nullcontext())
+    with run:
+        counts = policy.parameter_counts()
+        if rank == 0:
+            mlflow.log_params({f"parameters.{k}": v for k, v in counts.items()})
+        result = train_policy(policy, data, cfg, out, data_identity=identity,
+                              log_metrics=(lambda metrics, step: mlflow.log_metrics(metrics, step=step)) if rank == 0 else None)
+        if rank == 0:
+            mlflow.log_metrics({"samples_per_s": result.samples_per_s, "wall_s": result.wall_s,
+                                "resumed_from_epoch": result.resumed_from_epoch})
+            metrics = Path(args.metrics_dir) / args.method / f"{args.task}.json"
+            metrics.parent.mkdir(parents=True, exist_ok=True)
+            metrics.write_text(json.dumps({**asdict(result), "parameters": counts, "world_size": world}, indent=2) + "\n")
+            print(f"{name}: {result.steps} steps, {result.samples_per_s:.0f} samples/s, {result.wall_s:.0f} s, "
+                  f"final loss {result.final_losses.get('total', float('nan')):.4f} -> {out}")
+    if world > 1:
+        dist.destroy_process_group()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,121 @@
+import dataclasses
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+import yaml
+
+from tests.conftest import PROJECT_ROOT
+from vggtdp.config import TrainConfig, parse_params
+from vggtdp.data.demo_store import open_demo_store
+from vggtdp.data.sequence import WindowDataset, window_indices
+from vggtdp.policies.diffusion import load_policy
+from vggtdp.policies.methods import METHODS, build_policy
+from vggtdp.training.trainer import CHECKPOINT, FINAL_POLICY, train_policy
+
+SMALL = {"tasks": {"reach-v3": {}},
+         "policy": {"horizon": 8, "n_obs_steps": 2, "n_action_steps": 4, "down_dims": [16, 32], "n_groups": 8,
+                    "diffusion_step_embed_dim": 16},
+         "methods": {"vggt_dp": {"width": 32, "layers": 1, "heads": 2, "condition_dim": 16, "proprio_dim": 16}},
+         "train": {"epochs": 4, "batch_size": 8, "warmup_steps": 2, "checkpoint_every": 2, "lr": 1e-3}}
+
+
+def _setup(synthetic_task):
+    demos_path, tokens_path = synthetic_task
+    params = parse_params(SMALL)
+    p = params.policy
+    data = WindowDataset(open_demo_store(demos_path), METHODS["vggt_dp"].obs_keys, horizon=p.horizon,
+                         n_obs_steps=p.n_obs_steps, n_action_steps=p.n_action_steps, tokens_path=tokens_path)
+    return params, data
+
+
+def _train(params, data, out, cfg=None, **kwargs):
+    torch.manual_seed(0)
+    policy = build_policy("vggt_dp", params, data)
+    return train_policy(policy, data, cfg or params.train, out, data_identity={"synthetic": 1}, progress=False,
+                        **kwargs)
+
+
+def test_windows_are_padded_at_episode_edges():
+    windows = window_indices(torch.tensor([5, 8]).numpy(), horizon=4, pad_before=1, pad_after=2)
+    assert windows[0].tolist() == [0, 0, 1, 2]  # starts one step before the episode: first frame repeated
+    assert [4, 4, 4] in [w[1:].tolist() for w in windows[:5]]  # ends past it: last frame repeated
+    assert all(set(w.tolist()) <= set(range(5)) or set(w.tolist()) <= set(range(5, 8)) for w in windows)
+
+
+def test_dataset_reads_tokens_and_never_needs_the_encoder(synthetic_task):
+    _, data = _setup(synthetic_task)
+    batch = data.batch(torch.arange(3))
+    assert batch["obs"]["tokens"].shape == (3, 2, 1, 5, 64) and batch["obs"]["tokens"].dtype == torch.float32
+    assert batch["obs"]["proprio"].shape == (3, 2, 10) and batch["action"].shape == (3, 8, 4)
+
+
+def test_a_killed_run_resumes_and_ends_like_an_uninterrupted_one(synthetic_task, tmp_path):
+    params, data = _setup(synthetic_task)
+    whole = _train(params, data, tmp_path / "whole")
+
+    class Killed(Exception):
+        pass
+
+    def kill_in_epoch_3(epoch):
+        if epoch == 3:
+            raise Killed
+
+    with pytest.raises(Killed):  # dies after the epoch-2 checkpoint, before the next one
+        _train(params, data, tmp_path / "killed", on_epoch_end=kill_in_epoch_3)
+    saved = torch.load(tmp_path / "killed" / CHECKPOINT, weights_only=True)
+    assert saved["epoch"] == 2
+    resumed = _train(params, data, tmp_path / "killed")
+    assert resumed.resumed_from_epoch == 2 and resumed.epochs == whole.epochs == 4
+    assert resumed.steps == whole.steps
+
+    final = torch.load(tmp_path / "killed" / CHECKPOINT, weights_only=True)
+    reference = torch.load(tmp_path / "whole" / CHECKPOINT, weights_only=True)
+    assert final["ema"]["optimization_step"] == reference["ema"]["optimization_step"] == whole.steps
+    adam_steps = {int(s["step"]) for s in final["optimizer"]["state"].values()}
+    assert adam_steps == {whole.steps}  # the optimizer continued its moments, it did not restart
+    for key, value in reference["model"].items():
+        torch.testing.assert_close(final["model"][key], value, msg=key)
+    a = load_policy(tmp_path / "whole" / FINAL_POLICY)
+    b = load_policy(tmp_path / "killed" / FINAL_POLICY)
+    for (name, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items()):
+        torch.testing.assert_close(x, y, msg=name)
+
+
+def test_other_settings_start_over_instead_of_resuming(synthetic_task, tmp_path):
+    params, data = _setup(synthetic_task)
+    _train(params, data, tmp_path)
+    changed = dataclasses.replace(params.train, lr=5e-4)
+    result = _train(params, data, tmp_path, cfg=changed)
+    assert result.resumed_from_epoch == 0
+    assert list(tmp_path.glob("checkpoint.stale-*.pt"))
+
+
+def test_training_lowers_the_loss(synthetic_task, tmp_path):
+    params, data = _setup(synthetic_task)
+    losses = []
+    cfg = dataclasses.replace(params.train, epochs=20, checkpoint_every=20)
+    _train(params, data, tmp_path, cfg=cfg, log_metrics=lambda m, step: losses.append(m["epoch/total"])
+           if "epoch/total" in m else None)
+    assert sum(losses[-3:]) / 3 < 0.7 * sum(losses[:3]) / 3  # by a third at least
+
+
+def test_two_process_torchrun_completes_on_cpu(synthetic_task, tmp_path):
+    demos_path, tokens_path = synthetic_task
+    params = {**SMALL, "train": {**SMALL["train"], "epochs": 2, "device": "cpu"}}
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    env = {**os.environ, "MLFLOW_TRACKING_URI": f"sqlite:///{tmp_path / 'mlflow.db'}", "OMP_NUM_THREADS": "1"}
+    torchrun = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2"]
+    result = subprocess.run(
+        [*torchrun, str(PROJECT_ROOT / "stages" / "train.py"), "--method", "vggt_dp", "--task", "reach-v3",
+         "--params", str(tmp_path / "params.yaml"), "--demos-dir", str(demos_path.parent),
+         "--tokens-dir", str(tokens_path.parent), "--out-dir", str(tmp_path / "models"),
+         "--metrics-dir", str(tmp_path / "metrics")],
+        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    metrics = yaml.safe_load((tmp_path / "metrics" / "vggt_dp" / "reach-v3.json").read_text())
+    assert metrics["world_size"] == 2 and metrics["epochs"] == 2
+    policy = load_policy(tmp_path / "models" / "vggt_dp" / "reach-v3" / FINAL_POLICY)
+    assert policy.hparams["horizon"] == 8

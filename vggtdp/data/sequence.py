@@ -1,0 +1,84 @@
+"""Training windows over demos: n_obs_steps observations and `horizon` actions, padded at episode edges.
+
+As in Diffusion Policy, a window may start up to n_obs_steps - 1 steps before an episode and end up
+to n_action_steps - 1 steps after it; out-of-episode frames repeat the episode's first or last frame.
+All arrays a method needs are held in memory (tokens in fp16) and batches are gathered by index, so
+the frozen encoder never runs during training.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from vggtdp.data.demo_store import DemoStore
+from vggtdp.data.token_store import open_token_store
+
+# obs key -> where it is read from: a demo store array, or the token store's "tokens"
+DEMO_ARRAYS = {"proprio": "data/proprio", "gripper": "data/gripper", "state": "data/state",
+               "point_cloud": "data/point_cloud"}
+
+
+def window_indices(episode_ends: np.ndarray, horizon: int, pad_before: int, pad_after: int) -> np.ndarray:
+    """[num_windows, horizon] absolute frame indices, clipped to each window's episode."""
+    windows = []
+    start = 0
+    for end in episode_ends.tolist():
+        length = end - start
+        offsets = np.arange(horizon)
+        for first in range(-pad_before, length - horizon + pad_after + 1):
+            windows.append(start + np.clip(first + offsets, 0, length - 1))
+        start = end
+    if not windows:
+        raise ValueError(f"no training window fits: episodes {np.diff(episode_ends, prepend=0).tolist()} "
+                         f"are shorter than horizon {horizon} minus padding")
+    return np.stack(windows).astype(np.int64)
+
+
+class WindowDataset:
+    """Windows of one task's demos. `batch(indices)` -> {"obs": {key: [B, To, ...]}, "action": [B, H, 4]}."""
+
+    def __init__(self, demos: DemoStore, obs_keys: tuple[str, ...], *, horizon: int, n_obs_steps: int,
+                 n_action_steps: int, tokens_path: str | Path | None = None, cameras: list[str] | None = None,
+                 fingerprint_hash: str | None = None):
+        self.n_obs_steps = n_obs_steps
+        self.arrays: dict[str, torch.Tensor] = {}
+        for key in obs_keys:
+            if key == "tokens":
+                if tokens_path is None:
+                    raise ValueError("obs key 'tokens' needs a token store (tokens_path)")
+                store = open_token_store(tokens_path, demos=demos, fingerprint_hash=fingerprint_hash)
+                self.arrays[key] = torch.from_numpy(store["tokens"][:])  # fp16 [N, V, N_tok, 2C]
+                self.token_attrs = dict(store.attrs)
+            elif key == "rgb":
+                cams = cameras or demos.cameras
+                self.arrays[key] = torch.from_numpy(np.stack([demos[f"data/rgb/{c}"][:] for c in cams], axis=1))
+            elif key in DEMO_ARRAYS:
+                self.arrays[key] = torch.from_numpy(demos[DEMO_ARRAYS[key]][:])
+            else:
+                raise ValueError(f"unknown observation key {key!r}; known: tokens, rgb, {sorted(DEMO_ARRAYS)}")
+        self.action = torch.from_numpy(demos["data/action"][:])
+        self.windows = torch.from_numpy(window_indices(demos.episode_ends, horizon, n_obs_steps - 1,
+                                                       n_action_steps - 1))
+
+    def __len__(self) -> int:
+        return len(self.windows)
+
+    def batch(self, indices: torch.Tensor) -> dict:
+        frames = self.windows[indices]  # [B, H]
+        obs_frames = frames[:, : self.n_obs_steps]
+        obs = {}
+        for key, array in self.arrays.items():
+            values = array[obs_frames]
+            obs[key] = values.float() if values.dtype in (torch.float16, torch.bfloat16) else values
+        return {"obs": obs, "action": self.action[frames]}
+
+    def normalizer_arrays(self) -> dict[str, torch.Tensor]:
+        """What the policy's normalizer is fitted on: actions and low-dimensional observations."""
+        out = {"action": self.action}
+        for key in ("proprio", "gripper", "state"):
+            if key in self.arrays:
+                out[key] = self.arrays[key]
+        return out

@@ -1,0 +1,200 @@
+"""One trainer for every method: AdamW, cosine schedule with warm-up, EMA, checkpoints and resume, DDP.
+
+Resume: `checkpoint.pt` in the output directory holds the model (with its normalizer), EMA, optimizer,
+scheduler, torch RNG state, epoch and step, and the fingerprint of the settings it was trained with.
+A rerun with the same settings continues after the last checkpoint (at most `checkpoint_every`
+epochs are lost); with other settings the old checkpoint is set aside and training starts over.
+Batches are drawn from a permutation seeded by (seed, epoch), so a resumed run sees the same batches
+as an uninterrupted one.
+
+Data parallel: under `torchrun` every process trains on its shard of each epoch's permutation
+(`train.batch_size` is the global batch, split evenly); gloo on CPU, nccl on GPU; rank 0 logs and saves.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import logging
+import math
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable
+
+import torch
+import torch.distributed as dist
+from diffusers.optimization import get_cosine_schedule_with_warmup
+from diffusers.training_utils import EMAModel
+from torch import nn
+from tqdm import tqdm
+
+from vggtdp.config import TrainConfig
+from vggtdp.data.sequence import WindowDataset
+from vggtdp.policies.diffusion import DiffusionPolicy, save_policy
+
+logger = logging.getLogger(__name__)
+CHECKPOINT = "checkpoint.pt"
+FINAL_POLICY = "policy.pt"  # the EMA weights, what evaluation loads
+
+
+@dataclass
+class TrainResult:
+    epochs: int
+    steps: int
+    resumed_from_epoch: int  # 0: started fresh
+    wall_s: float
+    samples_per_s: float
+    final_losses: dict
+
+
+class _Loss(nn.Module):
+    """DDP synchronises gradients through forward(), so the loss is the wrapped module's forward."""
+
+    def __init__(self, policy: DiffusionPolicy):
+        super().__init__()
+        self.policy = policy
+
+    def forward(self, batch):
+        return self.policy.compute_loss(batch)
+
+
+def resolve_device(name: str, rank: int = 0) -> torch.device:
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    device = torch.device(name)
+    if device.type == "cuda" and device.index is None:
+        device = torch.device("cuda", rank % torch.cuda.device_count())
+    return device
+
+
+def settings_fingerprint(cfg: TrainConfig, policy: DiffusionPolicy, data_identity: dict) -> str:
+    """What makes two runs the same run; knobs that only change logging or placement are left out."""
+    train = {k: v for k, v in asdict(cfg).items() if k not in ("log_every", "checkpoint_every", "threads", "device")}
+    blob = json.dumps({"train": train, "policy": policy.hparams, "data": data_identity}, sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def _to(batch, device):
+    if isinstance(batch, dict):
+        return {k: _to(v, device) for k, v in batch.items()}
+    return batch.to(device, non_blocking=True)
+
+
+def _save_atomic(obj, path: Path) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)  # a kill mid-save leaves the previous checkpoint intact
+
+
+def train_policy(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig, out_dir: str | Path, *,
+                 data_identity: dict, log_metrics: Callable[[dict, int], None] | None = None,
+                 on_epoch_end: Callable[[int], None] | None = None, progress: bool = True) -> TrainResult:
+    out_dir = Path(out_dir)
+    distributed = dist.is_available() and dist.is_initialized()
+    rank, world = (dist.get_rank(), dist.get_world_size()) if distributed else (0, 1)
+    if cfg.batch_size % world:
+        raise ValueError(f"train.batch_size {cfg.batch_size} must be divisible by the {world} processes")
+    local_batch = cfg.batch_size // world
+    device = resolve_device(cfg.device, rank)
+    torch.set_num_threads(cfg.threads)
+
+    policy.fit_normalizer(data.normalizer_arrays())
+    policy.to(device)
+    optimizer = torch.optim.AdamW(policy.parameters(), lr=cfg.lr, betas=tuple(cfg.betas), eps=cfg.eps,
+                                  weight_decay=cfg.weight_decay)
+    steps_per_epoch = math.ceil(len(data) / cfg.batch_size)
+    scheduler = get_cosine_schedule_with_warmup(optimizer, cfg.warmup_steps, cfg.epochs * steps_per_epoch)
+    ema = EMAModel(policy.parameters(), decay=cfg.ema_max_decay, min_decay=0.0, use_ema_warmup=True,
+                   inv_gamma=1.0, power=cfg.ema_power)
+    fingerprint = settings_fingerprint(cfg, policy, data_identity)
+
+    start_epoch, step = 0, 0
+    checkpoint_path = out_dir / CHECKPOINT
+    torch.manual_seed(cfg.seed + rank)  # noise, diffusion steps and token pruning
+    if checkpoint_path.exists():
+        state = torch.load(checkpoint_path, map_location=device, weights_only=True)
+        if state.get("fingerprint") == fingerprint:
+            policy.load_state_dict(state["model"])
+            ema.load_state_dict(state["ema"])
+            optimizer.load_state_dict(state["optimizer"])
+            scheduler.load_state_dict(state["scheduler"])
+            torch.set_rng_state(state["rng"][min(rank, len(state["rng"]) - 1)])
+            start_epoch, step = state["epoch"], state["step"]
+            logger.info("resuming from %s after epoch %d (step %d)", checkpoint_path, start_epoch, step)
+        elif rank == 0:
+            stale = checkpoint_path.with_name(f"checkpoint.stale-{state.get('fingerprint')}.pt")
+            os.replace(checkpoint_path, stale)
+            logger.warning("%s was trained with other settings (%s, now %s): moved to %s, starting over",
+                           checkpoint_path, state.get("fingerprint"), fingerprint, stale.name)
+    if distributed:
+        dist.barrier()  # nobody reads the checkpoint after rank 0 moved it
+    model = nn.parallel.DistributedDataParallel(_Loss(policy)) if distributed else _Loss(policy)
+    resumed_from = start_epoch
+
+    def rng_states():
+        states = [torch.get_rng_state()]
+        if distributed:
+            gathered = [None] * world
+            dist.all_gather_object(gathered, states[0])
+            states = gathered
+        return states
+
+    samples, train_time, losses = 0, 0.0, {}
+    started = time.perf_counter()
+    bar = tqdm(total=(cfg.epochs - start_epoch) * steps_per_epoch, desc="train", unit="step",
+               disable=not progress or rank != 0)
+    policy.train()
+    for epoch in range(start_epoch, cfg.epochs):
+        order = torch.randperm(len(data), generator=torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch))
+        sums, count, epoch_start = {}, 0, time.perf_counter()
+        for i in range(steps_per_epoch):
+            indices = order[i * cfg.batch_size:(i + 1) * cfg.batch_size][rank::world][:local_batch]
+            batch = _to(data.batch(indices), device)
+            losses = model(batch)
+            optimizer.zero_grad(set_to_none=True)
+            losses["total"].backward()
+            optimizer.step()
+            scheduler.step()
+            ema.step(policy.parameters())
+            step += 1
+            samples += len(indices) * world
+            count += 1
+            for name, value in losses.items():
+                sums[name] = sums.get(name, 0.0) + float(value.detach())
+            if log_metrics and rank == 0 and step % cfg.log_every == 0:
+                log_metrics({f"step/{k}": float(v.detach()) for k, v in losses.items()}
+                            | {"step/lr": scheduler.get_last_lr()[0]}, step)
+            bar.update(1)
+            bar.set_postfix(epoch=epoch + 1, loss=f"{float(losses['total'].detach()):.4f}")
+        elapsed = time.perf_counter() - epoch_start
+        train_time += elapsed
+        epoch_means = {k: v / count for k, v in sums.items()}
+        if log_metrics and rank == 0:
+            log_metrics({f"epoch/{k}": v for k, v in epoch_means.items()}
+                        | {"epoch/lr": scheduler.get_last_lr()[0], "epoch/samples_per_s": count * cfg.batch_size / elapsed,
+                           "epoch": epoch + 1}, step)
+        done = epoch + 1
+        if done % cfg.checkpoint_every == 0 or done == cfg.epochs:
+            states = rng_states()
+            if rank == 0:
+                out_dir.mkdir(parents=True, exist_ok=True)
+                _save_atomic({"fingerprint": fingerprint, "epoch": done, "step": step, "model": policy.state_dict(),
+                              "ema": ema.state_dict(), "optimizer": optimizer.state_dict(),
+                              "scheduler": scheduler.state_dict(), "rng": states}, checkpoint_path)
+        losses = epoch_means
+        if on_epoch_end:
+            on_epoch_end(done)
+    bar.close()
+
+    if rank == 0:
+        ema_policy = copy.deepcopy(policy)
+        ema.copy_to(ema_policy.parameters())
+        save_policy(ema_policy.eval(), out_dir / FINAL_POLICY)
+    if distributed:
+        dist.barrier()
+    return TrainResult(epochs=cfg.epochs, steps=step, resumed_from_epoch=resumed_from,
+                       wall_s=time.perf_counter() - started, samples_per_s=samples / max(train_time, 1e-9),
+                       final_losses={k: float(v) for k, v in losses.items()})
