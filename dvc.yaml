@@ -5,9 +5,10 @@ stages:
       cmd: python stages/demos.py --task ${key}
       deps:
         - stages/demos.py
-        - vggtdp/config.py
         - vggtdp/envs
-        - vggtdp/data
+        - vggtdp/data/demos.py
+        - vggtdp/data/demo_store.py
+        - vggtdp/data/zarr_io.py
       params:
         - env
         - point_cloud
@@ -27,6 +28,7 @@ stages:
         - stages/tokens.py
         - vggtdp/encoders
         - vggtdp/data/token_store.py
+        - vggtdp/data/zarr_io.py
         - data/demos/${key}.zarr
       params:
         - encoder
