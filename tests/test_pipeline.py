@@ -12,6 +12,7 @@ import yaml
 
 from vggtdp.data.demo_store import open_demo_store
 from vggtdp.data.token_store import open_token_store
+from vggtdp.policies.diffusion import load_policy
 
 ROOT = Path(__file__).resolve().parent.parent
 TASKS = ["reach-v3", "button-press-topdown-v3"]
@@ -21,6 +22,9 @@ TINY = {
     "point_cloud": {"num_points": 32, "presample": 512},
     "demos": {"n_episodes": 1, "max_attempts": 5, "max_steps": 200, "stop_after_success": 5, "min_success_steps": 3},
     "encoder": {"image_size": 56, "batch_size": 16},
+    "policy": {"horizon": 8, "n_obs_steps": 2, "n_action_steps": 4, "down_dims": [16, 32], "diffusion_step_embed_dim": 16},
+    "methods": {"vggt_dp": {"width": 32, "layers": 1, "heads": 2, "condition_dim": 16, "proprio_dim": 16}},
+    "train": {"epochs": 1, "batch_size": 16, "warmup_steps": 1},
     "bench": {"n_obs_steps": [1, 2], "batch_sizes": [1, 2], "warmup": 0, "repeats": 1, "threads": 1},
 }
 
@@ -72,9 +76,13 @@ def test_dvc_repro_writes_valid_stores_and_reruns_only_what_changed(project):
     bench = json.loads((copy / "bench" / "latency.json").read_text())
     assert {(r["n_obs_steps"], r["batch_size"]) for r in bench["records"]} == {(1, 1), (1, 2), (2, 1), (2, 2)}
     assert (copy / "bench" / "latency.png").stat().st_size > 0
+    for task in TASKS:
+        policy = load_policy(copy / "models" / "vggt_dp" / task / "policy.pt")
+        assert policy.hparams["obs_encoder"]["kwargs"]["n_patch_tokens"] == (56 // 14) ** 2
 
     runs = _mlflow_runs(copy)
     stages = [f"{stage}@{t}" for t in TASKS for stage in ("demos", "tokens")] + ["bench"]
+    stages += [f"train@vggt_dp-{t}" for t in TASKS]
     assert sorted(r.info.run_name for r in runs) == sorted(stages)
     for run in runs:
         assert run.info.status == "FINISHED"
@@ -88,13 +96,22 @@ def test_dvc_repro_writes_valid_stores_and_reruns_only_what_changed(project):
     assert token_run.data.tags["encoder_weights"] == "random-seed-0"
     assert "up to date" in _run(["dvc", "status"], copy, env).lower()
 
-    # the pruning ratio and the horizons are not encoder settings: tokens (and demos) stay valid
+    # the pruning ratio and the horizons are not encoder settings: training reruns, tokens and demos stay
     params = yaml.safe_load((copy / "params.yaml").read_text())
-    params["methods"] = {"vggt_dp": {"prune_ratio": 0.25}}
-    params["policy"] = {"horizon": 12}
+    params["methods"]["vggt_dp"]["prune_ratio"] = 0.25
     (copy / "params.yaml").write_text(yaml.safe_dump(params))
     status = _run(["dvc", "status"], copy, env)
-    assert "tokens@" not in status and "demos@" not in status
+    assert "tokens@" not in status and "demos@" not in status and "train@vggt_dp-reach-v3" in status
+    out = _run(["dvc", "repro"], copy, env)
+    assert "Running stage 'train@vggt_dp-reach-v3'" in out
+    assert "Stage 'tokens@reach-v3' didn't change, skipping" in out
+    runs_so_far = len(stages) + len(TASKS)
+    params["policy"]["horizon"] = 16
+    (copy / "params.yaml").write_text(yaml.safe_dump(params))
+    status = _run(["dvc", "status"], copy, env)
+    assert "tokens@" not in status and "demos@" not in status and "train@" in status
+    params["policy"]["horizon"] = 8
+    (copy / "params.yaml").write_text(yaml.safe_dump(params))
 
     _run(["git", "add", "-A"], copy, env)
     _run(["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "first run"], copy, env)
@@ -109,7 +126,9 @@ def test_dvc_repro_writes_valid_stores_and_reruns_only_what_changed(project):
     assert "Stage 'demos@button-press-topdown-v3' didn't change, skipping" in out
     assert "Stage 'tokens@button-press-topdown-v3' didn't change, skipping" in out
     assert "Running stage 'demos@reach-v3'" in out and "Running stage 'tokens@reach-v3'" in out
-    assert len(_mlflow_runs(copy)) == len(stages) + 2
+    assert "Running stage 'train@vggt_dp-reach-v3'" in out
+    assert "Stage 'train@vggt_dp-button-press-topdown-v3' didn't change, skipping" in out
+    assert len(_mlflow_runs(copy)) == runs_so_far + 3
 
     # a different encoder setting always recomputes the tokens, and only them
     params = yaml.safe_load((copy / "params.yaml").read_text())
