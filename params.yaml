@@ -49,6 +49,7 @@ encoder:                     # the frozen VGGT aggregator (tokens stage, FTR, be
   cameras: null              # views fed to the encoder (null: all of env.cameras)
   batch_size: 32             # frames per call when precomputing tokens
   device: auto
+  threads: 2                 # torch threads of the tokens stage (the only process running then)
 
 policy:                      # the diffusion policy all methods share (paper: down_dims [512, 1024, 2048])
   horizon: 16

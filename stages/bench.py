@@ -12,6 +12,7 @@ import torch
 from vggtdp.benchmarks.latency import latency_figure, latency_grid
 from vggtdp.config import load_params
 from vggtdp.encoders.tokens import build_frozen_encoder
+from vggtdp.runtime import resolve_device
 from vggtdp.tracking import stage_run
 
 
@@ -25,8 +26,7 @@ def main() -> int:
     params = load_params(args.params)
     cfg, enc = params.bench, params.encoder
     torch.set_num_threads(cfg.threads)
-    device = torch.device("cuda" if enc.device == "auto" and torch.cuda.is_available() else
-                          ("cpu" if enc.device == "auto" else enc.device))
+    device = resolve_device(enc.device)
     encoder = build_frozen_encoder(enc.arch, enc.checkpoint, enc.seed, layer=enc.layer,
                                    keep_register_tokens=enc.keep_register_tokens, view_mode=enc.view_mode,
                                    image_size=enc.image_size, dtype=enc.dtype).to(device)

@@ -13,13 +13,8 @@ from vggtdp.config import load_params
 from vggtdp.data.demo_store import open_demo_store
 from vggtdp.data.token_store import precompute_tokens
 from vggtdp.encoders.tokens import build_frozen_encoder
+from vggtdp.runtime import resolve_device
 from vggtdp.tracking import stage_run
-
-
-def resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(name)
 
 
 def main() -> int:
@@ -31,10 +26,9 @@ def main() -> int:
     parser.add_argument("--metrics-dir", default="metrics/tokens")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    torch.set_num_threads(max(1, torch.get_num_threads()))  # explicit: every stage sets its threads
-
     params = load_params(args.params)
     cfg = params.encoder
+    torch.set_num_threads(cfg.threads)
     demos = open_demo_store(Path(args.demos_dir) / f"{args.task}.zarr")
     encoder = build_frozen_encoder(cfg.arch, cfg.checkpoint, cfg.seed, layer=cfg.layer,
                                    keep_register_tokens=cfg.keep_register_tokens, view_mode=cfg.view_mode,

@@ -156,9 +156,11 @@ class EncoderConfig:
     cameras: list[str] | None = None  # the views fed to the encoder (null: all of env.cameras)
     batch_size: int = 32  # frames per encoder call when precomputing tokens
     device: str = "auto"  # auto: cuda when available, else cpu
+    threads: int = 2  # torch threads of the tokens stage on CPU, set explicitly
 
     def __post_init__(self):
         _at_least("encoder.batch_size", self.batch_size, 1)
+        _at_least("encoder.threads", self.threads, 1)
         _check(self.device in ("auto", "cpu", "cuda") or self.device.startswith("cuda:"), "encoder.device",
                self.device, "must be auto, cpu, cuda or cuda:N")
         _check(self.image_size % VGGT_PATCH_SIZE == 0 and self.image_size > 0, "encoder.image_size",

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from tests.conftest import TINY_AGGREGATOR
 from vggtdp.encoders.vggt import (
     PRESETS,
     CheckpointMismatchError,
@@ -20,17 +21,7 @@ from vggtdp.encoders.vggt import (
 )
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    # One thread: tiny models gain nothing from more, and a second busy process on 2 cores makes
-    # multi-threaded torch collapse.
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-TINY_CONV = {"img_size": 28, "embed_dim": 32, "depth": 2, "num_heads": 2, "mlp_ratio": 2.0,
-             "num_register_tokens": 4, "patch_embed": "conv"}
+TINY_CONV = TINY_AGGREGATOR
 
 
 def _fixtures_dir() -> Path | None:

@@ -34,6 +34,7 @@ from tqdm import tqdm
 from vggtdp.config import TrainConfig
 from vggtdp.data.sequence import WindowDataset
 from vggtdp.policies.diffusion import DiffusionPolicy, save_policy
+from vggtdp.runtime import resolve_device
 
 logger = logging.getLogger(__name__)
 CHECKPOINT = "checkpoint.pt"
@@ -59,15 +60,6 @@ class _Loss(nn.Module):
 
     def forward(self, batch):
         return self.policy.compute_loss(batch)
-
-
-def resolve_device(name: str, rank: int = 0) -> torch.device:
-    if name == "auto":
-        name = "cuda" if torch.cuda.is_available() else "cpu"
-    device = torch.device(name)
-    if device.type == "cuda" and device.index is None:
-        device = torch.device("cuda", rank % torch.cuda.device_count())
-    return device
 
 
 def settings_fingerprint(cfg: TrainConfig, policy: DiffusionPolicy, data_identity: dict) -> str:
