@@ -54,6 +54,7 @@ stages:
       - policy
       - train
       - methods.${item.method}
+      - eval.every_epochs      # when EMA snapshots are saved for evaluation
     outs:
       - models/${item.method}/${item.task}:
           persist: true      # keeps checkpoint.pt across reruns: a killed stage resumes from it

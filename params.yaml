@@ -87,10 +87,27 @@ train:                       # paper: 3000 epochs, batch 128
   ema_power: 0.75
   ema_max_decay: 0.9999
   checkpoint_every: 5        # epochs; a killed stage resumes from the latest checkpoint
-  seed: 0
+  seeds: [0]                 # one training run per seed (paper: [0, 1, 2])
   threads: 1
   device: auto
   log_every: 10
+
+eval:                        # the paper's protocol (every 200 epochs, 20 episodes, top-5 mean)
+  n_episodes: 20
+  max_steps: 200
+  every_epochs: 10           # an EMA snapshot is evaluated every this many epochs
+  top_k: 5
+  n_envs: 2                  # parallel env processes
+  seed: 100000               # evaluation episode seeds, disjoint from the demo seeds
+  device: auto
+  threads: 1
+
+viewpoint:                   # per-step camera orientation noise of +-degrees (paper: stick-pull)
+  task: stick-pull-v3
+  method: vggt_dp
+  degrees: [0, 5, 10, 15]
+  cameras: null              # null: every camera the policy sees
+  n_episodes: 20
 
 bench:                       # encoder latency with/without FTR; the paper's grid: batch_sizes [1, 2, 4, ..., 128]
   n_obs_steps: [1, 2, 3, 4, 5, 6]

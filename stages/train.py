@@ -49,12 +49,11 @@ def main() -> int:
                          tokens_path=Path(args.tokens_dir) / f"{args.task}.zarr" if "tokens" in method.obs_keys else None)
     identity = {"demos": demos.attrs.get("summary"), "episode_seeds": demos["meta/episode_seeds"][:].tolist(),
                 "tokens": getattr(data, "token_attrs", {}).get("fingerprint_hash")}
-    torch.manual_seed(cfg.seed)  # the policy's initial weights
-    policy = build_policy(args.method, params, data)
     out = Path(args.out_dir) / args.method / args.task
     name = f"train@{args.method}-{args.task}"
     logged = {"method": args.method, "task": args.task, "policy": asdict(params.policy), "train": asdict(cfg),
-              "method_config": asdict(params.methods[args.method]), "world_size": world, "windows": len(data)}
+              "method_config": asdict(params.methods[args.method]), "world_size": world, "windows": len(data),
+              "snapshot_every": params.eval.every_epochs}
 
     import mlflow
 
@@ -62,20 +61,27 @@ def main() -> int:
     run = (stage_run(name, params.tracking, params=logged, tags=tags,
                      inputs=[args.params, str(demos.path), "stages/train.py", "vggtdp/policies", "vggtdp/training"])
            if rank == 0 else contextlib.nullcontext())
+    summary = {"world_size": world, "seeds": {}}
     with run:
-        counts = policy.parameter_counts()
+        for seed in cfg.seeds:  # one training run per seed, in models/<method>/<task>/seed_<seed>/
+            torch.manual_seed(seed)  # the policy's initial weights
+            policy = build_policy(args.method, params, data)
+            log = (lambda metrics, step, s=seed: mlflow.log_metrics({f"seed{s}/{k}": v for k, v in metrics.items()},
+                                                                    step=step)) if rank == 0 else None
+            result = train_policy(policy, data, cfg, out / f"seed_{seed}", data_identity=identity, seed=seed,
+                                  snapshot_every=params.eval.every_epochs, log_metrics=log)
+            summary["seeds"][seed] = asdict(result)
+            summary["parameters"] = policy.parameter_counts()
+            if rank == 0:
+                mlflow.log_metrics({f"seed{seed}/samples_per_s": result.samples_per_s,
+                                    f"seed{seed}/wall_s": result.wall_s})
+                print(f"{name} seed {seed}: {result.steps} steps, {result.samples_per_s:.0f} samples/s, "
+                      f"{result.wall_s:.0f} s, final loss {result.final_losses.get('total', float('nan')):.4f}")
         if rank == 0:
-            mlflow.log_params({f"parameters.{k}": v for k, v in counts.items()})
-        result = train_policy(policy, data, cfg, out, data_identity=identity,
-                              log_metrics=(lambda metrics, step: mlflow.log_metrics(metrics, step=step)) if rank == 0 else None)
-        if rank == 0:
-            mlflow.log_metrics({"samples_per_s": result.samples_per_s, "wall_s": result.wall_s,
-                                "resumed_from_epoch": result.resumed_from_epoch})
+            mlflow.log_params({f"parameters.{k}": v for k, v in summary["parameters"].items()})
             metrics = Path(args.metrics_dir) / args.method / f"{args.task}.json"
             metrics.parent.mkdir(parents=True, exist_ok=True)
-            metrics.write_text(json.dumps({**asdict(result), "parameters": counts, "world_size": world}, indent=2) + "\n")
-            print(f"{name}: {result.steps} steps, {result.samples_per_s:.0f} samples/s, {result.wall_s:.0f} s, "
-                  f"final loss {result.final_losses.get('total', float('nan')):.4f} -> {out}")
+            metrics.write_text(json.dumps(summary, indent=2) + "\n")
     if world > 1:
         dist.destroy_process_group()
     return 0

@@ -19,21 +19,20 @@ def test_project_params_parse_into_typed_sections():
 
 
 def test_missing_sections_take_defaults():
-    params = parse_params({"tasks": {"reach-v3": {}}})
+    params = parse_params({"tasks": {"reach-v3": {}}, "viewpoint": {"task": "reach-v3"}})
     assert params.demos == Params().demos
     assert list(params.tasks) == ["reach-v3"]
 
 
 def test_task_override_applies_only_to_that_task():
-    params = parse_params({"tasks": {"reach-v3": {"n_episodes": 3}, "soccer-v3": {}}})
+    params = parse_params({"tasks": {"reach-v3": {"n_episodes": 3}, "soccer-v3": {}}, "viewpoint": {"task": "reach-v3"}})
     assert params.demos_for("reach-v3").n_episodes == 3
     assert params.demos_for("soccer-v3").n_episodes == params.demos.n_episodes
 
 
 def test_bad_task_override_names_the_task_key():
-    params = parse_params({"tasks": {"reach-v3": {"n_episodes": 0}}})
     with pytest.raises(ConfigError, match=r"tasks\.reach-v3\.n_episodes"):
-        params.demos_for("reach-v3")
+        parse_params({"tasks": {"reach-v3": {"n_episodes": 0}}, "viewpoint": {"task": "reach-v3"}})
 
 
 DEFAULT = yaml.safe_load((ROOT / "params.yaml").read_text())
@@ -56,7 +55,10 @@ BAD_INPUTS = [
     ("wrong type", _with("env.image_size", "large"), "env.image_size", "integer"),
     ("bool where a number is wanted", _with("demos.n_episodes", True), "demos.n_episodes", "integer"),
     ("null where a value is required", _with("env.image_size", None), "env.image_size", "not null"),
-    ("not a MetaWorld v3 task", {**DEFAULT, "tasks": {"reach-v2": {}}}, "tasks.reach-v2", "MetaWorld v3"),
+    ("not a MetaWorld v3 task", {**DEFAULT, "tasks": {**DEFAULT["tasks"], "reach-v2": {}}}, "tasks.reach-v2",
+     "MetaWorld v3"),
+    ("evaluation seeds among the demo seeds", _with("eval.seed", 10), "eval.seed", "must differ from"),
+    ("viewpoint task outside the pipeline", _with("viewpoint.task", "door-open-v3"), "viewpoint.task", "pipeline's tasks"),
     ("unknown camera", _with("env.cameras", ["corner2", "frontview"]), "env.cameras", "unknown camera"),
     ("count below 1", _with("demos.n_episodes", 0), "demos.n_episodes", ">= 1"),
     ("point count below 1", _with("point_cloud.num_points", 0), "point_cloud.num_points", ">= 1"),

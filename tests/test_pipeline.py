@@ -18,6 +18,7 @@ ROOT = Path(__file__).resolve().parent.parent
 TASKS = ["reach-v3", "button-press-topdown-v3"]
 TINY = {
     "tasks": {task: {} for task in TASKS},
+    "viewpoint": {"task": "reach-v3"},
     "env": {"cameras": ["corner2"], "image_size": 28},
     "point_cloud": {"num_points": 32, "presample": 512},
     "demos": {"n_episodes": 1, "max_attempts": 5, "max_steps": 200, "stop_after_success": 5, "min_success_steps": 3},
@@ -77,7 +78,7 @@ def test_dvc_repro_writes_valid_stores_and_reruns_only_what_changed(project):
     assert {(r["n_obs_steps"], r["batch_size"]) for r in bench["records"]} == {(1, 1), (1, 2), (2, 1), (2, 2)}
     assert (copy / "bench" / "latency.png").stat().st_size > 0
     for task in TASKS:
-        policy = load_policy(copy / "models" / "vggt_dp" / task / "policy.pt")
+        policy = load_policy(copy / "models" / "vggt_dp" / task / "seed_0" / "policy.pt")
         assert policy.hparams["obs_encoder"]["kwargs"]["n_patch_tokens"] == (56 // 14) ** 2
 
     runs = _mlflow_runs(copy)

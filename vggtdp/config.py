@@ -244,7 +244,7 @@ class TrainConfig:
     ema_power: float = 0.75
     ema_max_decay: float = 0.9999
     checkpoint_every: int = 5  # epochs; a killed run resumes from the latest checkpoint
-    seed: int = 0
+    seeds: list[int] = field(default_factory=lambda: [0])  # one training run per seed (paper: 0, 1, 2)
     threads: int = 1  # torch threads per process, set explicitly
     device: str = "auto"
     log_every: int = 10  # steps between MLflow loss logs
@@ -256,6 +256,8 @@ class TrainConfig:
         _check(len(self.betas) == 2 and all(0 <= b < 1 for b in self.betas), "train.betas", self.betas,
                "must be two numbers in [0, 1)")
         _at_least("train.warmup_steps", self.warmup_steps, 0)
+        _check(len(self.seeds) > 0 and len(set(self.seeds)) == len(self.seeds), "train.seeds", self.seeds,
+               "must be a non-empty list of distinct integers")
         _check(0 < self.ema_max_decay < 1, "train.ema_max_decay", self.ema_max_decay, "must be in (0, 1)")
         _check(self.device in ("auto", "cpu", "cuda") or self.device.startswith("cuda:"), "train.device",
                self.device, "must be auto, cpu, cuda or cuda:N")
@@ -282,6 +284,43 @@ class BenchConfig:
 
 
 @dataclass
+class EvalConfig:
+    """Closed-loop evaluation, the paper's protocol: EMA snapshots every `every_epochs` epochs are each
+    rolled out for `n_episodes`; a seed scores the mean of its `top_k` best; report mean +- std over seeds."""
+
+    n_episodes: int = 20
+    max_steps: int = 200  # the public MetaWorld protocol
+    every_epochs: int = 10  # paper: 200
+    top_k: int = 5
+    n_envs: int = 2  # parallel env processes (one GL context each)
+    seed: int = 100_000  # episode seeds seed .. seed + n_episodes - 1, disjoint from the demo seeds
+    device: str = "auto"
+    threads: int = 1
+
+    def __post_init__(self):
+        for name in ("n_episodes", "max_steps", "every_epochs", "top_k", "n_envs", "threads"):
+            _at_least(f"eval.{name}", getattr(self, name), 1)
+        _check(self.max_steps <= METAWORLD_MAX_PATH_LENGTH, "eval.max_steps", self.max_steps,
+               f"must be <= {METAWORLD_MAX_PATH_LENGTH} (MetaWorld's episode limit)")
+
+
+@dataclass
+class ViewpointConfig:
+    """Camera-viewpoint perturbation: per-step roll/pitch/yaw noise uniform in [-d, +d] degrees."""
+
+    task: str = "stick-pull-v3"
+    method: str = "vggt_dp"
+    degrees: list[float] = field(default_factory=lambda: [0.0, 5.0, 10.0, 15.0])
+    cameras: list[str] | None = None  # perturbed cameras (null: every camera the policy sees)
+    n_episodes: int = 20
+
+    def __post_init__(self):
+        _check(len(self.degrees) > 0 and all(d >= 0 for d in self.degrees), "viewpoint.degrees", self.degrees,
+               "must be a non-empty list of angles >= 0")
+        _at_least("viewpoint.n_episodes", self.n_episodes, 1)
+
+
+@dataclass
 class TrackingConfig:
     """MLflow. `uri` null: $MLFLOW_TRACKING_URI, else sqlite:///mlflow.db in the project root."""
 
@@ -302,6 +341,8 @@ class Params:
     policy: PolicyConfig = field(default_factory=PolicyConfig)
     methods: dict[str, dict | None] = field(default_factory=lambda: {"vggt_dp": {}})
     train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    viewpoint: ViewpointConfig = field(default_factory=ViewpointConfig)
     bench: BenchConfig = field(default_factory=BenchConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
 
@@ -319,6 +360,19 @@ class Params:
         for task in self.tasks:
             _check(task in known, f"tasks.{task}", task,
                    f"not a MetaWorld v3 env; choose from {sorted(known)}")
+        _check(self.viewpoint.task in self.tasks, "viewpoint.task", self.viewpoint.task,
+               f"must be one of the pipeline's tasks {sorted(self.tasks)}")
+        _check(self.viewpoint.method in self.methods, "viewpoint.method", self.viewpoint.method,
+               f"must be one of the pipeline's methods {sorted(self.methods)}")
+        for cam in self.viewpoint.cameras or []:
+            _check(cam in self.encoder_cameras, "viewpoint.cameras", cam, f"must be one of {self.encoder_cameras}")
+        for task in self.tasks:
+            demos = self.demos_for(task)
+            demo_seeds = range(demos.seed, demos.seed + demos.max_attempts)
+            overlap = set(demo_seeds) & set(range(self.eval.seed, self.eval.seed + max(self.eval.n_episodes,
+                                                                                      self.viewpoint.n_episodes)))
+            _check(not overlap, "eval.seed", self.eval.seed,
+                   f"evaluation seeds must differ from {task}'s demo seeds {demo_seeds.start}..{demo_seeds.stop - 1}")
 
     @property
     def encoder_cameras(self) -> list[str]:

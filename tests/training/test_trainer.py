@@ -15,7 +15,7 @@ from vggtdp.policies.diffusion import load_policy
 from vggtdp.policies.methods import METHODS, build_policy
 from vggtdp.training.trainer import CHECKPOINT, FINAL_POLICY, train_policy
 
-SMALL = {"tasks": {"reach-v3": {}},
+SMALL = {"tasks": {"reach-v3": {}}, "viewpoint": {"task": "reach-v3"},
          "policy": {"horizon": 8, "n_obs_steps": 2, "n_action_steps": 4, "down_dims": [16, 32], "n_groups": 8,
                     "diffusion_step_embed_dim": 16},
          "methods": {"vggt_dp": {"width": 32, "layers": 1, "heads": 2, "condition_dim": 16, "proprio_dim": 16}},
@@ -84,6 +84,13 @@ def test_a_killed_run_resumes_and_ends_like_an_uninterrupted_one(synthetic_task,
         torch.testing.assert_close(x, y, msg=name)
 
 
+def test_ema_snapshots_are_saved_for_evaluation(synthetic_task, tmp_path):
+    params, data = _setup(synthetic_task)
+    _train(params, data, tmp_path, snapshot_every=3)
+    assert sorted(p.name for p in (tmp_path / "snapshots").iterdir()) == ["epoch_00003.pt", "epoch_00004.pt"]
+    assert load_policy(tmp_path / "snapshots" / "epoch_00004.pt").hparams == load_policy(tmp_path / FINAL_POLICY).hparams
+
+
 def test_other_settings_start_over_instead_of_resuming(synthetic_task, tmp_path):
     params, data = _setup(synthetic_task)
     _train(params, data, tmp_path)
@@ -116,6 +123,6 @@ def test_two_process_torchrun_completes_on_cpu(synthetic_task, tmp_path):
         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     metrics = yaml.safe_load((tmp_path / "metrics" / "vggt_dp" / "reach-v3.json").read_text())
-    assert metrics["world_size"] == 2 and metrics["epochs"] == 2
-    policy = load_policy(tmp_path / "models" / "vggt_dp" / "reach-v3" / FINAL_POLICY)
+    assert metrics["world_size"] == 2 and metrics["seeds"]["0"]["epochs"] == 2
+    policy = load_policy(tmp_path / "models" / "vggt_dp" / "reach-v3" / "seed_0" / FINAL_POLICY)
     assert policy.hparams["horizon"] == 8

@@ -36,7 +36,7 @@ class MetaWorldEnv:
     """
 
     def __init__(self, task: str, env_cfg: EnvConfig, point_cloud: PointCloudConfig | None = None,
-                 *, render: bool = True):
+                 *, render: bool = True, depth: bool = True):
         self.task = task
         made = gym.make("Meta-World/MT1", env_name=task, seed=0, disable_env_checker=True)
         made.reset()  # MetaWorld's wrapper sets the task (goal visible to the expert) on reset
@@ -51,6 +51,7 @@ class MetaWorldEnv:
         self.rig = (CameraRig(self.model, cameras, env_cfg.image_size, fast=env_cfg.fast_render,
                               max_depth=env_cfg.max_depth) if render else None)
         self._joint_qpos = [self.model.joint(name).qposadr[0] for name in ARM_JOINTS]
+        self.depth = depth or point_cloud is not None  # point clouds are made from depth
         self._expert = ENV_POLICY_MAP[task]()
         self._pc_rng = np.random.default_rng(0)
         self._state: np.ndarray | None = None
@@ -87,7 +88,7 @@ class MetaWorldEnv:
         proprio = np.concatenate([qpos, state[0:3]]).astype(np.float32)
         rgb, depth, extrinsics, cloud = {}, {}, {}, None
         if render and self.rig is not None:
-            frames = self.rig.render(self.data, depth=True)
+            frames = self.rig.render(self.data, depth=self.depth)
             rgb = {k: f.rgb for k, f in frames.items()}
             depth = {k: f.depth for k, f in frames.items()}
             extrinsics = {k: f.extrinsics for k, f in frames.items()}

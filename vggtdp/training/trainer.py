@@ -19,6 +19,7 @@ import json
 import logging
 import math
 import os
+import shutil
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -39,6 +40,7 @@ from vggtdp.runtime import resolve_device
 logger = logging.getLogger(__name__)
 CHECKPOINT = "checkpoint.pt"
 FINAL_POLICY = "policy.pt"  # the EMA weights, what evaluation loads
+SNAPSHOTS = "snapshots"  # EMA policies every `snapshot_every` epochs: epoch_00010.pt, ...
 
 
 @dataclass
@@ -62,10 +64,12 @@ class _Loss(nn.Module):
         return self.policy.compute_loss(batch)
 
 
-def settings_fingerprint(cfg: TrainConfig, policy: DiffusionPolicy, data_identity: dict) -> str:
+def settings_fingerprint(cfg: TrainConfig, seed: int, policy: DiffusionPolicy, data_identity: dict) -> str:
     """What makes two runs the same run; knobs that only change logging or placement are left out."""
-    train = {k: v for k, v in asdict(cfg).items() if k not in ("log_every", "checkpoint_every", "threads", "device")}
-    blob = json.dumps({"train": train, "policy": policy.hparams, "data": data_identity}, sort_keys=True, default=str)
+    ignored = ("log_every", "checkpoint_every", "threads", "device", "seeds")
+    train = {k: v for k, v in asdict(cfg).items() if k not in ignored}
+    blob = json.dumps({"train": train, "seed": seed, "policy": policy.hparams, "data": data_identity},
+                      sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -81,8 +85,15 @@ def _save_atomic(obj, path: Path) -> None:
     os.replace(tmp, path)  # a kill mid-save leaves the previous checkpoint intact
 
 
+def _ema_policy(policy: DiffusionPolicy, ema: EMAModel) -> DiffusionPolicy:
+    averaged = copy.deepcopy(policy)
+    ema.copy_to(averaged.parameters())
+    return averaged.eval()
+
+
 def train_policy(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig, out_dir: str | Path, *,
-                 data_identity: dict, log_metrics: Callable[[dict, int], None] | None = None,
+                 data_identity: dict, seed: int = 0, snapshot_every: int | None = None,
+                 log_metrics: Callable[[dict, int], None] | None = None,
                  on_epoch_end: Callable[[int], None] | None = None, progress: bool = True) -> TrainResult:
     out_dir = Path(out_dir)
     distributed = dist.is_available() and dist.is_initialized()
@@ -101,11 +112,11 @@ def train_policy(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig,
     scheduler = get_cosine_schedule_with_warmup(optimizer, cfg.warmup_steps, cfg.epochs * steps_per_epoch)
     ema = EMAModel(policy.parameters(), decay=cfg.ema_max_decay, min_decay=0.0, use_ema_warmup=True,
                    inv_gamma=1.0, power=cfg.ema_power)
-    fingerprint = settings_fingerprint(cfg, policy, data_identity)
+    fingerprint = settings_fingerprint(cfg, seed, policy, data_identity)
 
     start_epoch, step = 0, 0
     checkpoint_path = out_dir / CHECKPOINT
-    torch.manual_seed(cfg.seed + rank)  # noise, diffusion steps and token pruning
+    torch.manual_seed(seed + rank)  # noise, diffusion steps and token pruning
     if checkpoint_path.exists():
         state = torch.load(checkpoint_path, map_location=device, weights_only=True)
         if state.get("fingerprint") == fingerprint:
@@ -119,6 +130,7 @@ def train_policy(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig,
         elif rank == 0:
             stale = checkpoint_path.with_name(f"checkpoint.stale-{state.get('fingerprint')}.pt")
             os.replace(checkpoint_path, stale)
+            shutil.rmtree(out_dir / SNAPSHOTS, ignore_errors=True)  # they belong to the other run
             logger.warning("%s was trained with other settings (%s, now %s): moved to %s, starting over",
                            checkpoint_path, state.get("fingerprint"), fingerprint, stale.name)
     if distributed:
@@ -140,7 +152,7 @@ def train_policy(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig,
                disable=not progress or rank != 0)
     policy.train()
     for epoch in range(start_epoch, cfg.epochs):
-        order = torch.randperm(len(data), generator=torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch))
+        order = torch.randperm(len(data), generator=torch.Generator().manual_seed(seed * 1_000_003 + epoch))
         sums, count, epoch_start = {}, 0, time.perf_counter()
         for i in range(steps_per_epoch):
             indices = order[i * cfg.batch_size:(i + 1) * cfg.batch_size][rank::world][:local_batch]
@@ -169,6 +181,9 @@ def train_policy(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig,
                         | {"epoch/lr": scheduler.get_last_lr()[0], "epoch/samples_per_s": count * cfg.batch_size / elapsed,
                            "epoch": epoch + 1}, step)
         done = epoch + 1
+        if rank == 0 and snapshot_every and (done % snapshot_every == 0 or done == cfg.epochs):
+            (out_dir / SNAPSHOTS).mkdir(parents=True, exist_ok=True)
+            save_policy(_ema_policy(policy, ema), out_dir / SNAPSHOTS / f"epoch_{done:05d}.pt")
         if done % cfg.checkpoint_every == 0 or done == cfg.epochs:
             states = rng_states()
             if rank == 0:
@@ -182,9 +197,8 @@ def train_policy(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig,
     bar.close()
 
     if rank == 0:
-        ema_policy = copy.deepcopy(policy)
-        ema.copy_to(ema_policy.parameters())
-        save_policy(ema_policy.eval(), out_dir / FINAL_POLICY)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        save_policy(_ema_policy(policy, ema), out_dir / FINAL_POLICY)
     if distributed:
         dist.barrier()
     return TrainResult(epochs=cfg.epochs, steps=step, resumed_from_epoch=resumed_from,

@@ -1,0 +1,68 @@
+"""MetaWorldEnv as a gymnasium.Env, so gymnasium's vector envs can step it in parallel processes."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+
+from vggtdp.config import EnvConfig, PointCloudConfig
+
+
+class MetaWorldGymEnv(gym.Env):
+    """Observation: {"rgb": [V, H, W, 3] uint8 of `cameras`, "proprio", "gripper", "state",
+    ("point_cloud")}. An episode terminates at its first success and is truncated at `max_steps`.
+    `reset(seed=s)` reproduces episode s; camera orientation noise (`noise_degrees`) is seeded by it too.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, task: str, env_cfg: EnvConfig, cameras: list[str], max_steps: int,
+                 point_cloud: PointCloudConfig | None = None, noise_degrees: float = 0.0,
+                 noise_cameras: list[str] | None = None):
+        import vggtdp.envs  # noqa: F401  (headless GL settings in a fresh worker process)
+        from vggtdp.envs.metaworld_env import MetaWorldEnv
+
+        self.env = MetaWorldEnv(task, env_cfg, point_cloud, depth=False)
+        self.cameras, self.max_steps = list(cameras), max_steps
+        self.noise_degrees, self.noise_cameras = noise_degrees, noise_cameras or list(cameras)
+        size = env_cfg.image_size
+        spaces = {
+            "rgb": gym.spaces.Box(0, 255, (len(cameras), size, size, 3), np.uint8),
+            "proprio": gym.spaces.Box(-np.inf, np.inf, (10,), np.float32),
+            "gripper": gym.spaces.Box(-np.inf, np.inf, (1,), np.float32),
+            "state": gym.spaces.Box(-np.inf, np.inf, (39,), np.float32),
+        }
+        if point_cloud is not None:
+            dim = 6 if point_cloud.use_rgb else 3
+            spaces["point_cloud"] = gym.spaces.Box(-np.inf, np.inf, (point_cloud.num_points, dim), np.float32)
+        self.observation_space = gym.spaces.Dict(spaces)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
+        self._t = 0
+
+    def _obs(self, o) -> dict:
+        out = {"rgb": np.stack([o.rgb[c] for c in self.cameras]), "proprio": o.proprio, "gripper": o.gripper,
+               "state": o.state}
+        if "point_cloud" in self.observation_space.spaces:
+            out["point_cloud"] = o.point_cloud
+        return out
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is None:
+            raise ValueError("MetaWorldGymEnv.reset needs the episode seed")
+        self.env.set_camera_noise(self.noise_degrees, self.noise_cameras, seed=seed)
+        self._t = 0
+        self._last = self._obs(self.env.reset(seed))
+        return self._last, {"seed": seed}
+
+    def step(self, action):
+        if self._t >= self.max_steps:  # an idle env of a vector env: stay put (MetaWorld caps episodes at 500)
+            return self._last, 0.0, False, True, {"success": False}
+        obs, reward, success, _ = self.env.step(np.asarray(action, dtype=np.float32))
+        self._t += 1
+        self._last = self._obs(obs)
+        if success:  # the episode ends at its first success; later steps of an idle env stay put
+            self._t = self.max_steps
+        return self._last, reward, success, self._t >= self.max_steps, {"success": success}
+
+    def close(self):
+        self.env.close()

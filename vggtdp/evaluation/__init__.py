@@ -1,0 +1,1 @@
+"""Closed-loop evaluation: rollouts, the top-k protocol over training seeds, viewpoint perturbation."""

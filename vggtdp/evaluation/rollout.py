@@ -1,0 +1,177 @@
+"""Closed-loop rollouts: the policy drives MetaWorld from its own observations.
+
+n_obs_steps frames in, an action chunk out, its first n_action_steps executed, then replanning.
+Success counts if `info['success']` is reached at any step (every step is checked, the episode
+ends there); episodes run up to `max_steps`. Episodes run in gymnasium vector envs, one process and
+GL context per env, in lockstep; an env that finishes takes the next seed, so envs start and end
+episodes at different steps.
+
+The frozen VGGT encoder runs through the FTR cache (`FrameTokenCache`): each frame is encoded once,
+and only the frames a query will use are encoded: the n_obs_steps frames before each replanning.
+With the default 2 and 8 that is 2 encodes per 8 env steps instead of 8 (encoding every frame as it
+arrives) or 2 per query without reuse but with recomputation of overlapping frames.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from vggtdp.config import EnvConfig, PointCloudConfig
+from vggtdp.encoders.tokens import FrameTokenCache, FrozenVGGTEncoder
+from vggtdp.envs.gym_env import MetaWorldGymEnv
+from vggtdp.policies.diffusion import DiffusionPolicy
+
+
+@dataclass
+class EpisodeResult:
+    seed: int
+    success: bool
+    success_step: int | None
+    length: int
+
+
+@dataclass
+class RolloutSummary:
+    episodes: list[EpisodeResult]
+    success_rate: float
+    env_steps: int
+    wall_s: float
+    env_steps_per_s: float
+    policy_calls: int
+    frames_encoded: int
+
+
+def _make_env(task, env_cfg, cameras, max_steps, point_cloud, noise_degrees):
+    return lambda: MetaWorldGymEnv(task, env_cfg, cameras, max_steps, point_cloud, noise_degrees)
+
+
+def make_vector_env(task: str, env_cfg: EnvConfig, cameras: list[str], *, n_envs: int, max_steps: int,
+                    point_cloud: PointCloudConfig | None = None, noise_degrees: float = 0.0) -> gym.vector.VectorEnv:
+    env_cfg = dataclasses.replace(env_cfg, cameras=list(cameras))  # render only what the policy sees
+    fns = [_make_env(task, env_cfg, cameras, max_steps, point_cloud, noise_degrees) for _ in range(n_envs)]
+    if n_envs == 1:
+        return gym.vector.SyncVectorEnv(fns, autoreset_mode=gym.vector.AutoresetMode.DISABLED)
+    return gym.vector.AsyncVectorEnv(fns, context="spawn", autoreset_mode=gym.vector.AutoresetMode.DISABLED)
+
+
+class ObservationWindows:
+    """Per env: the latest n_obs_steps observations of every key the policy reads; tokens via FTR."""
+
+    def __init__(self, obs_keys: tuple[str, ...], n_envs: int, n_obs_steps: int,
+                 encoder: FrozenVGGTEncoder | None):
+        self.keys = [k for k in obs_keys if k != "tokens"]
+        self.n_obs_steps = n_obs_steps
+        self.history = [deque(maxlen=n_obs_steps) for _ in range(n_envs)]
+        self.cache = FrameTokenCache(encoder, n_obs_steps, n_envs) if "tokens" in obs_keys else None
+        self.frames_encoded = 0
+
+    def reset(self, env: int) -> None:
+        self.history[env].clear()
+        if self.cache is not None:
+            self.cache.reset([env])
+
+    def append(self, env: int, obs: dict) -> None:
+        self.history[env].append({k: obs[k] for k in self.keys})
+
+    def encode(self, envs: list[int], rgb: np.ndarray) -> None:
+        """Push the newest frames [len(envs), V, H, W, 3] of these envs through the FTR cache."""
+        if self.cache is not None and envs:
+            self.cache.push(torch.from_numpy(rgb), envs)
+            self.frames_encoded += len(envs)
+
+    def batch(self, envs: list[int], device: torch.device) -> dict[str, torch.Tensor]:
+        obs = {}
+        for key in self.keys:
+            windows = []
+            for env in envs:
+                frames = list(self.history[env])
+                frames = [frames[0]] * (self.n_obs_steps - len(frames)) + frames  # pad at episode start
+                windows.append(np.stack([f[key] for f in frames]))
+            obs[key] = torch.from_numpy(np.stack(windows)).to(device)
+        if self.cache is not None:
+            obs["tokens"] = self.cache.window(envs).to(device)
+        return obs
+
+
+def _select(obs: dict, env: int) -> dict:
+    return {k: v[env] for k, v in obs.items()}
+
+
+@torch.no_grad()
+def run_episodes(policy: DiffusionPolicy, obs_keys: tuple[str, ...], vec_env: gym.vector.VectorEnv,
+                 seeds: list[int], *, encoder: FrozenVGGTEncoder | None = None, sample_seed: int = 0,
+                 on_step=None) -> RolloutSummary:
+    """Run one episode per seed on `vec_env` and report success; `on_step(env, obs)` sees every frame."""
+    n_envs = vec_env.num_envs
+    policy.eval()
+    device = policy.device
+    T, n_act = policy.n_obs_steps, policy.n_action_steps
+    windows = ObservationWindows(obs_keys, n_envs, T, encoder)
+    generator = torch.Generator(device=device).manual_seed(sample_seed)
+    pending = deque(seeds)
+    seed_of: list[int | None] = [None] * n_envs
+    t = [0] * n_envs
+    first_success: list[int | None] = [None] * n_envs
+    actions: list[deque] = [deque() for _ in range(n_envs)]
+    results, steps, calls = [], 0, 0
+    start = time.perf_counter()
+
+    def start_episodes(envs: list[int], obs_now=None):
+        mask = np.zeros(n_envs, dtype=bool)
+        reset_seeds = [0] * n_envs
+        for env in envs:
+            seed_of[env] = pending.popleft()
+            mask[env], reset_seeds[env] = True, seed_of[env]
+            t[env], first_success[env] = 0, None
+            actions[env].clear()
+            windows.reset(env)
+        obs, _ = vec_env.reset(seed=reset_seeds, options={"reset_mask": mask})
+        return obs
+
+    obs = start_episodes([e for e in range(min(n_envs, len(pending)))])
+    while any(s is not None for s in seed_of):
+        active = [e for e in range(n_envs) if seed_of[e] is not None]
+        for env in active:
+            windows.append(env, _select(obs, env))
+            if on_step:
+                on_step(env, _select(obs, env))
+        # steps until each env replans: encode only the frames its next query will read
+        needs_frame = [e for e in active if len(actions[e]) < T]
+        windows.encode(needs_frame, obs["rgb"][needs_frame] if needs_frame else None)
+        query = [e for e in active if not actions[e]]
+        if query:
+            chunk = policy.predict_action(windows.batch(query, device), generator=generator)["action"]
+            calls += 1
+            for env, plan in zip(query, chunk.cpu().numpy()):
+                actions[env].extend(plan[:n_act])
+        step_actions = np.zeros((n_envs, 4), dtype=np.float32)
+        for env in active:
+            step_actions[env] = actions[env].popleft()
+        obs, _, terminated, truncated, info = vec_env.step(step_actions)
+        finished = []
+        for env in active:
+            t[env] += 1
+            steps += 1
+            if terminated[env] and first_success[env] is None:
+                first_success[env] = t[env]
+            if terminated[env] or truncated[env]:
+                results.append(EpisodeResult(seed_of[env], first_success[env] is not None, first_success[env], t[env]))
+                seed_of[env] = None
+                finished.append(env)
+        restart = finished[:len(pending)]
+        if restart:
+            fresh = start_episodes(restart)
+            for key in obs:
+                obs[key][restart] = fresh[key][restart]
+    wall = time.perf_counter() - start
+    results.sort(key=lambda r: seeds.index(r.seed))
+    return RolloutSummary(episodes=results, success_rate=float(np.mean([r.success for r in results])),
+                          env_steps=steps, wall_s=wall, env_steps_per_s=steps / max(wall, 1e-9), policy_calls=calls,
+                          frames_encoded=windows.frames_encoded)
