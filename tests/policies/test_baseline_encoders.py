@@ -271,8 +271,11 @@ def test_dp_memorises_a_demo_whose_actions_follow_a_bright_square():
     x = (2 + 22 * s).round().long()
     y = (2 + 22 * s ** 2).round().long()
     rgb = torch.full((LENGTH, 1, size, size, 3), 20, dtype=torch.uint8)
+    rgb[:, 0, 13:19, 13:19, 0] = 255  # a fixed red marker, under the white square when they meet
     for t in range(LENGTH):
         rgb[t, 0, y[t]:y[t] + square, x[t]:x[t] + square] = 255
+    # Random crops shift the whole image by up to 3 px, so the square's absolute position is uncertain
+    # by that much (MAE ~0.08 without the marker); its position relative to the marker is not.
     action = actions_from((x - 2) / 22, (y - 2) / 22)
     # a small ResNet (two stages) keeps a 4 x 4 map for the keypoints on 29 px crops
     encoder = DPImageEncoder(n_views=1, n_obs_steps=TO, image_size=size, feature_dim=16, num_keypoints=8,

@@ -48,14 +48,17 @@ class RolloutSummary:
     frames_encoded: int
 
 
-def _make_env(task, env_cfg, cameras, max_steps, point_cloud, noise_degrees):
-    return lambda: MetaWorldGymEnv(task, env_cfg, cameras, max_steps, point_cloud, noise_degrees)
+def _make_env(*args):
+    return lambda: MetaWorldGymEnv(*args)
 
 
 def make_vector_env(task: str, env_cfg: EnvConfig, cameras: list[str], *, n_envs: int, max_steps: int,
-                    point_cloud: PointCloudConfig | None = None, noise_degrees: float = 0.0) -> gym.vector.VectorEnv:
+                    point_cloud: PointCloudConfig | None = None, noise_degrees: float = 0.0,
+                    noise_cameras: list[str] | None = None) -> gym.vector.VectorEnv:
+    """n_envs MetaWorld envs, each in its own process; `noise_degrees` perturbs `noise_cameras` (default all)."""
     env_cfg = dataclasses.replace(env_cfg, cameras=list(cameras))  # render only what the policy sees
-    fns = [_make_env(task, env_cfg, cameras, max_steps, point_cloud, noise_degrees) for _ in range(n_envs)]
+    args = (task, env_cfg, cameras, max_steps, point_cloud, noise_degrees, noise_cameras)
+    fns = [_make_env(*args) for _ in range(n_envs)]
     if n_envs == 1:
         return gym.vector.SyncVectorEnv(fns, autoreset_mode=gym.vector.AutoresetMode.DISABLED)
     return gym.vector.AsyncVectorEnv(fns, context="spawn", autoreset_mode=gym.vector.AutoresetMode.DISABLED)
@@ -123,7 +126,9 @@ def run_episodes(policy: DiffusionPolicy, obs_keys: tuple[str, ...], vec_env: gy
     results, steps, calls = [], 0, 0
     start = time.perf_counter()
 
-    def start_episodes(envs: list[int], obs_now=None):
+    def start_episodes(envs: list[int], idle: list[int] = ()):
+        """Reset `envs` to the next pending seeds; `idle` envs (no seed left) are reset too, because a
+        vector env without autoreset refuses to step a finished env, but their frames are ignored."""
         mask = np.zeros(n_envs, dtype=bool)
         reset_seeds = [0] * n_envs
         for env in envs:
@@ -132,10 +137,13 @@ def run_episodes(policy: DiffusionPolicy, obs_keys: tuple[str, ...], vec_env: gy
             t[env], first_success[env] = 0, None
             actions[env].clear()
             windows.reset(env)
+        for env in idle:
+            mask[env], reset_seeds[env] = True, seeds[0]
         obs, _ = vec_env.reset(seed=reset_seeds, options={"reset_mask": mask})
         return obs
 
-    obs = start_episodes([e for e in range(min(n_envs, len(pending)))])
+    first = list(range(min(n_envs, len(pending))))
+    obs = start_episodes(first, idle=[e for e in range(n_envs) if e not in first])
     while any(s is not None for s in seed_of):
         active = [e for e in range(n_envs) if seed_of[e] is not None]
         for env in active:
@@ -165,9 +173,10 @@ def run_episodes(policy: DiffusionPolicy, obs_keys: tuple[str, ...], vec_env: gy
                 results.append(EpisodeResult(seed_of[env], first_success[env] is not None, first_success[env], t[env]))
                 seed_of[env] = None
                 finished.append(env)
-        restart = finished[:len(pending)]
-        if restart:
-            fresh = start_episodes(restart)
+        restart, idle = finished[:len(pending)], finished[len(pending):]
+        idle += [e for e in range(n_envs) if e not in active and (terminated[e] or truncated[e])]
+        if restart or (idle and any(s is not None for s in seed_of)):
+            fresh = start_episodes(restart, idle)
             for key in obs:
                 obs[key][restart] = fresh[key][restart]
     wall = time.perf_counter() - start

@@ -1,0 +1,69 @@
+"""DVC stage `eval@<method>-<task>`: roll out every EMA snapshot of every training seed in MetaWorld
+and score them with the paper's protocol -> metrics/eval/<method>/<task>.json."""
+
+import argparse
+import json
+import logging
+import sys
+from dataclasses import asdict
+from pathlib import Path
+
+from vggtdp.config import load_params
+from vggtdp.evaluation.evaluate import Evaluator, snapshot_epochs
+from vggtdp.evaluation.protocol import aggregate_seeds, seed_score
+from vggtdp.policies.methods import METHODS
+from vggtdp.tracking import stage_run
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--method", required=True, choices=sorted(METHODS))
+    parser.add_argument("--task", required=True)
+    parser.add_argument("--params", default="params.yaml")
+    parser.add_argument("--models-dir", default="models")
+    parser.add_argument("--tokens-dir", default="data/tokens")
+    parser.add_argument("--metrics-dir", default="metrics/eval")
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+
+    params = load_params(args.params)
+    cfg = params.eval
+    models = Path(args.models_dir) / args.method / args.task
+    tokens = Path(args.tokens_dir) / f"{args.task}.zarr" if "tokens" in METHODS[args.method].obs_keys else None
+    snapshots = {seed: snapshot_epochs(models / f"seed_{seed}") for seed in params.train.seeds}
+    name = f"eval@{args.method}-{args.task}"
+
+    import mlflow
+
+    with stage_run(name, params.tracking, params={"method": args.method, "task": args.task, "eval": asdict(cfg)},
+                   inputs=[args.params, str(models), "stages/eval.py", "vggtdp/evaluation"]):
+        evaluator = Evaluator(params, args.method, args.task, tokens_path=tokens)
+        per_seed, steps, wall = {}, 0, 0.0
+        try:
+            for seed, by_epoch in snapshots.items():
+                success = {}
+                for epoch, path in by_epoch.items():
+                    summary = evaluator.evaluate(path, cfg.n_episodes)
+                    success[epoch] = summary.success_rate
+                    steps, wall = steps + summary.env_steps, wall + summary.wall_s
+                    mlflow.log_metric(f"seed{seed}/success", summary.success_rate, step=epoch)
+                    print(f"{name} seed {seed} epoch {epoch}: success {summary.success_rate:.2f} "
+                          f"({summary.env_steps_per_s:.1f} env steps/s, {summary.frames_encoded} frames encoded)")
+                per_seed[seed] = seed_score(success, cfg.top_k)
+        finally:
+            evaluator.close()
+        result = {**aggregate_seeds(per_seed), "per_seed": {str(k): v for k, v in per_seed.items()},
+                  "env_steps_per_s": steps / max(wall, 1e-9), "episodes_per_evaluation": cfg.n_episodes,
+                  "encoder_weights": evaluator.encoder.weights if evaluator.encoder else None}
+        mlflow.log_metrics({"success_mean": result["success_mean"], "success_std": result["success_std"],
+                            "last_mean": result["last_mean"], "env_steps_per_s": result["env_steps_per_s"]})
+        out = Path(args.metrics_dir) / args.method / f"{args.task}.json"
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"{name}: success {100 * result['success_mean']:.1f} +- {100 * result['success_std']:.1f} % "
+          f"(top-{cfg.top_k} over {len(per_seed)} seeds)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,83 @@
+import gymnasium as gym
+import numpy as np
+import torch
+
+from tests.conftest import TINY_AGGREGATOR
+from vggtdp.config import EnvConfig
+from vggtdp.encoders.tokens import build_frozen_encoder
+from vggtdp.evaluation.protocol import aggregate_seeds, seed_score
+from vggtdp.evaluation.rollout import make_vector_env, run_episodes
+from vggtdp.policies.diffusion import DiffusionPolicy
+from vggtdp.policies.obs_encoders import LowDimEncoder, VGGTDPEncoder
+
+
+def _policy(encoder, n_action_steps=4):
+    policy = DiffusionPolicy(encoder, horizon=8, n_obs_steps=2, n_action_steps=n_action_steps, down_dims=(16, 32),
+                             diffusion_step_embed_dim=16)
+    policy.fit_normalizer({"action": torch.rand(50, 4) * 2 - 1, "proprio": torch.randn(50, 10),
+                           "gripper": torch.rand(50, 1)})
+    return policy
+
+
+class SucceedsAtStep(gym.Env):
+    """Reports success at a fixed step, whatever the actions: it tests the loop, not a policy."""
+
+    def __init__(self, success_at: dict[int, int], max_steps: int = 20):
+        self.success_at, self.max_steps = success_at, max_steps
+        self.observation_space = gym.spaces.Dict({
+            "proprio": gym.spaces.Box(-1, 1, (10,), np.float32), "gripper": gym.spaces.Box(0, 1, (1,), np.float32),
+            "rgb": gym.spaces.Box(0, 255, (1, 28, 28, 3), np.uint8)})
+        self.action_space = gym.spaces.Box(-1, 1, (4,), np.float32)
+
+    def _obs(self):
+        return {"proprio": np.full(10, self.t / 10, np.float32), "gripper": np.zeros(1, np.float32),
+                "rgb": np.zeros((1, 28, 28, 3), np.uint8)}
+
+    def reset(self, *, seed=None, options=None):
+        self.t, self.seed_now = 0, seed
+        return self._obs(), {}
+
+    def step(self, action):
+        self.t += 1
+        success = self.t == self.success_at.get(self.seed_now, -1)
+        return self._obs(), 0.0, success, self.t >= self.max_steps, {"success": success}
+
+
+def test_success_reached_mid_chunk_is_counted_at_that_step():
+    vec = gym.vector.SyncVectorEnv([lambda: SucceedsAtStep({1: 3, 2: 6, 3: 0})] * 2,
+                                   autoreset_mode=gym.vector.AutoresetMode.DISABLED)
+    policy = _policy(LowDimEncoder(n_obs_steps=2))
+    summary = run_episodes(policy, ("proprio", "gripper"), vec, seeds=[1, 2, 3])
+    by_seed = {e.seed: e for e in summary.episodes}
+    assert by_seed[1].success and by_seed[1].success_step == 3 and by_seed[1].length == 3  # inside chunk 1 of 4
+    assert by_seed[2].success and by_seed[2].success_step == 6  # inside the second chunk
+    assert not by_seed[3].success and by_seed[3].length == 20  # never succeeds: runs to max_steps
+    assert summary.success_rate == 2 / 3 and summary.env_steps == 3 + 6 + 20
+
+
+def test_a_short_real_rollout_through_the_eval_code_path():
+    encoder = build_frozen_encoder(TINY_AGGREGATOR, None, seed=0, image_size=28, dtype="fp32")
+    obs_encoder = VGGTDPEncoder(token_dim=encoder.token_dim, n_views=2, n_obs_steps=2,
+                                n_patch_tokens=encoder.num_tokens - 1, width=16, layers=1, heads=2,
+                                condition_dim=8, proprio_dim=8)
+    vec = make_vector_env("reach-v3", EnvConfig(image_size=28), ["corner2", "topview"], n_envs=2, max_steps=10)
+    try:
+        summary = run_episodes(_policy(obs_encoder), ("tokens", "proprio", "gripper"), vec, seeds=[100, 101, 102],
+                               encoder=encoder)
+    finally:
+        vec.close()
+    assert [e.seed for e in summary.episodes] == [100, 101, 102]
+    assert all(e.length == 10 or e.success for e in summary.episodes)
+    assert summary.env_steps == sum(e.length for e in summary.episodes)
+    # FTR: only the 2 frames before each replanning are encoded, each once (chunks of 4 actions)
+    assert summary.frames_encoded <= summary.policy_calls * 2 * 2
+    assert summary.frames_encoded < summary.env_steps
+
+
+def test_protocol_scores_the_top_k_per_seed_then_averages_seeds():
+    first = seed_score({10: 0.2, 20: 0.6, 30: 0.4, 40: 0.5}, top_k=2)
+    assert first["top_k_mean"] == 0.55 and first["best_epochs"] == [20, 40] and first["last"] == 0.5
+    second = seed_score({10: 0.1, 20: 0.3}, top_k=5)  # fewer evaluations than k: all of them
+    assert second["k"] == 2 and abs(second["top_k_mean"] - 0.2) < 1e-9
+    total = aggregate_seeds({0: first, 1: second})
+    assert abs(total["success_mean"] - 0.375) < 1e-9 and abs(total["success_std"] - 0.175) < 1e-9
