@@ -62,6 +62,48 @@ stages:
       - metrics/train/${item.method}/${item.task}.json:
           cache: false
 
+  eval:
+    matrix:
+      method: ${methods}
+      task: ${tasks}
+    cmd: python stages/eval.py --method ${item.method} --task ${item.task}
+    deps:
+      - stages/eval.py
+      - vggtdp/evaluation
+      - vggtdp/envs
+      - models/${item.method}/${item.task}
+    params:
+      - eval
+      - env
+      - encoder
+      - train.seeds
+    metrics:
+      - metrics/eval/${item.method}/${item.task}.json:
+          cache: false
+
+  viewpoint:
+    cmd: python stages/viewpoint.py
+    deps:
+      - stages/viewpoint.py
+      - vggtdp/evaluation
+      - vggtdp/envs
+      - metrics/eval/${viewpoint.method}/${viewpoint.task}.json
+      - models/${viewpoint.method}/${viewpoint.task}
+    params:
+      - viewpoint
+      - eval
+      - env
+      - encoder
+      - train.seeds
+    metrics:
+      - metrics/viewpoint.json:
+          cache: false
+    plots:
+      - plots/viewpoint.json:
+          cache: false
+          x: degrees
+          y: success
+
   bench:
     cmd: python stages/bench.py
     deps:
@@ -89,3 +131,18 @@ stages:
           cache: false
           x: batch_size
           y: speedup
+
+  report:
+    cmd: python stages/report.py
+    deps:
+      - stages/report.py
+      - vggtdp/report
+      - metrics/eval
+      - metrics/viewpoint.json
+      - bench/latency.png
+    params:
+      - tasks
+      - methods
+    outs:
+      - report:
+          cache: false

@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -18,7 +19,7 @@ ROOT = Path(__file__).resolve().parent.parent
 TASKS = ["reach-v3", "button-press-topdown-v3"]
 TINY = {
     "tasks": {task: {} for task in TASKS},
-    "viewpoint": {"task": "reach-v3"},
+    "viewpoint": {"task": "reach-v3", "degrees": [0, 10], "n_episodes": 2},
     "env": {"cameras": ["corner2"], "image_size": 28},
     "point_cloud": {"num_points": 32, "presample": 512},
     "demos": {"n_episodes": 1, "max_attempts": 5, "max_steps": 200, "stop_after_success": 5, "min_success_steps": 3},
@@ -27,7 +28,16 @@ TINY = {
     "methods": {"vggt_dp": {"width": 32, "layers": 1, "heads": 2, "condition_dim": 16, "proprio_dim": 16}},
     "train": {"epochs": 1, "batch_size": 16, "warmup_steps": 1},
     "bench": {"n_obs_steps": [1, 2], "batch_sizes": [1, 2], "warmup": 0, "repeats": 1, "threads": 1},
+    "eval": {"n_episodes": 2, "max_steps": 10, "every_epochs": 1, "n_envs": 2},
 }
+
+
+def _merged(base: dict, override: dict) -> dict:
+    """The project's params with the tiny run's values on top (DVC templating needs every key)."""
+    out = dict(base)
+    for key, value in override.items():
+        out[key] = _merged(base[key], value) if isinstance(value, dict) and isinstance(base.get(key), dict) else value
+    return out
 
 
 def _run(args, cwd, env):
@@ -46,7 +56,9 @@ def project(tmp_path_factory):
         if (ROOT / name).is_file():
             (copy / name).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(ROOT / name, copy / name)
-    (copy / "params.yaml").write_text(yaml.safe_dump(TINY))
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    params["tasks"] = {}  # only the tiny run's tasks
+    (copy / "params.yaml").write_text(yaml.safe_dump(_merged(params, TINY), sort_keys=False))
     env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
     env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env['PATH']}"
     for args in (["git", "init", "-q"], ["git", "add", "-A"],
@@ -63,76 +75,74 @@ def _mlflow_runs(copy: Path):
     return client.search_runs([experiment.experiment_id])
 
 
+def _ran(out: str) -> set[str]:
+    return set(re.findall(r"Running stage '([^']+)'", out))
+
+
 @pytest.mark.slow
-def test_dvc_repro_writes_valid_stores_and_reruns_only_what_changed(project):
+def test_dvc_repro_runs_the_pipeline_and_reruns_only_what_changed(project):
     copy, env = project
     out = _run(["dvc", "repro"], copy, env)
+    stages = {f"{stage}@{t}" for t in TASKS for stage in ("demos", "tokens")}
+    stages |= {f"{stage}@vggt_dp-{t}" for t in TASKS for stage in ("train", "eval")} | {"bench", "viewpoint", "report"}
+    assert _ran(out) == stages
     for task in TASKS:
-        assert f"demos@{task}" in out
         store = open_demo_store(copy / "data" / "demos" / f"{task}.zarr")
         assert store.n_episodes == 1
         tokens = open_token_store(copy / "data" / "tokens" / f"{task}.zarr", demos=store)
         assert tokens["tokens"].shape == (store.n_steps, 1, 1 + (56 // 14) ** 2, 768)
         assert tokens.attrs["weights"] == "random-seed-0"
-    bench = json.loads((copy / "bench" / "latency.json").read_text())
-    assert {(r["n_obs_steps"], r["batch_size"]) for r in bench["records"]} == {(1, 1), (1, 2), (2, 1), (2, 2)}
-    assert (copy / "bench" / "latency.png").stat().st_size > 0
-    for task in TASKS:
         policy = load_policy(copy / "models" / "vggt_dp" / task / "seed_0" / "policy.pt")
         assert policy.hparams["obs_encoder"]["kwargs"]["n_patch_tokens"] == (56 // 14) ** 2
+        evaluation = json.loads((copy / "metrics" / "eval" / "vggt_dp" / f"{task}.json").read_text())
+        assert 0 <= evaluation["success_mean"] <= 1 and evaluation["per_seed"]["0"]["k"] == 1
+    bench = json.loads((copy / "bench" / "latency.json").read_text())
+    assert {(r["n_obs_steps"], r["batch_size"]) for r in bench["records"]} == {(1, 1), (1, 2), (2, 1), (2, 2)}
+    viewpoint = json.loads((copy / "metrics" / "viewpoint.json").read_text())
+    assert [c["degrees"] for c in viewpoint["curve"]] == [0, 10]
+    report = (copy / "report" / "results.md").read_text()
+    assert "reach-v3" in report and "42.0 ± 8.0" in report  # ours beside the paper's number
+    for figure in ("success.png", "viewpoint.png", "latency.png"):
+        assert (copy / "report" / figure).stat().st_size > 0
 
     runs = _mlflow_runs(copy)
-    stages = [f"{stage}@{t}" for t in TASKS for stage in ("demos", "tokens")] + ["bench"]
-    stages += [f"train@vggt_dp-{t}" for t in TASKS]
-    assert sorted(r.info.run_name for r in runs) == sorted(stages)
+    assert {r.info.run_name for r in runs} == stages
     for run in runs:
         assert run.info.status == "FINISHED"
         assert len(run.data.tags["git_commit"]) >= 40
         assert any(tag.startswith("input_hash.") for tag in run.data.tags)
     demo_run = next(r for r in runs if r.info.run_name == "demos@reach-v3")
-    assert demo_run.data.metrics["episodes_kept"] == 1
-    assert demo_run.data.params["demos.n_episodes"] == "1"
+    assert demo_run.data.metrics["episodes_kept"] == 1 and demo_run.data.params["demos.n_episodes"] == "1"
     token_run = next(r for r in runs if r.info.run_name == "tokens@reach-v3")
-    assert token_run.data.metrics["frames_per_s"] > 0
-    assert token_run.data.tags["encoder_weights"] == "random-seed-0"
+    assert token_run.data.metrics["frames_per_s"] > 0 and token_run.data.tags["encoder_weights"] == "random-seed-0"
     assert "up to date" in _run(["dvc", "status"], copy, env).lower()
 
-    # the pruning ratio and the horizons are not encoder settings: training reruns, tokens and demos stay
+    # the pruning ratio is not an encoder setting: training reruns, tokens and demos do not
     params = yaml.safe_load((copy / "params.yaml").read_text())
     params["methods"]["vggt_dp"]["prune_ratio"] = 0.25
     (copy / "params.yaml").write_text(yaml.safe_dump(params))
-    status = _run(["dvc", "status"], copy, env)
-    assert "tokens@" not in status and "demos@" not in status and "train@vggt_dp-reach-v3" in status
-    out = _run(["dvc", "repro"], copy, env)
-    assert "Running stage 'train@vggt_dp-reach-v3'" in out
-    assert "Stage 'tokens@reach-v3' didn't change, skipping" in out
-    runs_so_far = len(stages) + len(TASKS)
+    ran = _ran(_run(["dvc", "repro"], copy, env))
+    assert {f"train@vggt_dp-{t}" for t in TASKS} <= ran and not any(s.startswith(("tokens@", "demos@")) for s in ran)
+    # nor are the horizons
     params["policy"]["horizon"] = 16
     (copy / "params.yaml").write_text(yaml.safe_dump(params))
     status = _run(["dvc", "status"], copy, env)
     assert "tokens@" not in status and "demos@" not in status and "train@" in status
     params["policy"]["horizon"] = 8
     (copy / "params.yaml").write_text(yaml.safe_dump(params))
+    assert "up to date" in _run(["dvc", "status"], copy, env).lower()
 
+    # one task's params rerun that task's stages only (and what summarises every task)
     _run(["git", "add", "-A"], copy, env)
     _run(["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "first run"], copy, env)
-    params = yaml.safe_load((copy / "params.yaml").read_text())
     params["tasks"]["reach-v3"] = {"stop_after_success": 7}
     (copy / "params.yaml").write_text(yaml.safe_dump(params))
-
-    status = _run(["dvc", "status"], copy, env)
-    assert "demos@reach-v3" in status and "demos@button-press-topdown-v3" not in status
     assert "tasks.reach-v3" in _run(["dvc", "params", "diff"], copy, env)
-    out = _run(["dvc", "repro"], copy, env)
-    assert "Stage 'demos@button-press-topdown-v3' didn't change, skipping" in out
-    assert "Stage 'tokens@button-press-topdown-v3' didn't change, skipping" in out
-    assert "Running stage 'demos@reach-v3'" in out and "Running stage 'tokens@reach-v3'" in out
-    assert "Running stage 'train@vggt_dp-reach-v3'" in out
-    assert "Stage 'train@vggt_dp-button-press-topdown-v3' didn't change, skipping" in out
-    assert len(_mlflow_runs(copy)) == runs_so_far + 3
+    ran = _ran(_run(["dvc", "repro"], copy, env))
+    assert {"demos@reach-v3", "tokens@reach-v3", "train@vggt_dp-reach-v3", "eval@vggt_dp-reach-v3"} <= ran
+    assert not any("button-press" in s for s in ran)
 
-    # a different encoder setting always recomputes the tokens, and only them
-    params = yaml.safe_load((copy / "params.yaml").read_text())
+    # a different encoder setting always recomputes the tokens
     params["encoder"]["layer"] = 0
     (copy / "params.yaml").write_text(yaml.safe_dump(params))
     status = _run(["dvc", "status"], copy, env)

@@ -233,7 +233,8 @@ def windows_of(obs_per_frame: dict, action: torch.Tensor) -> dict:
 
 
 def overfit(encoder, obs_per_frame, action, steps):
-    """Train a small DiffusionPolicy on the demo; -> (loss history, MAE of the executed actions)."""
+    """Train a small DiffusionPolicy on the demo -> (loss history, MAE of the predicted executed actions,
+    MAE of always predicting the demo's mean action)."""
     torch.manual_seed(0)
     policy = DiffusionPolicy(encoder, horizon=H, n_obs_steps=TO, n_action_steps=TA, down_dims=(16, 32),
                              diffusion_step_embed_dim=16, prediction_type="sample")

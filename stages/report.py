@@ -1,0 +1,60 @@
+"""DVC stage `report`: the results table (Markdown, JSON) against the paper's numbers, and figures
+(success per task, viewpoint curve, encoder latency) -> report/."""
+
+import argparse
+import json
+import shutil
+import sys
+from pathlib import Path
+
+from vggtdp.config import load_params
+from vggtdp.report.results import markdown, results_table, success_figure, viewpoint_figure
+from vggtdp.tracking import stage_run
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--params", default="params.yaml")
+    parser.add_argument("--eval-dir", default="metrics/eval")
+    parser.add_argument("--viewpoint", default="metrics/viewpoint.json")
+    parser.add_argument("--latency", default="bench/latency.png")
+    parser.add_argument("--out-dir", default="report")
+    args = parser.parse_args()
+
+    params = load_params(args.params)
+    tasks, methods = list(params.tasks), list(params.methods)
+    out = Path(args.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    table = results_table(tasks, methods, Path(args.eval_dir))
+    viewpoint = json.loads(Path(args.viewpoint).read_text()) if Path(args.viewpoint).exists() else None
+    weights = {json.loads(p.read_text()).get("encoder_weights") for p in Path(args.eval_dir).rglob("*.json")} - {None}
+    notes = [f"VGGT encoder: `{params.encoder.arch}` with weights {', '.join(sorted(weights)) or 'n/a'}"
+             + (" (random: no pretrained geometry)" if any(w.startswith("random") for w in weights) else ""),
+             f"{params.eval.n_episodes} episodes per evaluation, up to {params.eval.max_steps} steps; EMA snapshots "
+             f"every {params.eval.every_epochs} of {params.train.epochs} epochs; top-{params.eval.top_k}; "
+             f"training seeds {params.train.seeds}; U-Net down_dims {params.policy.down_dims}.",
+             "The paper's numbers come from MetaWorld v2 (mujoco-py) and its GPU-scale training; ours from v3 at "
+             "the scale in params.yaml."]
+    (out / "results.json").write_text(json.dumps({"table": table, "viewpoint": viewpoint, "notes": notes},
+                                                 indent=2) + "\n")
+    (out / "results.md").write_text(markdown(table, methods, notes))
+    success_figure(table, methods, out / "success.png")
+    viewpoint_figure(viewpoint["curve"] if viewpoint else None, out / "viewpoint.png")
+    if Path(args.latency).exists():
+        shutil.copy(args.latency, out / "latency.png")
+
+    import mlflow
+
+    with stage_run("report", params.tracking, params={"tasks": tasks, "methods": methods},
+                   inputs=[args.params, args.eval_dir, "stages/report.py", "vggtdp/report"]):
+        for name in ("results.md", "results.json", "success.png", "viewpoint.png"):
+            mlflow.log_artifact(str(out / name))
+        for method, avg in table["average"].items():
+            if avg["ours"] is not None:
+                mlflow.log_metric(f"average_success.{method}", avg["ours"])
+    print((out / "results.md").read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,59 @@
+"""DVC stage `viewpoint`: rerun the best EMA snapshot of `viewpoint.method` on `viewpoint.task` with
+per-step camera orientation noise of +-d degrees -> metrics/viewpoint.json, plots/viewpoint.json."""
+
+import argparse
+import json
+import logging
+import sys
+from dataclasses import asdict
+from pathlib import Path
+
+from vggtdp.config import load_params
+from vggtdp.evaluation.evaluate import Evaluator, snapshot_epochs
+from vggtdp.policies.methods import METHODS
+from vggtdp.tracking import stage_run
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--params", default="params.yaml")
+    parser.add_argument("--models-dir", default="models")
+    parser.add_argument("--tokens-dir", default="data/tokens")
+    parser.add_argument("--eval-dir", default="metrics/eval")
+    parser.add_argument("--out", default="metrics/viewpoint.json")
+    parser.add_argument("--plot", default="plots/viewpoint.json")
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+
+    params = load_params(args.params)
+    cfg = params.viewpoint
+    evaluation = json.loads((Path(args.eval_dir) / cfg.method / f"{cfg.task}.json").read_text())
+    seed = params.train.seeds[0]
+    best_epoch = evaluation["per_seed"][str(seed)]["best_epochs"][0]  # the chosen checkpoint
+    checkpoint = snapshot_epochs(Path(args.models_dir) / cfg.method / cfg.task / f"seed_{seed}")[best_epoch]
+    tokens = Path(args.tokens_dir) / f"{cfg.task}.zarr" if "tokens" in METHODS[cfg.method].obs_keys else None
+
+    import mlflow
+
+    curve = []
+    with stage_run("viewpoint", params.tracking, params={"viewpoint": asdict(cfg), "checkpoint": str(checkpoint)},
+                   inputs=[args.params, str(checkpoint), "stages/viewpoint.py", "vggtdp/evaluation"]):
+        for degrees in cfg.degrees:
+            evaluator = Evaluator(params, cfg.method, cfg.task, tokens_path=tokens, noise_degrees=degrees,
+                                  noise_cameras=cfg.cameras)
+            try:
+                summary = evaluator.evaluate(checkpoint, cfg.n_episodes)
+            finally:
+                evaluator.close()
+            curve.append({"degrees": degrees, "success": summary.success_rate})
+            mlflow.log_metric("success", summary.success_rate, step=int(degrees))
+            print(f"viewpoint {cfg.method} {cfg.task} +-{degrees:g} deg: success {summary.success_rate:.2f}")
+        for path, data in ((args.out, {"method": cfg.method, "task": cfg.task, "checkpoint": str(checkpoint),
+                                        "curve": curve}), (args.plot, curve)):
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+            Path(path).write_text(json.dumps(data, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

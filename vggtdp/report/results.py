@@ -1,0 +1,103 @@
+"""The results report: success per task and method against the paper, the viewpoint curve, latency."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+PAPER = json.loads((Path(__file__).with_name("paper_results.json")).read_text())
+
+
+def _name(method: str) -> str:
+    return PAPER["methods"].get(method, method)
+
+
+def results_table(tasks: list[str], methods: list[str], eval_dir: Path) -> dict:
+    """{"rows": [{task, ours: {method: [mean, std] %}, paper: {...}}], "average": {...}}; missing -> None."""
+    rows = []
+    for task in tasks:
+        ours = {}
+        for method in methods:
+            path = eval_dir / method / f"{task}.json"
+            if path.exists():
+                m = json.loads(path.read_text())
+                ours[method] = [100 * m["success_mean"], 100 * m["success_std"]]
+            else:
+                ours[method] = None
+        paper = {m: PAPER["success"].get(task, {}).get(m) for m in methods}
+        rows.append({"task": task, "ours": ours, "paper": paper})
+    average = {}
+    for method in methods:
+        values = [r["ours"][method][0] for r in rows if r["ours"][method] is not None]
+        paper = [r["paper"][method][0] for r in rows if r["paper"][method] is not None]
+        average[method] = {"ours": float(np.mean(values)) if values else None,
+                           "paper": float(np.mean(paper)) if paper else None}
+    return {"rows": rows, "average": average}
+
+
+def _cell(value) -> str:
+    return "n/a" if value is None else f"{value[0]:.1f} ± {value[1]:.1f}"
+
+
+def markdown(table: dict, methods: list[str], notes: list[str]) -> str:
+    head = "| task | " + " | ".join(f"{_name(m)} (ours) | {_name(m)} (paper)" for m in methods) + " |"
+    lines = ["# Results", "", "Success rate (%), mean ± std over training seeds of each seed's top-k evaluations.", "",
+             head, "|---|" + "---|---|" * len(methods)]
+    for row in table["rows"]:
+        cells = " | ".join(f"{_cell(row['ours'][m])} | {_cell(row['paper'][m])}" for m in methods)
+        lines.append(f"| {row['task']} | {cells} |")
+    avg = table["average"]
+    fmt = lambda v: "n/a" if v is None else f"{v:.1f}"  # noqa: E731
+    lines.append("| **average** | " + " | ".join(f"**{fmt(avg[m]['ours'])}** | {fmt(avg[m]['paper'])}"
+                                              for m in methods) + " |")
+    lines += ["", *[f"- {n}" for n in notes], "", "![success](success.png)", "", "![viewpoint](viewpoint.png)", "",
+              "![latency](latency.png)", ""]
+    return "\n".join(lines)
+
+
+def success_figure(table: dict, methods: list[str], out: Path) -> Path:
+    tasks = [r["task"] for r in table["rows"]]
+    x = np.arange(len(tasks))
+    width = 0.8 / (2 * len(methods))
+    fig, ax = plt.subplots(figsize=(max(6, 1.3 * len(tasks)), 3.8))
+    colors = plt.get_cmap("tab10")
+    for i, method in enumerate(methods):
+        ours = [r["ours"][method] or [np.nan, 0] for r in table["rows"]]
+        paper = [r["paper"][method] or [np.nan, 0] for r in table["rows"]]
+        ax.bar(x + (2 * i) * width, [o[0] for o in ours], width, yerr=[o[1] for o in ours], color=colors(i),
+               label=f"{_name(method)} (ours)")
+        ax.bar(x + (2 * i + 1) * width, [p[0] for p in paper], width, color=colors(i), alpha=0.35,
+               label=f"{_name(method)} (paper)")
+    ax.set_xticks(x + width * (len(methods) - 0.5), [t.replace("-v3", "") for t in tasks], rotation=20, fontsize=8)
+    ax.set_ylabel("success (%)")
+    ax.set_ylim(0, 100)
+    ax.legend(fontsize=7, ncol=2)
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def viewpoint_figure(curve: list[dict] | None, out: Path) -> Path:
+    fig, ax = plt.subplots(figsize=(4.5, 3))
+    paper = PAPER["viewpoint"]["curve"]
+    ax.plot([p[0] for p in paper], [p[1] for p in paper], "o--", color="gray", label="paper (VGGT-DP)")
+    if curve:
+        ax.plot([c["degrees"] for c in curve], [100 * c["success"] for c in curve], "o-", color="tab:blue",
+                label="ours")
+    ax.set_xlabel("viewpoint rotation noise (± degrees)")
+    ax.set_ylabel("success (%)")
+    ax.set_title(f"viewpoint robustness, {PAPER['viewpoint']['task']}", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
