@@ -75,6 +75,21 @@ methods:                     # a method = an observation encoder and its setting
     prune_ratio: 0.5         # r_prune: patch tokens dropped per view in training (camera token kept)
     prune_at_inference: false
     proprio_loss_weight: 1.0 # lambda of the proprioception reconstruction loss
+  # The baselines run on the same pipeline when listed here (each adds train@/eval@ stages per task).
+  # They train their encoders end to end, which is slow on a 2-core CPU (DP's three ResNet-18s: about
+  # 11 s per batch of 64; see the issue notes), so the CPU default lists VGGT-DP only:
+  # dp:
+  #   cameras: [corner2]     # null: env.cameras
+  #   feature_dim: 64
+  #   pool: spatial_softmax
+  #   num_keypoints: 32
+  #   crop_ratio: 0.9
+  #   widths: [64, 128, 256, 512]   # ResNet-18
+  #   share_backbone: false
+  # dp3:
+  #   out_dim: 64
+  #   state_feature_dim: 64
+  #   use_rgb: false
 
 train:                       # paper: 3000 epochs, batch 128
   epochs: 30

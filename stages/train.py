@@ -46,7 +46,8 @@ def main() -> int:
     method = METHODS[args.method]
     data = WindowDataset(demos, method.obs_keys, horizon=params.policy.horizon,
                          n_obs_steps=params.policy.n_obs_steps, n_action_steps=params.policy.n_action_steps,
-                         tokens_path=Path(args.tokens_dir) / f"{args.task}.zarr" if "tokens" in method.obs_keys else None)
+                         tokens_path=Path(args.tokens_dir) / f"{args.task}.zarr" if "tokens" in method.obs_keys else None,
+                         cameras=method.cameras(params))
     identity = {"demos": demos.attrs.get("summary"), "episode_seeds": demos["meta/episode_seeds"][:].tolist(),
                 "tokens": getattr(data, "token_attrs", {}).get("fingerprint_hash")}
     out = Path(args.out_dir) / args.method / args.task

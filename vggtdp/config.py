@@ -226,8 +226,43 @@ class VGGTDPMethodConfig:
                "must be >= 0")
 
 
+@dataclass
+class DPMethodConfig:
+    """Diffusion Policy's image encoder, trained end to end: a ResNet-18 (GroupNorm) per camera."""
+
+    cameras: list[str] | None = None  # null: env.cameras
+    feature_dim: int = 64
+    pool: Literal["spatial_softmax", "avg"] = "spatial_softmax"
+    num_keypoints: int = 32
+    crop_ratio: float = 0.9  # random crops of this fraction of the image in training, centre crop in eval
+    widths: list[int] = field(default_factory=lambda: [64, 128, 256, 512])  # ResNet-18's
+    share_backbone: bool = False
+
+    def __post_init__(self):
+        for cam in self.cameras or []:
+            _check(cam in CAMERAS, "methods.dp.cameras", cam, f"unknown camera; choose from {list(CAMERAS)}")
+        _check(0.5 <= self.crop_ratio <= 1.0, "methods.dp.crop_ratio", self.crop_ratio, "must be in [0.5, 1]")
+        _check(len(self.widths) > 0 and all(w >= 1 for w in self.widths), "methods.dp.widths", self.widths,
+               "must be a non-empty list of channel counts")
+        _at_least("methods.dp.feature_dim", self.feature_dim, 1)
+        _at_least("methods.dp.num_keypoints", self.num_keypoints, 1)
+
+
+@dataclass
+class DP3MethodConfig:
+    """3D Diffusion Policy's point-cloud encoder on the demos' point clouds (see `point_cloud`)."""
+
+    out_dim: int = 64
+    state_feature_dim: int = 64
+    use_rgb: bool = False
+
+    def __post_init__(self):
+        _at_least("methods.dp3.out_dim", self.out_dim, 1)
+        _at_least("methods.dp3.state_feature_dim", self.state_feature_dim, 1)
+
+
 # method name -> its config dataclass; a method is an observation encoder plus this config
-METHOD_CONFIGS: dict[str, type] = {"vggt_dp": VGGTDPMethodConfig}
+METHOD_CONFIGS: dict[str, type] = {"vggt_dp": VGGTDPMethodConfig, "dp": DPMethodConfig, "dp3": DP3MethodConfig}
 
 
 @dataclass
@@ -364,6 +399,11 @@ class Params:
                f"must be one of the pipeline's tasks {sorted(self.tasks)}")
         _check(self.viewpoint.method in self.methods, "viewpoint.method", self.viewpoint.method,
                f"must be one of the pipeline's methods {sorted(self.methods)}")
+        if "dp" in self.methods:
+            for cam in self.methods["dp"].cameras or []:
+                _check(cam in self.env.cameras, "methods.dp.cameras", cam, f"must be one of env.cameras {self.env.cameras}")
+        if "dp3" in self.methods and self.methods["dp3"].use_rgb:
+            _check(self.point_cloud.use_rgb, "methods.dp3.use_rgb", True, "needs point_cloud.use_rgb: true")
         for cam in self.viewpoint.cameras or []:
             _check(cam in self.encoder_cameras, "viewpoint.cameras", cam, f"must be one of {self.encoder_cameras}")
         for task in self.tasks:

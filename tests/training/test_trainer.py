@@ -126,3 +126,20 @@ def test_two_process_torchrun_completes_on_cpu(synthetic_task, tmp_path):
     assert metrics["world_size"] == 2 and metrics["seeds"]["0"]["epochs"] == 2
     policy = load_policy(tmp_path / "models" / "vggt_dp" / "reach-v3" / "seed_0" / FINAL_POLICY)
     assert policy.hparams["horizon"] == 8
+
+
+@pytest.mark.parametrize("method", sorted(METHODS))
+def test_every_method_trains_and_reloads_through_the_one_trainer(synthetic_task, tmp_path, method):
+    demos_path, tokens_path = synthetic_task
+    params = parse_params({**SMALL, "env": {"cameras": ["corner2"], "image_size": 28},
+                           "methods": {**SMALL["methods"], "dp": {"widths": [8, 16]}, "dp3": {}},
+                           "train": {**SMALL["train"], "epochs": 1}})
+    p, spec = params.policy, METHODS[method]
+    data = WindowDataset(open_demo_store(demos_path), spec.obs_keys, horizon=p.horizon, n_obs_steps=p.n_obs_steps,
+                         n_action_steps=p.n_action_steps, tokens_path=tokens_path, cameras=spec.cameras(params))
+    policy = build_policy(method, params, data)
+    assert policy.obs_encoder.name == method
+    train_policy(policy, data, params.train, tmp_path, data_identity={}, progress=False)
+    reloaded = load_policy(tmp_path / FINAL_POLICY)
+    action = reloaded.predict_action(data.batch(torch.arange(3))["obs"])["action"]
+    assert action.shape == (3, p.n_action_steps, 4) and torch.isfinite(action).all()

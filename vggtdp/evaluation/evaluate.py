@@ -51,7 +51,7 @@ class Evaluator:
         self.params, self.method = params, METHODS[method]
         needs_cloud = "point_cloud" in self.method.obs_keys
         self.encoder = closed_loop_encoder(params, tokens_path) if "tokens" in self.method.obs_keys else None
-        self.vec_env = make_vector_env(task, params.env, params.encoder_cameras, n_envs=params.eval.n_envs,
+        self.vec_env = make_vector_env(task, params.env, self.method.cameras(params), n_envs=params.eval.n_envs,
                                        max_steps=params.eval.max_steps,
                                        point_cloud=params.point_cloud if needs_cloud else None,
                                        noise_degrees=noise_degrees, noise_cameras=noise_cameras)

@@ -1,6 +1,7 @@
 """Diffusion policies: the method, separate from the task data. One DiffusionPolicy (1D FiLM U-Net +
 DDIM, normalizer inside) with a swappable observation encoder registered by name."""
 
+from vggtdp.policies import baseline_encoders  # noqa: F401  (registers "dp" and "dp3")
 from vggtdp.policies.diffusion import (
     DiffusionPolicy,
     load_policy,

@@ -12,6 +12,7 @@ from typing import Callable
 from vggtdp.config import Params
 from vggtdp.data.sequence import WindowDataset
 from vggtdp.policies.diffusion import DiffusionPolicy
+from vggtdp.policies.baseline_encoders import DP3PointEncoder, DPImageEncoder
 from vggtdp.policies.obs_encoders import ObservationEncoder, VGGTDPEncoder
 
 
@@ -19,6 +20,7 @@ from vggtdp.policies.obs_encoders import ObservationEncoder, VGGTDPEncoder
 class Method:
     obs_keys: tuple[str, ...]  # what the dataset must provide ("tokens" comes from the token store)
     build_encoder: Callable[[object, int, WindowDataset], ObservationEncoder]  # (method cfg, n_obs_steps, data)
+    cameras: Callable[[Params], list[str]]  # the views the method sees (rendered in closed loop)
 
 
 def _vggt_dp(cfg, n_obs_steps: int, data: WindowDataset) -> ObservationEncoder:
@@ -29,8 +31,23 @@ def _vggt_dp(cfg, n_obs_steps: int, data: WindowDataset) -> ObservationEncoder:
                          prune_at_inference=cfg.prune_at_inference)
 
 
+def _dp(cfg, n_obs_steps: int, data: WindowDataset) -> ObservationEncoder:
+    rgb = data.arrays["rgb"]  # [N, V, H, W, 3]
+    return DPImageEncoder(n_views=rgb.shape[1], n_obs_steps=n_obs_steps, image_size=rgb.shape[2],
+                          feature_dim=cfg.feature_dim, pool=cfg.pool, num_keypoints=cfg.num_keypoints,
+                          crop_ratio=cfg.crop_ratio, share_backbone=cfg.share_backbone, widths=tuple(cfg.widths))
+
+
+def _dp3(cfg, n_obs_steps: int, data: WindowDataset) -> ObservationEncoder:
+    return DP3PointEncoder(n_obs_steps=n_obs_steps, out_dim=cfg.out_dim, state_feature_dim=cfg.state_feature_dim,
+                           use_rgb=cfg.use_rgb)
+
+
 METHODS: dict[str, Method] = {
-    "vggt_dp": Method(obs_keys=("tokens", "proprio", "gripper"), build_encoder=_vggt_dp),
+    "vggt_dp": Method(("tokens", "proprio", "gripper"), _vggt_dp, lambda p: p.encoder_cameras),
+    "dp": Method(("rgb", "proprio", "gripper"), _dp, lambda p: list(p.methods["dp"].cameras or p.env.cameras)),
+    # DP3 sees no image: the closed loop renders the point-cloud cameras' depth
+    "dp3": Method(("point_cloud", "proprio", "gripper"), _dp3, lambda p: list(p.point_cloud.cameras)),
 }
 
 
