@@ -1,15 +1,11 @@
 # Every knob of the pipeline. Parsed and validated by vggtdp/config.py (its dataclasses document each key).
 # Per-task overrides of `demos` go under the task's name; changing one reruns only that task's stages.
+# The CPU default runs three of the paper's ten tasks (about 45 minutes on 2 cores); all ten, see README:
+#   dvc exp run -S '+tasks.disassemble-v3={}' -S '+tasks.peg-unplug-side-v3={}' -S '+tasks.shelf-place-v3={}' \
+#     -S '+tasks.soccer-v3={}' -S '+tasks.sweep-into-v3={}' -S '+tasks.hand-insert-v3={}' -S '+tasks.pick-place-v3={}'
 tasks:
-  disassemble-v3: {}
-  peg-unplug-side-v3: {}
-  pick-out-of-hole-v3: {}
-  shelf-place-v3: {}
   reach-v3: {}
-  soccer-v3: {}
-  sweep-into-v3: {}
-  hand-insert-v3: {}
-  pick-place-v3: {}
+  pick-out-of-hole-v3: {}
   stick-pull-v3: {}
 
 env:
@@ -91,19 +87,19 @@ methods:                     # a method = an observation encoder and its setting
   #   state_feature_dim: 64
   #   use_rgb: false
 
-train:                       # paper: 3000 epochs, batch 128
-  epochs: 30
+train:                       # paper: 3000 epochs, batch 128, lr 1e-4, 500 warm-up steps
+  epochs: 20
   batch_size: 64
-  lr: 1.0e-4
+  lr: 3.0e-4                 # CPU profile: a few hundred steps, so a higher rate and a short warm-up
   betas: [0.95, 0.999]
   eps: 1.0e-8
   weight_decay: 1.0e-6
-  warmup_steps: 500
+  warmup_steps: 50
   ema_power: 0.75
   ema_max_decay: 0.9999
   checkpoint_every: 5        # epochs; a killed stage resumes from the latest checkpoint
   seeds: [0]                 # one training run per seed (paper: [0, 1, 2])
-  threads: 1
+  threads: 2                 # torch threads (DVC runs one stage at a time; use 1 per process under torchrun)
   device: auto
   log_every: 10
 

@@ -11,7 +11,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def test_project_params_parse_into_typed_sections():
     params = load_params(ROOT / "params.yaml")
-    assert list(params.tasks) == list(PAPER_TASKS)
+    assert set(params.tasks) <= set(PAPER_TASKS) and "stick-pull-v3" in params.tasks  # the viewpoint task
     assert params.env.image_size == 112 and params.env.cameras == ["corner", "corner2", "corner3"]
     assert params.demos.n_episodes == 10
     assert (params.policy.horizon, params.policy.n_obs_steps, params.policy.n_action_steps) == (16, 2, 8)
