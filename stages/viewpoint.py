@@ -39,6 +39,13 @@ def main() -> int:
     with stage_run("viewpoint", params.tracking, params={"viewpoint": asdict(cfg), "checkpoint": str(checkpoint)},
                    inputs=[args.params, str(checkpoint), "stages/viewpoint.py", "vggtdp/evaluation"]):
         for degrees in cfg.degrees:
+            if degrees == 0 and cfg.n_episodes == params.eval.n_episodes:
+                # the eval stage already rolled this snapshot out, unperturbed, on the same seeds
+                success = evaluation["per_seed"][str(seed)]["by_epoch"][str(best_epoch)]
+                curve.append({"degrees": degrees, "success": success})
+                mlflow.log_metric("success", success, step=0)
+                print(f"viewpoint {cfg.method} {cfg.task} +-0 deg: success {success:.2f} (from the eval stage)")
+                continue
             evaluator = Evaluator(params, cfg.method, cfg.task, tokens_path=tokens, noise_degrees=degrees,
                                   noise_cameras=cfg.cameras)
             try:

@@ -60,12 +60,23 @@ def test_a_short_real_rollout_through_the_eval_code_path():
     obs_encoder = VGGTDPEncoder(token_dim=encoder.token_dim, n_views=2, n_obs_steps=2,
                                 n_patch_tokens=encoder.num_tokens - 1, width=16, layers=1, heads=2,
                                 condition_dim=8, proprio_dim=8)
+    policy = _policy(obs_encoder)
     vec = make_vector_env("reach-v3", EnvConfig(image_size=28), ["corner2", "topview"], n_envs=2, max_steps=10)
     try:
-        summary = run_episodes(_policy(obs_encoder), ("tokens", "proprio", "gripper"), vec, seeds=[100, 101, 102],
-                               encoder=encoder)
+        paths = {False: [], True: []}
+        runs = {every: run_episodes(policy, ("tokens", "proprio", "gripper"), vec, seeds=[100, 101, 102],
+                                    encoder=encoder, render_every_step=every,
+                                    on_step=lambda env, obs, every=every: paths[every].append((env, obs["proprio"])))
+                for every in (False, True)}
     finally:
         vec.close()
+    summary = runs[False]
+    # rendering only the frames the queries read changes nothing: the arm moves exactly as when every
+    # frame is rendered (its moves come from actions, which come from the encoded frames)
+    assert runs[True].episodes == summary.episodes and runs[True].frames_encoded == summary.frames_encoded
+    assert len(paths[False]) == len(paths[True])
+    for (env_a, a), (env_b, b) in zip(paths[False], paths[True]):
+        assert env_a == env_b and np.array_equal(a, b)
     assert [e.seed for e in summary.episodes] == [100, 101, 102]
     assert all(e.length == 10 or e.success for e in summary.episodes)
     assert summary.env_steps == sum(e.length for e in summary.episodes)

@@ -36,14 +36,22 @@ class MetaWorldGymEnv(gym.Env):
             dim = 6 if point_cloud.use_rgb else 3
             spaces["point_cloud"] = gym.spaces.Box(-np.inf, np.inf, (point_cloud.num_points, dim), np.float32)
         self.observation_space = gym.spaces.Dict(spaces)
+        # The closed loop reads images only for the frames a policy query uses; it sets this before
+        # each step so the others are not rendered (their image fields repeat the last rendered frame).
+        self.render_next = True
         self.action_space = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
         self._t = 0
 
     def _obs(self, o) -> dict:
-        out = {"rgb": np.stack([o.rgb[c] for c in self.cameras]), "proprio": o.proprio, "gripper": o.gripper,
-               "state": o.state}
-        if "point_cloud" in self.observation_space.spaces:
-            out["point_cloud"] = o.point_cloud
+        out = {"proprio": o.proprio, "gripper": o.gripper, "state": o.state}
+        if o.rgb:
+            out["rgb"] = np.stack([o.rgb[c] for c in self.cameras])
+            if "point_cloud" in self.observation_space.spaces:
+                out["point_cloud"] = o.point_cloud
+        else:  # not rendered this step
+            out["rgb"] = self._last["rgb"]
+            if "point_cloud" in self.observation_space.spaces:
+                out["point_cloud"] = self._last["point_cloud"]
         return out
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -57,7 +65,7 @@ class MetaWorldGymEnv(gym.Env):
     def step(self, action):
         if self._t >= self.max_steps:  # an idle env of a vector env: stay put (MetaWorld caps episodes at 500)
             return self._last, 0.0, False, True, {"success": False}
-        obs, reward, success, _ = self.env.step(np.asarray(action, dtype=np.float32))
+        obs, reward, success, _ = self.env.step(np.asarray(action, dtype=np.float32), render=self.render_next)
         self._t += 1
         self._last = self._obs(obs)
         if success:  # the episode ends at its first success; later steps of an idle env stay put

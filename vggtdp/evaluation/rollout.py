@@ -110,8 +110,12 @@ def _select(obs: dict, env: int) -> dict:
 @torch.no_grad()
 def run_episodes(policy: DiffusionPolicy, obs_keys: tuple[str, ...], vec_env: gym.vector.VectorEnv,
                  seeds: list[int], *, encoder: FrozenVGGTEncoder | None = None, sample_seed: int = 0,
-                 on_step=None) -> RolloutSummary:
-    """Run one episode per seed on `vec_env` and report success; `on_step(env, obs)` sees every frame."""
+                 render_every_step: bool = False, on_step=None) -> RolloutSummary:
+    """Run one episode per seed on `vec_env` and report success.
+
+    Only the frames the next query reads (the n_obs_steps before each replanning) are rendered and
+    encoded; the other steps run the simulator alone (rendering never changes the physics).
+    `render_every_step` renders all frames, e.g. for `on_step(env, obs)` to record videos."""
     n_envs = vec_env.num_envs
     policy.eval()
     device = policy.device
@@ -124,6 +128,8 @@ def run_episodes(policy: DiffusionPolicy, obs_keys: tuple[str, ...], vec_env: gy
     first_success: list[int | None] = [None] * n_envs
     actions: list[deque] = [deque() for _ in range(n_envs)]
     results, steps, calls = [], 0, 0
+    rendering = [True] * n_envs
+    vec_env.set_attr("render_next", rendering)
     start = time.perf_counter()
 
     def start_episodes(envs: list[int], idle: list[int] = ()):
@@ -160,8 +166,13 @@ def run_episodes(policy: DiffusionPolicy, obs_keys: tuple[str, ...], vec_env: gy
             for env, plan in zip(query, chunk.cpu().numpy()):
                 actions[env].extend(plan[:n_act])
         step_actions = np.zeros((n_envs, 4), dtype=np.float32)
+        render_next = [False] * n_envs
         for env in active:
             step_actions[env] = actions[env].popleft()
+            render_next[env] = render_every_step or len(actions[env]) < T  # the next frame feeds the next query
+        if render_next != rendering:
+            vec_env.set_attr("render_next", render_next)
+            rendering[:] = render_next
         obs, _, terminated, truncated, info = vec_env.step(step_actions)
         finished = []
         for env in active:
