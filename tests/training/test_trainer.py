@@ -8,7 +8,7 @@ import torch
 import yaml
 
 from tests.conftest import PROJECT_ROOT
-from vggtdp.config import TrainConfig, parse_params
+from vggtdp.config import parse_params
 from vggtdp.data.demo_store import open_demo_store
 from vggtdp.data.sequence import WindowDataset, window_indices
 from vggtdp.policies.diffusion import load_policy

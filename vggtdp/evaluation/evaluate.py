@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import logging
 from pathlib import Path
 
 import torch
@@ -15,8 +14,6 @@ from vggtdp.policies.diffusion import load_policy
 from vggtdp.policies.methods import METHODS
 from vggtdp.runtime import resolve_device
 from vggtdp.training.trainer import SNAPSHOTS
-
-logger = logging.getLogger(__name__)
 
 
 def closed_loop_encoder(params: Params, tokens_path: str | Path | None) -> FrozenVGGTEncoder:
