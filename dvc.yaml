@@ -1,4 +1,24 @@
 stages:
+  pretrain:                  # geometry pretraining of the CPU aggregator; its checkpoint is kept in git, so a
+    cmd: python stages/pretrain.py   # fresh `dvc repro` skips this stage (`dvc repro -f pretrain` reruns it)
+    deps:
+      - stages/pretrain.py
+      - vggtdp/pretraining
+      - vggtdp/encoders/vggt.py
+      - vggtdp/envs/cameras.py
+      - vggtdp/envs/metaworld_env.py
+      - vggtdp/data/zarr_io.py
+    params:
+      - pretrain
+    outs:
+      - models/pretrained/cpu-small-geometry.safetensors:
+          cache: false
+      - plots/pretrain_depth.png:
+          cache: false
+    metrics:
+      - metrics/pretrain.json:
+          cache: false
+
   demos:
     foreach: ${tasks}
     do:
@@ -30,6 +50,7 @@ stages:
         - vggtdp/data/token_store.py
         - vggtdp/data/zarr_io.py
         - data/demos/${key}.zarr
+        - models/pretrained/cpu-small-geometry.safetensors   # the default encoder.checkpoint
       params:
         - encoder
       outs:
@@ -72,6 +93,7 @@ stages:
       - vggtdp/evaluation
       - vggtdp/envs
       - models/${item.method}/${item.task}
+      - models/pretrained/cpu-small-geometry.safetensors   # the default encoder.checkpoint
     params:
       - eval
       - env
@@ -89,6 +111,7 @@ stages:
       - vggtdp/envs
       - metrics/eval/${viewpoint.method}/${viewpoint.task}.json
       - models/${viewpoint.method}/${viewpoint.task}
+      - models/pretrained/cpu-small-geometry.safetensors   # the default encoder.checkpoint
     params:
       - viewpoint
       - eval
@@ -110,6 +133,7 @@ stages:
       - stages/bench.py
       - vggtdp/benchmarks
       - vggtdp/encoders
+      - models/pretrained/cpu-small-geometry.safetensors   # the default encoder.checkpoint
     params:
       - bench
       - encoder
@@ -139,10 +163,13 @@ stages:
       - vggtdp/report
       - metrics/eval
       - metrics/viewpoint.json
+      - metrics/pretrain.json
       - bench/latency.png
     params:
       - tasks
       - methods
+      - encoder.arch
+      - encoder.checkpoint
     outs:
       - report:
           cache: false

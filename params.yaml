@@ -34,8 +34,9 @@ demos:
 
 encoder:                     # the frozen VGGT aggregator (tokens stage, FTR, bench)
   arch: cpu-small            # preset of vggtdp.encoders.vggt (vggt-1b: the official model)
-  checkpoint: null           # local .pt/.safetensors in the official layout, or hf://facebook/VGGT-1B/model.pt;
-                             # null: seeded random weights (labelled "random-seed-N" in every output)
+  checkpoint: models/pretrained/cpu-small-geometry.safetensors  # the pretrain stage's output (kept in git);
+                             # any .pt/.safetensors in the official layout, or hf://facebook/VGGT-1B/model.pt
+                             # (with arch vggt-1b); null: seeded random weights, labelled "random-seed-N"
   seed: 0
   image_size: 112            # views are resized to this; a multiple of 14
   layer: -1                  # aggregator layer whose tokens are used (-1: the last)
@@ -71,21 +72,22 @@ methods:                     # a method = an observation encoder and its setting
     prune_ratio: 0.5         # r_prune: patch tokens dropped per view in training (camera token kept)
     prune_at_inference: false
     proprio_loss_weight: 1.0 # lambda of the proprioception reconstruction loss
-  # The baselines run on the same pipeline when listed here (each adds train@/eval@ stages per task).
-  # They train their encoders end to end, which is slow on a 2-core CPU (DP's three ResNet-18s: about
-  # 11 s per batch of 64; see the issue notes), so the CPU default lists VGGT-DP only:
-  # dp:
-  #   cameras: [corner2]     # null: env.cameras
-  #   feature_dim: 64
-  #   pool: spatial_softmax
-  #   num_keypoints: 32
-  #   crop_ratio: 0.9
-  #   widths: [64, 128, 256, 512]   # ResNet-18
-  #   share_backbone: false
-  # dp3:
-  #   out_dim: 64
-  #   state_feature_dim: 64
-  #   use_rgb: false
+  # The baselines, on the same train/eval/report stages. They train their encoders end to end, which a
+  # 2-core CPU cannot afford at the paper's size (DP's three full-width ResNet-18s: about 11 s per batch
+  # of 64), so the CPU default gives DP one camera and a quarter-width ResNet-18 (the paper's:
+  # cameras null, widths [64, 128, 256, 512]); DP3 is the paper's encoder on 512 points.
+  dp:
+    cameras: [corner2]       # null: env.cameras
+    feature_dim: 64
+    pool: spatial_softmax
+    num_keypoints: 32
+    crop_ratio: 0.9          # random crops in training, centre crop in evaluation
+    widths: [16, 32, 64, 128]  # ResNet-18 topology at quarter width (CPU budget)
+    share_backbone: false
+  dp3:
+    out_dim: 64
+    state_feature_dim: 64
+    use_rgb: false
 
 train:                       # paper: 3000 epochs, batch 128, lr 1e-4, 500 warm-up steps
   epochs: 20
@@ -106,7 +108,7 @@ train:                       # paper: 3000 epochs, batch 128, lr 1e-4, 500 warm-
 eval:                        # the paper's protocol (every 200 epochs, 20 episodes, top-5 mean)
   n_episodes: 20
   max_steps: 200
-  every_epochs: 10           # an EMA snapshot is evaluated every this many epochs
+  every_epochs: 20           # an EMA snapshot is evaluated every this many epochs (CPU default: the final one)
   top_k: 5
   n_envs: 2                  # parallel env processes
   seed: 100000               # evaluation episode seeds, disjoint from the demo seeds
@@ -130,3 +132,56 @@ bench:                       # encoder latency with/without FTR; the paper's gri
 tracking:
   uri: null                  # null: $MLFLOW_TRACKING_URI, else sqlite:///mlflow.db in the project root
   experiment: vggtdp
+
+pretrain:                    # geometry pretraining of encoder.arch on multi-view renders (stage `pretrain`)
+  arch: cpu-small
+  tasks: [disassemble-v3, peg-unplug-side-v3, pick-out-of-hole-v3, shelf-place-v3, reach-v3, soccer-v3,
+          sweep-into-v3, hand-insert-v3, pick-place-v3, stick-pull-v3]
+  cameras: [corner, corner2, corner3, corner4, topview]   # each view: one of these, moved and turned at random
+  views_per_scene: 4         # rendered per scene; training draws min_views..views_per_scene of them per step
+  min_views: 2
+  image_size: 112
+  max_depth: 3.0             # metres; farther pixels get no depth supervision
+  position_jitter: 0.1       # metres, uniform per axis
+  rotation_jitter: 15.0      # degrees, uniform roll, pitch and yaw
+  episodes_per_task: 40      # objects placed by the task's random reset; arm driven by ...
+  action_noise: 0.3          # ... the expert plus Gaussian noise of this std, or
+  random_action_episodes: 0.3  # (this fraction of episodes) by smoothed random actions
+  frames_per_episode: 8      # scenes per episode, at random steps below max_episode_steps
+  max_episode_steps: 200
+  heldout_episodes: 4        # per task: the last 4 episodes are the held-out split
+  seed: 1000000              # episode seeds, apart from demo and evaluation seeds
+  workers: 2                 # render processes
+  steps: 2200                # training steps (about 18 minutes on 2 cores)
+  batch_size: 8              # scenes per step
+  lr: 5.0e-4
+  weight_decay: 0.05
+  warmup_steps: 100
+  camera_weight: 2.0         # loss = camera_weight * camera loss + depth_weight * depth loss
+  rotation_weight: 4.0       # camera loss = |dT| + rotation_weight * |dq| + |dfov| (means over components)
+  depth_weight: 1.0
+  gradient_weight: 1.0       # depth loss: |d - d*| + gradient_weight * |grad d - grad d*|, confidence-weighted
+  confidence_alpha: 0.05     # ... - alpha * log(confidence)
+  depth_layers: [0, 1, 2, 3] # aggregator layers the depth head reads
+  head_features: 64
+  camera_hidden: 256
+  camera_attention_pool: false  # the camera head also attends over its view's patch tokens
+  camera_per_view: true      # each view's pose in a scene frame the model learns, composed to the relative
+                             # encoding: 10.7 vs 17.4 degrees after 600 steps (issue 7 notes)
+  dtype: fp32                # fp32 measured as fast as bf16 at this size on this CPU
+  threads: 2
+  checkpoint_every: 200      # steps; a killed stage resumes from data/pretrain/*_state.pt
+  log_every: 20
+  eval_batch_size: 4
+  baseline_steps: 800        # baseline: heads trained on the frozen random-weight aggregator
+  init_seed: 0               # = encoder.seed: the baseline's random weights are the pipeline's random default
+  probe:                     # frozen tokens -> end-effector and object positions, ridge regression
+    task: stick-pull-v3
+    cameras: [corner, corner2, corner3]
+    train_episodes: 2        # few training frames
+    test_episodes: 4
+    frame_stride: 4
+    max_steps: 200
+    token_grids: [1, 2, 4]   # patch tokens pooled to g x g per view; chosen per target by cross-validation
+    pixel_sizes: [4, 8, 16]  # raw-pixel baseline: views resized to s x s; chosen the same way
+    seed: 900000

@@ -18,6 +18,7 @@ def main() -> int:
     parser.add_argument("--eval-dir", default="metrics/eval")
     parser.add_argument("--viewpoint", default="metrics/viewpoint.json")
     parser.add_argument("--latency", default="bench/latency.png")
+    parser.add_argument("--geometry", default="metrics/pretrain.json")
     parser.add_argument("--out-dir", default="report")
     args = parser.parse_args()
 
@@ -28,16 +29,22 @@ def main() -> int:
     table = results_table(tasks, methods, Path(args.eval_dir))
     viewpoint = json.loads(Path(args.viewpoint).read_text()) if Path(args.viewpoint).exists() else None
     weights = {json.loads(p.read_text()).get("encoder_weights") for p in Path(args.eval_dir).rglob("*.json")} - {None}
+    checkpoint = Path(params.encoder.checkpoint).name if params.encoder.checkpoint else None
+    label = "; ".join(f"{checkpoint} ({w[:len('sha256:') + 12]})" if w.startswith("sha256:") and checkpoint else w
+                      for w in sorted(weights))
+    labels = {"vggt_dp": f"[{params.encoder.arch}, {label}]"} if weights else {}
+    geometry = json.loads(Path(args.geometry).read_text()) if Path(args.geometry).exists() else None
     notes = [f"VGGT encoder: `{params.encoder.arch}` with weights {', '.join(sorted(weights)) or 'n/a'}"
-             + (" (random: no pretrained geometry)" if any(w.startswith("random") for w in weights) else ""),
+             + (" (random: no pretrained geometry)" if any(w.startswith("random") for w in weights) else
+                " (from `encoder.checkpoint`: " + str(params.encoder.checkpoint) + ")"),
              f"{params.eval.n_episodes} episodes per evaluation, up to {params.eval.max_steps} steps; EMA snapshots "
              f"every {params.eval.every_epochs} of {params.train.epochs} epochs; top-{params.eval.top_k}; "
              f"training seeds {params.train.seeds}; U-Net down_dims {params.policy.down_dims}.",
              "The paper's numbers come from MetaWorld v2 (mujoco-py) and its GPU-scale training; ours from v3 at "
              "the scale in params.yaml."]
-    (out / "results.json").write_text(json.dumps({"table": table, "viewpoint": viewpoint, "notes": notes},
-                                                 indent=2) + "\n")
-    (out / "results.md").write_text(markdown(table, methods, notes))
+    (out / "results.json").write_text(json.dumps({"table": table, "viewpoint": viewpoint, "notes": notes,
+                                                  "column_labels": labels, "geometry": geometry}, indent=2) + "\n")
+    (out / "results.md").write_text(markdown(table, methods, notes, labels, geometry))
     success_figure(table, methods, out / "success.png")
     viewpoint_figure(viewpoint["curve"] if viewpoint else None, out / "viewpoint.png")
     if Path(args.latency).exists():

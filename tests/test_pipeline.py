@@ -13,9 +13,12 @@ import yaml
 
 from vggtdp.data.demo_store import open_demo_store
 from vggtdp.data.token_store import open_token_store
+from vggtdp.encoders.vggt import file_sha256
 from vggtdp.policies.diffusion import load_policy
 
 ROOT = Path(__file__).resolve().parent.parent
+CHECKPOINT = "models/pretrained/cpu-small-geometry.safetensors"
+METHODS = ("vggt_dp", "dp", "dp3")
 TASKS = ["reach-v3", "button-press-topdown-v3"]
 TINY = {
     "tasks": {task: {} for task in TASKS},
@@ -25,7 +28,15 @@ TINY = {
     "demos": {"n_episodes": 1, "max_attempts": 5, "max_steps": 200, "stop_after_success": 5, "min_success_steps": 3},
     "encoder": {"image_size": 56, "batch_size": 16},
     "policy": {"horizon": 8, "n_obs_steps": 2, "n_action_steps": 4, "down_dims": [16, 32], "diffusion_step_embed_dim": 16},
-    "methods": {"vggt_dp": {"width": 32, "layers": 1, "heads": 2, "condition_dim": 16, "proprio_dim": 16}},
+    "methods": {"vggt_dp": {"width": 32, "layers": 1, "heads": 2, "condition_dim": 16, "proprio_dim": 16},
+                "dp": {"widths": [8, 16], "feature_dim": 16, "num_keypoints": 8},
+                "dp3": {"out_dim": 16, "state_feature_dim": 16}},
+    "pretrain": {"tasks": ["reach-v3"], "cameras": ["corner", "corner2"], "views_per_scene": 2, "image_size": 56,
+                 "episodes_per_task": 2, "heldout_episodes": 1, "frames_per_episode": 2, "max_episode_steps": 10,
+                 "workers": 1, "steps": 4, "batch_size": 2, "warmup_steps": 1, "checkpoint_every": 2, "log_every": 2,
+                 "baseline_steps": 2, "head_features": 8, "camera_hidden": 16,
+                 "probe": {"cameras": ["corner2"], "train_episodes": 1, "test_episodes": 1, "max_steps": 8,
+                           "frame_stride": 2}},
     "train": {"epochs": 1, "batch_size": 16, "warmup_steps": 1},
     "bench": {"n_obs_steps": [1, 2], "batch_sizes": [1, 2], "warmup": 0, "repeats": 1, "threads": 1},
     "eval": {"n_episodes": 2, "max_steps": 10, "every_epochs": 1, "n_envs": 2},
@@ -84,24 +95,35 @@ def test_dvc_repro_runs_the_pipeline_and_reruns_only_what_changed(project):
     copy, env = project
     out = _run(["dvc", "repro"], copy, env)
     stages = {f"{stage}@{t}" for t in TASKS for stage in ("demos", "tokens")}
-    stages |= {f"{stage}@vggt_dp-{t}" for t in TASKS for stage in ("train", "eval")} | {"bench", "viewpoint", "report"}
+    stages |= {f"{stage}@{m}-{t}" for t in TASKS for stage in ("train", "eval") for m in METHODS}
+    stages |= {"pretrain", "bench", "viewpoint", "report"}
     assert _ran(out) == stages
     for task in TASKS:
         store = open_demo_store(copy / "data" / "demos" / f"{task}.zarr")
         assert store.n_episodes == 1
         tokens = open_token_store(copy / "data" / "tokens" / f"{task}.zarr", demos=store)
-        assert tokens["tokens"].shape == (store.n_steps, 1, 1 + (56 // 14) ** 2, 768)
-        assert tokens.attrs["weights"] == "random-seed-0"
+        assert tokens["tokens"].shape == (store.n_steps, 1, 1 + (56 // 14) ** 2, 384)
+        assert tokens.attrs["weights"] == "sha256:" + file_sha256(copy / CHECKPOINT)  # the pretrain stage's
         policy = load_policy(copy / "models" / "vggt_dp" / task / "seed_0" / "policy.pt")
         assert policy.hparams["obs_encoder"]["kwargs"]["n_patch_tokens"] == (56 // 14) ** 2
-        evaluation = json.loads((copy / "metrics" / "eval" / "vggt_dp" / f"{task}.json").read_text())
-        assert 0 <= evaluation["success_mean"] <= 1 and evaluation["per_seed"]["0"]["k"] == 1
+        for method in METHODS:
+            evaluation = json.loads((copy / "metrics" / "eval" / method / f"{task}.json").read_text())
+            assert 0 <= evaluation["success_mean"] <= 1 and evaluation["per_seed"]["0"]["k"] == 1
+    geometry = json.loads((copy / "metrics" / "pretrain.json").read_text())
+    assert geometry["training"]["steps"] == 4 and geometry["data"]["scenes_heldout"] == 2
+    for section in ("pretrained", "mean_baseline", "random_weights_trained_heads"):
+        assert 0 <= geometry[section]["depth_delta1"] <= 1
+    assert set(geometry["probe"]) >= {"pretrained", "random_weights", "raw_pixels"}
+    assert (copy / "plots" / "pretrain_depth.png").stat().st_size > 0
     bench = json.loads((copy / "bench" / "latency.json").read_text())
     assert {(r["n_obs_steps"], r["batch_size"]) for r in bench["records"]} == {(1, 1), (1, 2), (2, 1), (2, 2)}
     viewpoint = json.loads((copy / "metrics" / "viewpoint.json").read_text())
     assert [c["degrees"] for c in viewpoint["curve"]] == [0, 10]
     report = (copy / "report" / "results.md").read_text()
     assert "reach-v3" in report and "42.0 ± 8.0" in report  # ours beside the paper's number
+    assert "| DP (ours) | DP (paper) | DP3 (ours) | DP3 (paper) |" in report  # all three columns
+    assert f"VGGT-DP [cpu-small, {Path(CHECKPOINT).name} (sha256:" in report  # the weights it used
+    assert "Encoder geometry" in report
     for figure in ("success.png", "viewpoint.png", "latency.png"):
         assert (copy / "report" / figure).stat().st_size > 0
 
@@ -114,7 +136,9 @@ def test_dvc_repro_runs_the_pipeline_and_reruns_only_what_changed(project):
     demo_run = next(r for r in runs if r.info.run_name == "demos@reach-v3")
     assert demo_run.data.metrics["episodes_kept"] == 1 and demo_run.data.params["demos.n_episodes"] == "1"
     token_run = next(r for r in runs if r.info.run_name == "tokens@reach-v3")
-    assert token_run.data.metrics["frames_per_s"] > 0 and token_run.data.tags["encoder_weights"] == "random-seed-0"
+    assert token_run.data.metrics["frames_per_s"] > 0 and token_run.data.tags["encoder_weights"].startswith("sha256:")
+    pretrain_run = next(r for r in runs if r.info.run_name == "pretrain")
+    assert "pretrain/camera" in pretrain_run.data.metrics and "probe.pretrained.mean_r2" in pretrain_run.data.metrics
     assert "up to date" in _run(["dvc", "status"], copy, env).lower()
 
     # the pruning ratio is not an encoder setting: training reruns, tokens and demos do not
@@ -147,3 +171,13 @@ def test_dvc_repro_runs_the_pipeline_and_reruns_only_what_changed(project):
     (copy / "params.yaml").write_text(yaml.safe_dump(params))
     status = _run(["dvc", "status"], copy, env)
     assert "tokens@reach-v3" in status and "demos@" not in status
+
+
+def test_the_shipped_encoder_weights_are_what_the_pretrain_stage_would_make():
+    """dvc.lock records the pretrain stage's code, params and output: if they still match, a fresh
+    `dvc repro` starts from the weights in git instead of pretraining for 20 minutes. A change to the
+    pretraining code or params fails here: rerun `dvc repro pretrain` (or, for a change that cannot
+    alter the weights, `dvc commit pretrain`) and commit dvc.lock with the new outputs."""
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+    out = _run(["dvc", "status", "pretrain"], ROOT, env)
+    assert "up to date" in out.lower(), out

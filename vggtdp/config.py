@@ -168,6 +168,123 @@ class EncoderConfig:
 
 
 @dataclass
+class ProbeConfig:
+    """Linear probe: frozen tokens -> end-effector and object positions on expert rollouts."""
+
+    task: str = "stick-pull-v3"
+    cameras: list[str] = field(default_factory=lambda: ["corner", "corner2", "corner3"])
+    train_episodes: int = 2  # "few training frames": this many episodes fit the probe ...
+    test_episodes: int = 4  # ... and these, other configurations, score it
+    frame_stride: int = 4  # every 4th env step
+    max_steps: int = 200
+    token_grids: list[int] = field(default_factory=lambda: [1, 2, 4])  # patch tokens pooled to g x g per view
+    pixel_sizes: list[int] = field(default_factory=lambda: [4, 8, 16])  # raw pixels: each view resized to s x s
+    seed: int = 900000  # episode seeds seed, seed+1, ... (apart from demo and eval seeds)
+
+    def __post_init__(self):
+        _check(self.task.endswith("-v3"), "pretrain.probe.task", self.task, "must be a MetaWorld v3 task")
+        for cam in self.cameras:
+            _check(cam in CAMERAS, "pretrain.probe.cameras", cam, f"unknown camera; choose from {list(CAMERAS)}")
+        for name in ("train_episodes", "test_episodes", "frame_stride", "max_steps"):
+            _at_least(f"pretrain.probe.{name}", getattr(self, name), 1)
+        for name in ("token_grids", "pixel_sizes"):
+            values = getattr(self, name)
+            _check(len(values) > 0 and all(v >= 1 for v in values), f"pretrain.probe.{name}", values,
+                   "must be a non-empty list of integers >= 1")
+        _check(self.max_steps <= METAWORLD_MAX_PATH_LENGTH, "pretrain.probe.max_steps", self.max_steps,
+               f"must be <= {METAWORLD_MAX_PATH_LENGTH}")
+
+
+@dataclass
+class PretrainConfig:
+    """Geometry pretraining of the CPU aggregator on simulator renders (the `pretrain` stage).
+
+    Data: episodes of the `tasks` with randomised objects, driven by the expert with action noise or
+    by smoothed random actions; `frames_per_episode` moments of each are scenes, each seen by
+    `views_per_scene` of `cameras`, every view moved by up to +-position_jitter metres per axis and
+    turned by up to +-rotation_jitter degrees of roll, pitch and yaw. Training draws 2..views_per_scene
+    of a scene's views per step. The last `heldout_episodes` episodes of each task are held out.
+    """
+
+    arch: str = "cpu-small"  # the preset trained; encoder.arch must match to load the result
+    tasks: list[str] = field(default_factory=lambda: list(PAPER_TASKS))
+    cameras: list[str] = field(default_factory=lambda: ["corner", "corner2", "corner3", "corner4", "topview"])
+    views_per_scene: int = 4
+    min_views: int = 2
+    image_size: int = 112
+    max_depth: float = 3.0  # metres; beyond it a pixel is background (no depth supervision)
+    position_jitter: float = 0.1  # metres
+    rotation_jitter: float = 15.0  # degrees
+    episodes_per_task: int = 40
+    heldout_episodes: int = 4
+    frames_per_episode: int = 8
+    max_episode_steps: int = 200
+    action_noise: float = 0.3  # std of the Gaussian added to the expert's actions
+    random_action_episodes: float = 0.3  # fraction of episodes driven by random actions instead
+    seed: int = 1000000  # episode seeds seed + task_index * episodes_per_task + episode
+    workers: int = 2  # render processes, one torch thread each
+    steps: int = 2200
+    batch_size: int = 8  # scenes per step
+    lr: float = 5.0e-4
+    weight_decay: float = 0.05
+    warmup_steps: int = 100
+    camera_weight: float = 2.0
+    rotation_weight: float = 4.0  # inside the camera loss: translation + rotation_weight * rotation + fov
+    depth_weight: float = 1.0
+    gradient_weight: float = 1.0
+    confidence_alpha: float = 0.05
+    depth_layers: list[int] = field(default_factory=lambda: [0, 1, 2, 3])
+    head_features: int = 64
+    camera_hidden: int = 256
+    camera_attention_pool: bool = False  # the camera head also attends over its view's patch tokens
+    camera_per_view: bool = True  # per-view poses in a learned scene frame, composed to the relative encoding
+    dtype: Literal["auto", "bf16", "fp32"] = "fp32"  # fp32 measured faster than bf16 at this size
+    threads: int = 2
+    checkpoint_every: int = 200  # steps; a killed stage resumes from the latest
+    log_every: int = 20
+    eval_batch_size: int = 4
+    baseline_steps: int = 800  # heads trained on the frozen random-weight aggregator (baseline b)
+    init_seed: int = 0  # random init of the aggregator (and of the random-weight baseline)
+    probe: ProbeConfig = field(default_factory=ProbeConfig)
+
+    def __post_init__(self):
+        _check(len(self.tasks) > 0, "pretrain.tasks", self.tasks, "list at least one MetaWorld v3 task")
+        for task in self.tasks:
+            _check(task.endswith("-v3"), "pretrain.tasks", task, "must be a MetaWorld v3 task")
+        for cam in self.cameras:
+            _check(cam in CAMERAS, "pretrain.cameras", cam, f"unknown camera; choose from {list(CAMERAS)}")
+        _check(len(set(self.cameras)) == len(self.cameras), "pretrain.cameras", self.cameras, "no duplicates")
+        _check(2 <= self.min_views <= self.views_per_scene, "pretrain.min_views", self.min_views,
+               f"must be in [2, pretrain.views_per_scene ({self.views_per_scene})]")
+        _check(self.views_per_scene <= len(self.cameras), "pretrain.views_per_scene", self.views_per_scene,
+               f"must be <= the number of pretrain.cameras ({len(self.cameras)})")
+        _check(self.image_size % VGGT_PATCH_SIZE == 0 and self.image_size > 0, "pretrain.image_size",
+               self.image_size, f"must be a positive multiple of {VGGT_PATCH_SIZE}")
+        for name in ("max_depth", "lr"):
+            _check(getattr(self, name) > 0, f"pretrain.{name}", getattr(self, name), "must be > 0")
+        for name in ("position_jitter", "rotation_jitter", "action_noise", "weight_decay", "camera_weight", "rotation_weight",
+                     "depth_weight", "gradient_weight", "confidence_alpha"):
+            _at_least(f"pretrain.{name}", getattr(self, name), 0)
+        _check(self.rotation_jitter < 90, "pretrain.rotation_jitter", self.rotation_jitter, "must be < 90 degrees")
+        _check(0 <= self.random_action_episodes <= 1, "pretrain.random_action_episodes",
+               self.random_action_episodes, "must be a fraction in [0, 1]")
+        for name in ("episodes_per_task", "frames_per_episode", "workers", "steps", "batch_size", "threads",
+                     "checkpoint_every", "log_every", "eval_batch_size", "head_features", "camera_hidden"):
+            _at_least(f"pretrain.{name}", getattr(self, name), 1)
+        _at_least("pretrain.baseline_steps", self.baseline_steps, 0)
+        _at_least("pretrain.warmup_steps", self.warmup_steps, 0)
+        _check(1 <= self.heldout_episodes < self.episodes_per_task, "pretrain.heldout_episodes",
+               self.heldout_episodes, f"must be in [1, pretrain.episodes_per_task - 1 ({self.episodes_per_task - 1})]")
+        _check(self.frames_per_episode <= self.max_episode_steps, "pretrain.frames_per_episode",
+               self.frames_per_episode, f"must be <= pretrain.max_episode_steps ({self.max_episode_steps})")
+        _check(1 <= self.max_episode_steps <= METAWORLD_MAX_PATH_LENGTH, "pretrain.max_episode_steps",
+               self.max_episode_steps, f"must be in [1, {METAWORLD_MAX_PATH_LENGTH}]")
+        _check(self.head_features % 4 == 0, "pretrain.head_features", self.head_features, "must be a multiple of 4")
+        _check(len(self.depth_layers) > 0, "pretrain.depth_layers", self.depth_layers, "list at least one layer")
+        _at_least("pretrain.seed", self.seed, 0)
+
+
+@dataclass
 class PolicyConfig:
     """The diffusion policy every method shares: horizons, the FiLM 1D U-Net and the DDIM scheduler."""
 
@@ -380,6 +497,7 @@ class Params:
     viewpoint: ViewpointConfig = field(default_factory=ViewpointConfig)
     bench: BenchConfig = field(default_factory=BenchConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    pretrain: PretrainConfig = field(default_factory=PretrainConfig)
 
     def __post_init__(self):
         _check(len(self.tasks) > 0, "tasks", self.tasks, "list at least one MetaWorld v3 task")
@@ -394,6 +512,9 @@ class Params:
         known = set(metaworld_task_names())
         for task in self.tasks:
             _check(task in known, f"tasks.{task}", task,
+                   f"not a MetaWorld v3 env; choose from {sorted(known)}")
+        for task in self.pretrain.tasks + [self.pretrain.probe.task]:
+            _check(task in known, "pretrain.tasks" if task in self.pretrain.tasks else "pretrain.probe.task", task,
                    f"not a MetaWorld v3 env; choose from {sorted(known)}")
         _check(self.viewpoint.task in self.tasks, "viewpoint.task", self.viewpoint.task,
                f"must be one of the pipeline's tasks {sorted(self.tasks)}")

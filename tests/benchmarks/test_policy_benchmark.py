@@ -1,9 +1,6 @@
 """Policy-side speed on this CPU, at the default params: one closed-loop policy call, and training steps
 on cached tokens against the same step with the frozen encoder run on the fly (ratio in one run)."""
 
-import statistics
-import time
-
 import pytest
 import torch
 
@@ -11,6 +8,7 @@ from vggtdp.config import load_params
 from vggtdp.encoders.tokens import FrameTokenCache, build_frozen_encoder
 from vggtdp.policies.diffusion import DiffusionPolicy
 from vggtdp.policies.methods import METHODS
+from tests.benchmarks.timing import median_seconds
 from tests.conftest import PROJECT_ROOT
 
 PARAMS = load_params(PROJECT_ROOT / "params.yaml")
@@ -39,15 +37,6 @@ def policy(encoder):
                            "gripper": torch.rand(100, 1)})
     return policy
 
-
-def _median_s(fn, rounds=3):
-    fn()
-    times = []
-    for _ in range(rounds):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 @pytest.mark.benchmark(group="policy-call")
@@ -85,8 +74,8 @@ def test_training_on_cached_tokens_against_encoding_on_the_fly(benchmark, encode
         loss.backward()
         optimizer.step()
 
-    on_cached = _median_s(lambda: step(cached))
-    on_the_fly = _median_s(lambda: step(encoder(images.flatten(0, 1)).unflatten(0, (batch, p.n_obs_steps))))
+    on_cached = median_seconds(lambda: step(cached))
+    on_the_fly = median_seconds(lambda: step(encoder(images.flatten(0, 1)).unflatten(0, (batch, p.n_obs_steps))))
     benchmark.extra_info.update(batch=batch, cached_samples_per_s=batch / on_cached,
                                 on_the_fly_samples_per_s=batch / on_the_fly, speedup=on_the_fly / on_cached)
     benchmark.pedantic(step, args=(cached,), rounds=3, warmup_rounds=1)

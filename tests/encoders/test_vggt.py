@@ -94,10 +94,10 @@ def test_num_layers_and_last_only_give_the_same_outputs():
 def test_presets_and_their_sizes():
     assert set(PRESETS) >= {"vggt-1b", "cpu-small"}
     small = build_aggregator(preset_config("cpu-small"))
-    assert count_parameters(small) == 21_535_872
+    assert count_parameters(small) == 4_137_280
     copy = preset_config("cpu-small")
     copy["depth"] = 1
-    assert PRESETS["cpu-small"]["depth"] == 6  # preset_config hands out a copy
+    assert PRESETS["cpu-small"]["depth"] == 4  # preset_config hands out a copy
     with pytest.raises(ValueError, match="'vggt-2b'.*allowed"):
         preset_config("vggt-2b")
 

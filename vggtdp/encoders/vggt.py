@@ -46,16 +46,21 @@ PRESETS: dict[str, dict] = {
         "patch_embed_depth": 24,
         "patch_embed_heads": 16,
     },
-    # A ~21M-parameter aggregator that a 2-core CPU can run in closed loop.
+    # A 4.1M-parameter aggregator that a 2-core CPU can pretrain (stage `pretrain`) and run in closed loop:
+    # a one-block DINOv2 patch embed (its absolute position embedding is what lets the camera token
+    # locate the scene in the image; the conv patch embed has none) + 4 frame/global pairs.
     "cpu-small": {
         "img_size": 112,
         "patch_size": 14,
-        "embed_dim": 384,
-        "depth": 6,
+        "embed_dim": 192,
+        "depth": 4,
         "num_heads": 6,
         "mlp_ratio": 4.0,
         "num_register_tokens": 4,
-        "patch_embed": "conv",
+        "patch_embed": "dinov2",
+        "patch_embed_dim": 192,
+        "patch_embed_depth": 1,
+        "patch_embed_heads": 6,
     },
 }
 

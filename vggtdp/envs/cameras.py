@@ -95,6 +95,19 @@ class CameraRig:
                 data.cam_xmat[cid] = original
         return frames
 
+    def render_moved(self, data: mujoco.MjData, name: str, *, offset=(0.0, 0.0, 0.0), rpy=(0.0, 0.0, 0.0),
+                     depth: bool = True) -> CameraFrame:
+        """One render of camera `name` moved by `offset` (metres, world axes) and turned by roll/pitch/yaw
+        (degrees, about its own axes); the frame's extrinsics are the moved camera's. The pose is restored."""
+        cid = self.ids[name]
+        position, orientation = data.cam_xpos[cid].copy(), data.cam_xmat[cid].copy()
+        data.cam_xpos[cid] = position + np.asarray(offset, dtype=np.float64)
+        data.cam_xmat[cid] = (orientation.reshape(3, 3) @ rotation_from_rpy(*rpy)).ravel()
+        try:
+            return self._render_one(data, name, cid, depth)
+        finally:
+            data.cam_xpos[cid], data.cam_xmat[cid] = position, orientation
+
     def _render_one(self, data, name, cid, depth) -> CameraFrame:
         self.renderer.update_scene(data, camera=cid)
         if self.fast:

@@ -45,8 +45,13 @@ def _cell(value) -> str:
     return "n/a" if value is None else f"{value[0]:.1f} ± {value[1]:.1f}"
 
 
-def markdown(table: dict, methods: list[str], notes: list[str]) -> str:
-    head = "| task | " + " | ".join(f"{_name(m)} (ours) | {_name(m)} (paper)" for m in methods) + " |"
+def markdown(table: dict, methods: list[str], notes: list[str], labels: dict[str, str] | None = None,
+             geometry: dict | None = None) -> str:
+    """`labels`: extra text for a method's column (VGGT-DP: the encoder weights it used);
+    `geometry`: the pretrain stage's metrics, shown as a second table."""
+    labels = labels or {}
+    head = "| task | " + " | ".join(f"{_name(m)}{' ' + labels[m] if m in labels else ''} (ours) | {_name(m)} (paper)"
+                                    for m in methods) + " |"
     lines = ["# Results", "", "Success rate (%), mean ± std over training seeds of each seed's top-k evaluations.", "",
              head, "|---|" + "---|---|" * len(methods)]
     for row in table["rows"]:
@@ -56,9 +61,32 @@ def markdown(table: dict, methods: list[str], notes: list[str]) -> str:
     fmt = lambda v: "n/a" if v is None else f"{v:.1f}"  # noqa: E731
     lines.append("| **average** | " + " | ".join(f"**{fmt(avg[m]['ours'])}** | {fmt(avg[m]['paper'])}"
                                               for m in methods) + " |")
-    lines += ["", *[f"- {n}" for n in notes], "", "![success](success.png)", "", "![viewpoint](viewpoint.png)", "",
-              "![latency](latency.png)", ""]
+    lines += ["", *[f"- {n}" for n in notes], ""]
+    if geometry:
+        lines += geometry_table(geometry)
+    lines += ["![success](success.png)", "", "![viewpoint](viewpoint.png)", "", "![latency](latency.png)", ""]
     return "\n".join(lines)
+
+
+def geometry_table(metrics: dict) -> list[str]:
+    """The encoder's geometry evidence (metrics/pretrain.json of the pretrain stage)."""
+    rows = [("pretrained (shipped weights)", metrics.get("pretrained")),
+            ("per-camera mean depth and pose", metrics.get("mean_baseline")),
+            ("random weights + trained heads", metrics.get("random_weights_trained_heads"))]
+    lines = ["## Encoder geometry (held-out pretraining scenes)", "",
+             "| encoder | depth AbsRel | depth δ<1.25 | rotation error (median °) | translation error (median m) |",
+             "|---|---|---|---|---|"]
+    for name, m in rows:
+        if m:
+            lines.append(f"| {name} | {m['depth_abs_rel']:.3f} | {m['depth_delta1']:.3f} | "
+                         f"{m['rotation_error_deg_median']:.2f} | {m['translation_error_m_median']:.3f} |")
+    probe = metrics.get("probe")
+    if probe:
+        lines += ["", f"Linear probe R² (frozen tokens → end-effector and object positions, {probe['task']}, "
+                      f"{probe['pretrained']['train_frames']} training frames): pretrained "
+                      f"{probe['pretrained']['mean_r2']:.3f}, random weights {probe['random_weights']['mean_r2']:.3f}, "
+                      f"raw pixels {probe['raw_pixels']['mean_r2']:.3f}."]
+    return lines + [""]
 
 
 def success_figure(table: dict, methods: list[str], out: Path) -> Path:

@@ -1,0 +1,91 @@
+"""Every method of the default params on this machine, measured in one run: parameter counts, training
+samples/s at the default batch size, and the closed-loop policy call at batch 1 (for VGGT-DP this
+includes encoding the newest frame with FTR; DP runs its ResNets on the window, DP3 its PointNet).
+
+`scripts/test.sh tests/benchmarks/test_methods_benchmark.py -s` prints the table the issue notes quote.
+"""
+
+import pytest
+import torch
+
+from tests.benchmarks.timing import median_seconds
+from tests.conftest import PROJECT_ROOT
+from vggtdp.config import load_params
+from vggtdp.encoders.tokens import FrameTokenCache, build_frozen_encoder
+from vggtdp.policies.methods import METHODS, build_policy
+
+PARAMS = load_params(PROJECT_ROOT / "params.yaml")
+P = PARAMS.policy
+SIZE = PARAMS.env.image_size
+
+
+class _Shapes:
+    """What `build_encoder` reads from a dataset: the shapes of its arrays."""
+
+    def __init__(self, method, encoder):
+        views = len(METHODS[method].cameras(PARAMS))
+        self.arrays = {"tokens": torch.zeros(1, views, encoder.num_tokens, encoder.token_dim),
+                       "rgb": torch.zeros(1, views, SIZE, SIZE, 3, dtype=torch.uint8)}
+
+
+def _obs(method, encoder, batch, views):
+    """One observation window per sample, as the dataset (training) or the env runner gives it."""
+    obs = {"proprio": torch.randn(batch, P.n_obs_steps, 10), "gripper": torch.rand(batch, P.n_obs_steps, 1)}
+    if method == "vggt_dp":
+        obs["tokens"] = torch.randn(batch, P.n_obs_steps, views, encoder.num_tokens, encoder.token_dim)
+    elif method == "dp":
+        obs["rgb"] = torch.randint(0, 256, (batch, P.n_obs_steps, views, SIZE, SIZE, 3), dtype=torch.uint8)
+    elif method == "dp3":
+        obs["point_cloud"] = torch.randn(batch, P.n_obs_steps, PARAMS.point_cloud.num_points, 3)
+    return obs
+
+
+
+@pytest.fixture(scope="module")
+def encoder():
+    e = PARAMS.encoder
+    return build_frozen_encoder(e.arch, None, e.seed, image_size=e.image_size, dtype=e.dtype, view_mode=e.view_mode)
+
+
+@pytest.mark.benchmark(group="methods")
+@pytest.mark.parametrize("method", sorted(PARAMS.methods))
+def test_method_speed_at_the_default_params(benchmark, method, encoder):
+    torch.set_num_threads(PARAMS.train.threads)
+    views = len(METHODS[method].cameras(PARAMS))
+    policy = build_policy(method, PARAMS, _Shapes(method, encoder))
+    policy.fit_normalizer({"action": torch.rand(100, 4) * 2 - 1, "proprio": torch.randn(100, 10),
+                           "gripper": torch.rand(100, 1)})
+    batch = PARAMS.train.batch_size
+    train_obs = _obs(method, encoder, batch, views)
+    action = torch.rand(batch, P.horizon, 4) * 2 - 1
+    optimizer = torch.optim.AdamW(policy.parameters(), lr=1e-4)
+
+    def train_step():
+        loss = policy.compute_loss({"obs": train_obs, "action": action})["total"]
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+
+    policy.train()
+    step_s = median_seconds(train_step)
+    policy.eval()
+    call_obs = _obs(method, encoder, 1, views)
+    cache = FrameTokenCache(encoder, n_obs_steps=P.n_obs_steps, batch_size=1)
+    frame = torch.randint(0, 256, (1, views, PARAMS.encoder.image_size, PARAMS.encoder.image_size, 3),
+                          dtype=torch.uint8)
+    cache.push(frame)
+
+    def call():
+        if method == "vggt_dp":  # the closed loop encodes the newest frame, the cache holds the rest
+            call_obs["tokens"] = cache.push(frame)
+        with torch.no_grad():
+            return policy.predict_action(call_obs)["action"]
+
+    call_s = median_seconds(call)
+    counts = policy.parameter_counts()
+    benchmark.extra_info.update(method=method, parameters=counts, train_batch=batch,
+                                train_samples_per_s=batch / step_s, policy_call_ms=1000 * call_s, views=views)
+    benchmark.pedantic(call, rounds=3, warmup_rounds=0)
+    print(f"\n{method}: {counts['total'] / 1e6:.2f}M parameters (encoder {counts['obs_encoder'] / 1e6:.2f}M), "
+          f"training {batch / step_s:.1f} samples/s at batch {batch}, policy call {1000 * call_s:.1f} ms at batch 1")
+    assert call().shape == (1, P.n_action_steps, 4)

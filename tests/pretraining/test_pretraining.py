@@ -1,0 +1,180 @@
+"""The geometry model's checkpoint, the scene store and a tiny pretraining run on real renders."""
+
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from tests.conftest import TINY_AGGREGATOR
+from vggtdp.config import PretrainConfig, ProbeConfig
+from vggtdp.encoders.tokens import build_frozen_encoder
+from vggtdp.encoders.vggt import CheckpointMismatchError, build_aggregator, load_official_checkpoint
+from vggtdp.pretraining.model import GeometryModel, load_geometry_model, save_geometry_checkpoint
+from vggtdp.pretraining.probe import r2_score, ridge_probe
+from vggtdp.pretraining.scenes import SceneStoreError, data_fingerprint, ensure_scenes, load_scene_sets, open_scene_store
+from vggtdp.pretraining.trainer import evaluate_geometry, mean_baseline, pretrain
+
+TINY_ARCH = {**TINY_AGGREGATOR, "img_size": 56}
+
+
+def tiny_model(seed=0):
+    torch.manual_seed(seed)
+    return GeometryModel(TINY_ARCH, depth_layers=[0, 1], head_features=8, camera_hidden=16)
+
+
+def test_forward_shapes():
+    out = tiny_model()(torch.rand(2, 3, 3, 56, 56))
+    assert out["pose_encoding"].shape == (2, 3, 9)
+    assert out["depth"].shape == out["depth_conf"].shape == (2, 3, 56, 56)
+    assert torch.all(out["depth"] > 0) and torch.all(out["depth_conf"] > 0)
+
+
+def test_checkpoint_has_the_official_layout_and_loads_like_vggt_1b(tmp_path):
+    model = tiny_model()
+    path = save_geometry_checkpoint(model, tmp_path / "geo.safetensors", dtype=torch.float32)
+    from safetensors.torch import load_file
+
+    prefixes = {key.split(".")[0] for key in load_file(str(path))}
+    assert prefixes == {"aggregator", "camera_head", "depth_head"}
+    aggregator = build_aggregator(TINY_ARCH)
+    info = load_official_checkpoint(aggregator, path)
+    assert info["skipped"] == len(model.camera_head.state_dict()) + len(model.depth_head.state_dict())
+    images = torch.rand(1, 2, 3, 56, 56)
+    torch.testing.assert_close(aggregator(images)[0][-1], model.aggregator(images)[0][-1])
+    # the frozen encoder of the tokens stage takes the file as its checkpoint
+    encoder = build_frozen_encoder(TINY_ARCH, str(path), image_size=56, dtype="fp32")
+    assert encoder.weights.startswith("sha256:")
+    # and the whole model comes back from it
+    again = load_geometry_model(path)
+    torch.testing.assert_close(again(images)["depth"], model.eval()(images)["depth"])
+
+
+def test_fp16_checkpoint_stays_close(tmp_path):
+    model = tiny_model().eval()
+    path = save_geometry_checkpoint(model, tmp_path / "geo.safetensors")
+    images = torch.rand(1, 2, 3, 56, 56)
+    torch.testing.assert_close(load_geometry_model(path)(images)["depth"], model(images)["depth"], atol=2e-2, rtol=2e-2)
+
+
+def test_checkpoint_of_another_architecture_is_refused_by_name(tmp_path):
+    path = save_geometry_checkpoint(tiny_model(), tmp_path / "geo.safetensors")
+    with pytest.raises(CheckpointMismatchError, match="shape mismatch: aggregator.camera_token"):
+        load_official_checkpoint(build_aggregator({**TINY_ARCH, "embed_dim": 64, "num_heads": 4}), path)
+
+
+def test_missing_checkpoint_names_the_stage(tmp_path):
+    with pytest.raises(FileNotFoundError, match="dvc repro pretrain"):
+        load_geometry_model(tmp_path / "nope.safetensors")
+
+
+TINY_DATA = dict(tasks=["reach-v3", "button-press-topdown-v3"], cameras=["corner", "corner2", "corner3"],
+                 views_per_scene=3, image_size=56, episodes_per_task=2, heldout_episodes=1, frames_per_episode=3,
+                 max_episode_steps=20, workers=1, batch_size=4, steps=60, warmup_steps=2, lr=2e-3,
+                 depth_layers=[0, 1], head_features=8, camera_hidden=16, threads=1, checkpoint_every=10,
+                 log_every=5, baseline_steps=0, probe=ProbeConfig(cameras=["corner2"], max_steps=8))
+
+
+@pytest.fixture(scope="module")
+def scenes(tmp_path_factory):
+    cfg = PretrainConfig(**TINY_DATA)
+    path = tmp_path_factory.mktemp("scenes") / "scenes.zarr"
+    root, reused = ensure_scenes(cfg, path, progress=False)
+    assert not reused
+    return cfg, path, root
+
+
+def test_scene_store_contents(scenes):
+    cfg, path, root = scenes
+    train, heldout = load_scene_sets(root)
+    assert (len(train), len(heldout)) == (2 * 1 * 3, 2 * 1 * 3)  # the last episode of each task is held out
+    assert train.images.shape == (6, 3, 56, 56, 3) and train.images.dtype == torch.uint8
+    assert float((train.depth > 0).float().mean()) > 0.3  # the table and arm are within max_depth
+    # every view is a different standard camera, moved: no two views share a pose
+    poses = train.cam_to_world[0]
+    assert len({tuple(np.round(p[:3, 3].numpy(), 4)) for p in poses}) == 3
+    assert set(train.camera_index.flatten().tolist()) <= {0, 1, 2}
+
+
+def test_scene_store_is_reused_with_same_settings_and_refused_with_others(scenes):
+    cfg, path, _ = scenes
+    assert ensure_scenes(cfg, path, progress=False)[1] is True
+    other = PretrainConfig(**{**TINY_DATA, "rotation_jitter": 5.0})
+    assert data_fingerprint(other) != data_fingerprint(cfg)
+    with pytest.raises(SceneStoreError, match="other settings"):
+        open_scene_store(path, other)
+
+
+def test_damaged_scene_store_is_detected(scenes, tmp_path):
+    cfg, path, _ = scenes
+    copy = tmp_path / "scenes.zarr"
+    shutil.copytree(path, copy)
+    chunk = next((copy / "images" / "c").rglob("*"))
+    while chunk.is_dir():
+        chunk = next(chunk.rglob("*"))
+    chunk.unlink()
+    with pytest.raises(SceneStoreError, match="chunk files of 'images' are missing"):
+        open_scene_store(copy, cfg)
+    with pytest.raises(SceneStoreError, match="does not exist"):
+        open_scene_store(tmp_path / "none.zarr", cfg)
+
+
+def test_tiny_pretraining_reduces_the_loss_and_resumes_exactly(scenes, tmp_path):
+    cfg, path, root = scenes
+    train, heldout = load_scene_sets(root)
+    fingerprint = data_fingerprint(cfg)
+    logged = []
+    model = tiny_model()
+    before, _ = evaluate_geometry(model, heldout, cfg)
+    pretrain(model, train, cfg, tmp_path / "a.pt", data_fingerprint=fingerprint, progress=False,
+             log_metrics=lambda metrics, step: logged.append(metrics["pretrain/total"]))
+    assert logged[-1] < 0.8 * logged[0]
+    after, _ = evaluate_geometry(model, heldout, cfg)
+    assert after["depth_abs_rel"] < before["depth_abs_rel"]
+
+    # killed after step 10 (the first checkpoint), then rerun: the same weights as without the kill
+    def kill_at_15(metrics, step):
+        if step == 15:
+            raise KeyboardInterrupt
+
+    interrupted = tiny_model()
+    with pytest.raises(KeyboardInterrupt):
+        pretrain(interrupted, train, cfg, tmp_path / "b.pt", data_fingerprint=fingerprint, progress=False,
+                 log_metrics=kill_at_15)
+    resumed = tiny_model()
+    result = pretrain(resumed, train, cfg, tmp_path / "b.pt", data_fingerprint=fingerprint, progress=False)
+    assert result.resumed_from_step == 10
+    for a, b in zip(resumed.state_dict().values(), model.state_dict().values()):
+        torch.testing.assert_close(a, b)
+
+
+def test_heads_only_training_leaves_the_aggregator_untouched(scenes, tmp_path):
+    cfg, _, root = scenes
+    train, _ = load_scene_sets(root)
+    model = tiny_model()
+    frozen = {k: v.clone() for k, v in model.aggregator.state_dict().items()}
+    pretrain(model, train, cfg, tmp_path / "h.pt", data_fingerprint="x", steps=3, heads_only=True, progress=False)
+    for key, value in model.aggregator.state_dict().items():
+        assert torch.equal(value, frozen[key]), key
+
+
+def test_mean_baseline_is_exact_when_every_scene_is_the_same(scenes):
+    _, _, root = scenes
+    train, _ = load_scene_sets(root)
+    same = train.subset([0, 0, 0])
+    metrics = mean_baseline(same, same)
+    assert metrics["depth_abs_rel"] < 1e-6 and metrics["rotation_error_deg_median"] < 1e-3
+
+
+def test_ridge_probe_finds_a_linear_signal_and_not_noise():
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(120, 50))
+    episodes = np.repeat(np.arange(4), 30)
+    signal = {"y": X[:, :3] @ rng.normal(size=(3, 3))}
+    noise = {"y": rng.normal(size=(120, 3))}
+    assert ridge_probe({"x": X}, signal, episodes, train_episodes=2)["y"]["r2"] > 0.95
+    assert ridge_probe({"x": X}, noise, episodes, train_episodes=2)["y"]["r2"] < 0.1
+    # of two feature sets, cross-validation on the training episodes picks the informative one
+    both = ridge_probe({"noise": rng.normal(size=(120, 50)), "x": X}, signal, episodes, train_episodes=2)
+    assert both["y"]["setting"] == "x"
+    assert r2_score(signal["y"], signal["y"]) == 1.0

@@ -1,0 +1,185 @@
+"""The geometry model pretrained on simulator renders: the project's VGGT aggregator + a camera head on
+the camera token + a light dense depth head (with confidence) on patch tokens of several layers.
+
+Parameter names follow the official VGGT checkpoint: `aggregator.*`, `camera_head.*`, `depth_head.*`,
+so `vggtdp.encoders.vggt.load_official_checkpoint` loads the aggregator out of the file like VGGT-1B's.
+The heads are lighter than VGGT's (an MLP instead of the iterative camera trunk, a small convolutional
+upsampler instead of the DPT), sized for a 2-core CPU.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from vggtdp.encoders.vggt import build_aggregator, validate_config
+from vggtdp.pretraining.geometry import POSE_ENCODING_DIM, relative_pose_encoding
+
+FORMAT = "vggtdp-geometry-1"
+
+
+class CameraHead(nn.Module):
+    """Last layer's tokens -> pose encoding [B, S, 9]: the camera token, and (attention_pool) the view's patch
+    tokens pooled by attention with the camera token as the query, through an MLP."""
+
+    def __init__(self, token_dim: int, hidden: int, attention_pool: bool = False, heads: int = 4):
+        super().__init__()
+        self.norm = nn.LayerNorm(token_dim)
+        self.attention_pool = attention_pool
+        width = token_dim
+        if attention_pool:
+            self.patch_norm = nn.LayerNorm(token_dim)
+            self.pool = nn.MultiheadAttention(token_dim, heads, batch_first=True)
+            width = 2 * token_dim
+        self.mlp = nn.Sequential(nn.Linear(width, hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU(),
+                                 nn.Linear(hidden, POSE_ENCODING_DIM))
+
+    def set_prior(self, mean_encoding: torch.Tensor) -> None:
+        """Start from the mean pose (of the training set): the head then learns the deviations."""
+        with torch.no_grad():
+            self.mlp[-1].weight.mul_(0.1)
+            self.mlp[-1].bias.copy_(mean_encoding)
+
+    def forward(self, camera_tokens: torch.Tensor, patch_tokens: torch.Tensor | None = None) -> torch.Tensor:
+        x = self.norm(camera_tokens)
+        if self.attention_pool:
+            B, S, N, D = patch_tokens.shape
+            patches = self.patch_norm(patch_tokens).reshape(B * S, N, D)
+            pooled, _ = self.pool(x.reshape(B * S, 1, D), patches, patches, need_weights=False)
+            x = torch.cat((x, pooled.reshape(B, S, D)), dim=-1)
+        return self.mlp(x)
+
+
+def _conv_block(c_in: int, c_out: int) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(c_in, c_out, 3, padding=1), nn.GroupNorm(min(8, c_out), c_out), nn.GELU())
+
+
+class DepthHead(nn.Module):
+    """Patch tokens of `len(layers)` aggregator layers -> metric depth and confidence at full resolution.
+
+    Each layer's tokens are normalised and projected, summed on the patch grid, then upsampled in
+    three bilinear steps (to 1/4, 1/2 and full size) with a conv block after each. Depth = exp(x)
+    (positive, metres), confidence = 1 + exp(y) (as VGGT: >= 1, so the depth error keeps its gradient
+    everywhere and the -alpha * log(c) term only up-weights pixels it predicts well)."""
+
+    def __init__(self, token_dim: int, layers: list[int], features: int):
+        super().__init__()
+        self.layers = list(layers)
+        self.project = nn.ModuleList(nn.Sequential(nn.LayerNorm(token_dim), nn.Linear(token_dim, features))
+                                     for _ in self.layers)
+        widths = [features, features, features // 2, features // 4]
+        self.grid = _conv_block(widths[0], widths[1])
+        self.up = nn.ModuleList(_conv_block(widths[i], widths[i + 1]) for i in range(1, 3))
+        self.last = _conv_block(widths[3], widths[3])
+        self.out = nn.Conv2d(widths[3], 2, 3, padding=1)
+        self.log_depth_bias = nn.Parameter(torch.zeros(()))
+
+    def set_prior(self, mean_depth: float) -> None:
+        with torch.no_grad():
+            self.log_depth_bias.fill_(float(torch.log(torch.tensor(mean_depth))))
+
+    def forward(self, layer_tokens: list[torch.Tensor], image_hw: tuple[int, int], patch_size: int):
+        """layer_tokens: one [B, S, N_p, 2C] tensor per entry of `layers` -> depth, confidence [B, S, H, W]."""
+        B, S, N, _ = layer_tokens[0].shape
+        H, W = image_hw
+        rows, cols = H // patch_size, W // patch_size
+        x = sum(project(tokens) for project, tokens in zip(self.project, layer_tokens))
+        x = x.reshape(B * S, rows, cols, -1).permute(0, 3, 1, 2)
+        x = self.grid(x)
+        for block, scale in zip(self.up, (4, 2)):
+            x = block(F.interpolate(x, size=(H // scale, W // scale), mode="bilinear", align_corners=False))
+        x = self.last(F.interpolate(x, size=(H, W), mode="bilinear", align_corners=False))
+        x = self.out(x).float()
+        depth = torch.exp(x[:, 0] + self.log_depth_bias)
+        confidence = 1 + torch.exp(x[:, 1].clamp(max=10.0))  # >= 1 (VGGT): hard pixels are never ignored
+        return depth.reshape(B, S, H, W), confidence.reshape(B, S, H, W)
+
+
+class GeometryModel(nn.Module):
+    """images [B, S, 3, H, W] in [0, 1] -> {"pose_encoding" [B, S, 9], "depth", "depth_conf" [B, S, H, W]}."""
+
+    def __init__(self, arch: dict, depth_layers: list[int], head_features: int, camera_hidden: int,
+                 camera_attention_pool: bool = False, camera_per_view: bool = False):
+        super().__init__()
+        arch = validate_config(dict(arch))
+        depth = arch["depth"]
+        bad = [i for i in depth_layers if not -depth <= i < depth]
+        if bad or not depth_layers:
+            raise ValueError(f"depth head layers {depth_layers}: each must index the aggregator's {depth} layers")
+        self.arch = arch
+        self.depth_layers = [i % depth for i in depth_layers]
+        self.head_features, self.camera_hidden = head_features, camera_hidden
+        self.camera_attention_pool = camera_attention_pool
+        # per_view: each view's camera token gives its pose in a scene frame the model learns, and the
+        # relative encoding is computed from them (a fixed scene has such a frame; the composition is exact)
+        self.camera_per_view = camera_per_view
+        token_dim = 2 * arch["embed_dim"]
+        self.aggregator = build_aggregator(arch)
+        self.camera_head = CameraHead(token_dim, camera_hidden, camera_attention_pool)
+        self.depth_head = DepthHead(token_dim, self.depth_layers, head_features)
+
+    def heads_config(self) -> dict:
+        return {"depth_layers": self.depth_layers, "head_features": self.head_features,
+                "camera_hidden": self.camera_hidden, "camera_attention_pool": self.camera_attention_pool,
+                "camera_per_view": self.camera_per_view}
+
+    def forward_heads(self, layers: list[torch.Tensor], start: int, image_hw) -> dict:
+        """The heads on aggregator outputs (all layers), for callers that ran the aggregator themselves."""
+        pose = self.camera_head(layers[-1][:, :, 0], layers[-1][:, :, start:]).float()
+        if self.camera_per_view:
+            pose = relative_pose_encoding(pose)
+        depth, confidence = self.depth_head([layers[i][:, :, start:] for i in self.depth_layers], image_hw,
+                                            self.aggregator.patch_size)
+        return {"pose_encoding": pose.float(), "depth": depth, "depth_conf": confidence}
+
+    def forward(self, images: torch.Tensor) -> dict:
+        layers, start = self.aggregator(images)
+        return self.forward_heads(layers, start, images.shape[-2:])
+
+
+def save_geometry_checkpoint(model: GeometryModel, path: str | Path, metadata: dict | None = None,
+                             dtype: torch.dtype = torch.float16) -> Path:
+    """One .safetensors file in the official layout (aggregator.*, camera_head.*, depth_head.*), tensors in
+    `dtype`; the architecture and head settings go into its metadata so `load_geometry_model` can rebuild it.
+    Written to a temporary name and renamed: a kill never leaves half a file."""
+    from safetensors.torch import save_file
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    state = {k: v.detach().to("cpu", dtype if v.is_floating_point() else v.dtype).contiguous()
+             for k, v in model.state_dict().items()}
+    meta = {"format": FORMAT, "arch": json.dumps(model.arch, sort_keys=True),
+            "heads": json.dumps(model.heads_config(), sort_keys=True),
+            **{k: json.dumps(v, sort_keys=True, default=str) for k, v in (metadata or {}).items()}}
+    tmp = path.with_name(path.name + ".tmp")
+    save_file(state, str(tmp), metadata=meta)
+    tmp.replace(path)
+    return path
+
+
+def read_checkpoint_metadata(path: str | Path) -> dict:
+    from safetensors import safe_open
+
+    with safe_open(str(path), framework="pt") as f:
+        meta = f.metadata() or {}
+    return {k: (v if k == "format" else json.loads(v)) for k, v in meta.items()}
+
+
+def load_geometry_model(path: str | Path) -> GeometryModel:
+    """Rebuild a GeometryModel (fp32) from a file written by `save_geometry_checkpoint`."""
+    from safetensors.torch import load_file
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"geometry checkpoint not found: {path} (written by `dvc repro pretrain`)")
+    meta = read_checkpoint_metadata(path)
+    if meta.get("format") != FORMAT:
+        raise ValueError(f"{path} is not a geometry checkpoint of this project (format {meta.get('format')!r}, "
+                         f"expected {FORMAT!r})")
+    model = GeometryModel(meta["arch"], **meta["heads"])
+    model.load_state_dict({k: v.float() for k, v in load_file(str(path)).items()}, strict=True)
+    return model
