@@ -1,11 +1,12 @@
 # Every knob of the pipeline. Parsed and validated by vggtdp/config.py (its dataclasses document each key).
 # Per-task overrides of `demos` go under the task's name; changing one reruns only that task's stages.
-# The CPU default runs three of the paper's ten tasks (about 45 minutes on 2 cores); all ten, see README:
-#   dvc exp run -S '+tasks.disassemble-v3={}' -S '+tasks.peg-unplug-side-v3={}' -S '+tasks.shelf-place-v3={}' \
-#     -S '+tasks.soccer-v3={}' -S '+tasks.sweep-into-v3={}' -S '+tasks.hand-insert-v3={}' -S '+tasks.pick-place-v3={}'
+# The CPU default runs two of the paper's ten tasks for the three methods (about 45 minutes on 2 cores:
+# reach, and stick-pull, the viewpoint task); the others as experiments, e.g. all ten (see README):
+#   dvc exp run -S '+tasks.pick-out-of-hole-v3={}' -S '+tasks.disassemble-v3={}' -S '+tasks.peg-unplug-side-v3={}' \
+#     -S '+tasks.shelf-place-v3={}' -S '+tasks.soccer-v3={}' -S '+tasks.sweep-into-v3={}' -S '+tasks.hand-insert-v3={}' \
+#     -S '+tasks.pick-place-v3={}'
 tasks:
   reach-v3: {}
-  pick-out-of-hole-v3: {}
   stick-pull-v3: {}
 
 env:
