@@ -8,8 +8,6 @@ horizontal, radians). Cameras follow OpenCV axes (x right, y down, z forward).
 
 from __future__ import annotations
 
-import math
-
 import torch
 
 POSE_ENCODING_DIM = 9
@@ -173,7 +171,3 @@ def mean_rotation(rotations: torch.Tensor) -> torch.Tensor:
     u, _, vh = torch.linalg.svd(rotations.double().mean(0))
     fix = torch.diag(torch.tensor([1.0, 1.0, float(torch.sign(torch.det(u @ vh)))], dtype=torch.float64))
     return (u @ fix @ vh).to(rotations.dtype)
-
-
-def fov_from_focal(focal: float, size: int) -> float:
-    return 2 * math.atan(size / (2 * focal))

@@ -65,9 +65,8 @@ def token_features(aggregator, images: np.ndarray, grid: int, batch_size: int = 
 
 def pixel_features(images: np.ndarray, size: int) -> np.ndarray:
     x = torch.from_numpy(images).permute(0, 1, 4, 2, 3).float() / 255.0
-    N, V = x.shape[:2]
     small = F.interpolate(x.flatten(0, 1), size=(size, size), mode="area")
-    return small.reshape(N, -1).numpy()
+    return small.reshape(len(x), -1).numpy()
 
 
 def _ridge_fit(X: np.ndarray, Y: np.ndarray, lam: float):

@@ -10,7 +10,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,6 +31,7 @@ from vggtdp.pretraining.geometry import (
 )
 from vggtdp.pretraining.model import GeometryModel
 from vggtdp.pretraining.scenes import SceneSet
+from vggtdp.runtime import save_atomic
 
 logger = logging.getLogger(__name__)
 TRAIN_KEYS = ("arch", "steps", "batch_size", "lr", "weight_decay", "warmup_steps", "camera_weight", "rotation_weight",
@@ -86,13 +86,6 @@ def settings_fingerprint(cfg: PretrainConfig, data_fingerprint: str, heads_only:
     settings = {k: getattr(cfg, k) for k in TRAIN_KEYS}
     blob = json.dumps({"train": settings, "data": data_fingerprint, "heads_only": heads_only}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
-
-
-def _save_atomic(obj, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
 
 
 def pretrain(model: GeometryModel, scenes: SceneSet, cfg: PretrainConfig, state_path: str | Path, *,
@@ -160,7 +153,7 @@ def pretrain(model: GeometryModel, scenes: SceneSet, cfg: PretrainConfig, state_
                         | {f"{desc}/lr": scheduler.get_last_lr()[0]}, done)
             sums = {}
         if done % cfg.checkpoint_every == 0 or done == steps:
-            _save_atomic({"fingerprint": fingerprint, "step": done, "train_s": train_s, "model": model.state_dict(),
+            save_atomic({"fingerprint": fingerprint, "step": done, "train_s": train_s, "model": model.state_dict(),
                           "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict()}, state_path)
         bar.update(1)
         bar.set_postfix(loss=f"{float(losses['total'].detach()):.3f}", cam=f"{float(losses['camera'].detach()):.3f}")

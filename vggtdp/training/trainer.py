@@ -35,7 +35,7 @@ from tqdm import tqdm
 from vggtdp.config import TrainConfig
 from vggtdp.data.sequence import WindowDataset
 from vggtdp.policies.diffusion import DiffusionPolicy, save_policy
-from vggtdp.runtime import resolve_device
+from vggtdp.runtime import resolve_device, save_atomic
 
 logger = logging.getLogger(__name__)
 CHECKPOINT = "checkpoint.pt"
@@ -77,12 +77,6 @@ def _to(batch, device):
     if isinstance(batch, dict):
         return {k: _to(v, device) for k, v in batch.items()}
     return batch.to(device, non_blocking=True)
-
-
-def _save_atomic(obj, path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)  # a kill mid-save leaves the previous checkpoint intact
 
 
 def _ema_policy(policy: DiffusionPolicy, ema: EMAModel) -> DiffusionPolicy:
@@ -188,7 +182,7 @@ def train_policy(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig,
             states = rng_states()
             if rank == 0:
                 out_dir.mkdir(parents=True, exist_ok=True)
-                _save_atomic({"fingerprint": fingerprint, "epoch": done, "step": step, "model": policy.state_dict(),
+                save_atomic({"fingerprint": fingerprint, "epoch": done, "step": step, "model": policy.state_dict(),
                               "ema": ema.state_dict(), "optimizer": optimizer.state_dict(),
                               "scheduler": scheduler.state_dict(), "rng": states}, checkpoint_path)
         losses = epoch_means
