@@ -1,0 +1,65 @@
+"""Where a geometry-pretraining step spends its time, at the default `pretrain:` params, measured in one run:
+the whole step (forward, losses, backward, AdamW), the aggregator alone (forward and backward) and the
+two heads alone on frozen tokens. Issue 7's targets are compute-bound (the 20-minute budget buys about
+2,200 steps), so this is the figure to move; synthetic images, as the timing does not depend on them.
+
+`scripts/test.sh tests/benchmarks/test_pretrain_benchmark.py -s` prints the split.
+"""
+
+import pytest
+import torch
+
+from tests.benchmarks.timing import median_seconds
+from tests.conftest import PROJECT_ROOT
+from vggtdp.config import load_params
+from vggtdp.pretraining.run import _fresh_model
+from vggtdp.pretraining.trainer import geometry_losses
+
+CFG = load_params(PROJECT_ROOT / "params.yaml").pretrain
+
+
+def _batch(views: int):
+    """One step's batch: cfg.batch_size scenes of `views` views, with targets of the right kinds."""
+    B, H = CFG.batch_size, CFG.image_size
+    images = torch.rand(B, views, 3, H, H)
+    depth = torch.rand(B, views, H, H) * 1.5 + 0.5
+    target = {"pose_encoding": torch.randn(B, views, 9) * 0.1, "depth": depth, "valid": depth < 1.8}
+    return images, target
+
+
+@pytest.mark.benchmark(group="pretrain")
+def test_pretrain_step_time_and_its_split(benchmark):
+    torch.set_num_threads(CFG.threads)
+    model = _fresh_model(CFG)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=CFG.lr, weight_decay=CFG.weight_decay)
+    views = (CFG.min_views + CFG.views_per_scene) // 2  # the mean view count of a training step
+    images, target = _batch(views)
+    model.train()
+
+    def step():
+        losses = geometry_losses(model(images), target, CFG)
+        optimizer.zero_grad(set_to_none=True)
+        losses["total"].backward()
+        optimizer.step()
+        return losses
+
+    def aggregator_only():
+        layers, _ = model.aggregator(images)
+        sum(layer.float().mean() for layer in layers).backward()
+
+    layers, start = model.aggregator(images)
+    frozen = [layer.detach() for layer in layers]
+
+    def heads_only():
+        geometry_losses(model.forward_heads(frozen, start, images.shape[-2:]), target, CFG)["total"].backward()
+
+    step_s, aggregator_s, heads_s = (median_seconds(fn) for fn in (step, aggregator_only, heads_only))
+    benchmark.extra_info.update(batch_scenes=CFG.batch_size, views=views, step_ms=1000 * step_s,
+                                aggregator_fwd_bwd_ms=1000 * aggregator_s, heads_fwd_bwd_ms=1000 * heads_s,
+                                scenes_per_s=CFG.batch_size / step_s,
+                                steps_in_20_min=int(1200 / step_s))
+    losses = benchmark.pedantic(step, rounds=3, warmup_rounds=0)
+    print(f"\npretrain step ({CFG.batch_size} scenes x {views} views, {CFG.image_size} px, {CFG.threads} threads): "
+          f"{1000 * step_s:.0f} ms = {CFG.batch_size / step_s:.1f} scenes/s, {int(1200 / step_s)} steps in 20 min; "
+          f"aggregator forward+backward {1000 * aggregator_s:.0f} ms, heads forward+backward {1000 * heads_s:.0f} ms")
+    assert torch.isfinite(losses["total"])
