@@ -238,7 +238,7 @@ class PretrainConfig:
     camera_hidden: int = 256
     camera_attention_pool: bool = False  # the camera head also attends over its view's patch tokens
     camera_per_view: bool = True  # per-view poses in a learned scene frame, composed to the relative encoding
-    dtype: Literal["auto", "bf16", "fp32"] = "fp32"  # fp32 measured faster than bf16 at this size
+    dtype: Literal["auto", "bf16", "fp32"] = "fp32"  # bf16: matmuls only (attention, heads in float32)
     threads: int = 2
     checkpoint_every: int = 200  # steps; a killed stage resumes from the latest
     log_every: int = 20

@@ -12,6 +12,7 @@ import torch
 from tests.benchmarks.timing import median_seconds
 from tests.conftest import PROJECT_ROOT
 from vggtdp.config import load_params
+from vggtdp.encoders.tokens import resolve_dtype
 from vggtdp.pretraining.run import _fresh_model
 from vggtdp.pretraining.trainer import geometry_losses
 
@@ -36,8 +37,10 @@ def test_pretrain_step_time_and_its_split(benchmark):
     images, target = _batch(views)
     model.train()
 
-    def step():
-        losses = geometry_losses(model(images), target, CFG)
+    def step(bf16=resolve_dtype(CFG.dtype, torch.device("cpu")) == "bf16"):
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):  # as the trainer does
+            pred = model(images)
+        losses = geometry_losses(pred, target, CFG)
         optimizer.zero_grad(set_to_none=True)
         losses["total"].backward()
         optimizer.step()
@@ -53,13 +56,16 @@ def test_pretrain_step_time_and_its_split(benchmark):
     def heads_only():
         geometry_losses(model.forward_heads(frozen, start, images.shape[-2:]), target, CFG)["total"].backward()
 
-    step_s, aggregator_s, heads_s = (median_seconds(fn) for fn in (step, aggregator_only, heads_only))
-    benchmark.extra_info.update(batch_scenes=CFG.batch_size, views=views, step_ms=1000 * step_s,
-                                aggregator_fwd_bwd_ms=1000 * aggregator_s, heads_fwd_bwd_ms=1000 * heads_s,
-                                scenes_per_s=CFG.batch_size / step_s,
-                                steps_in_20_min=int(1200 / step_s))
+    # the same step in float32 and in bf16 (matmuls only), one after the other: their ratio is the figure
+    fp32_s, bf16_s = median_seconds(lambda: step(False)), median_seconds(lambda: step(True))
+    aggregator_s, heads_s = median_seconds(aggregator_only), median_seconds(heads_only)
+    benchmark.extra_info.update(batch_scenes=CFG.batch_size, views=views, fp32_step_ms=1000 * fp32_s,
+                                bf16_step_ms=1000 * bf16_s, bf16_speedup=fp32_s / bf16_s,
+                                fp32_aggregator_fwd_bwd_ms=1000 * aggregator_s, fp32_heads_fwd_bwd_ms=1000 * heads_s,
+                                fp32_steps_in_20_min=int(1200 / fp32_s), bf16_steps_in_20_min=int(1200 / bf16_s))
     losses = benchmark.pedantic(step, rounds=3, warmup_rounds=0)
     print(f"\npretrain step ({CFG.batch_size} scenes x {views} views, {CFG.image_size} px, {CFG.threads} threads): "
-          f"{1000 * step_s:.0f} ms = {CFG.batch_size / step_s:.1f} scenes/s, {int(1200 / step_s)} steps in 20 min; "
-          f"aggregator forward+backward {1000 * aggregator_s:.0f} ms, heads forward+backward {1000 * heads_s:.0f} ms")
+          f"fp32 {1000 * fp32_s:.0f} ms ({int(1200 / fp32_s)} steps in 20 min: aggregator forward+backward "
+          f"{1000 * aggregator_s:.0f} ms, heads {1000 * heads_s:.0f} ms); bf16 matmuls {1000 * bf16_s:.0f} ms "
+          f"({fp32_s / bf16_s:.2f}x)")
     assert torch.isfinite(losses["total"])

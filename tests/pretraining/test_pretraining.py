@@ -30,6 +30,20 @@ def test_forward_shapes():
     assert torch.all(out["depth"] > 0) and torch.all(out["depth_conf"] > 0)
 
 
+def test_bf16_autocast_keeps_attention_and_heads_in_float32_and_stays_close():
+    """The pretraining bf16 mode: matmuls in bf16, the attention and both heads in float32."""
+    model = tiny_model().eval()
+    images = torch.rand(1, 2, 3, 56, 56)
+    with torch.no_grad():
+        exact = model(images)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            fast = model(images)
+    for key in ("pose_encoding", "depth", "depth_conf"):
+        assert fast[key].dtype == torch.float32, key
+    torch.testing.assert_close(fast["depth"], exact["depth"], rtol=0.05, atol=0.05)
+    torch.testing.assert_close(fast["pose_encoding"], exact["pose_encoding"], rtol=0.05, atol=0.05)
+
+
 def test_checkpoint_has_the_official_layout_and_loads_like_vggt_1b(tmp_path):
     model = tiny_model()
     path = save_geometry_checkpoint(model, tmp_path / "geo.safetensors", dtype=torch.float32)

@@ -189,6 +189,10 @@ def rope_tables(positions: torch.Tensor, head_dim: int, base: float = 100.0):
 
 
 class Attention(nn.Module):
+    # Under bf16 autocast, compute the attention itself in float32: on CPU the bf16 flash-attention
+    # backward is about 6x slower than the float32 one (set by training code; inference keeps bf16).
+    float32_attention = False
+
     def __init__(self, dim: int, num_heads: int, qk_norm: bool):
         super().__init__()
         self.num_heads = num_heads
@@ -206,9 +210,13 @@ class Attention(nn.Module):
             cos, sin = (t.to(q.dtype) for t in rope)
             q = q * cos + _rotate_quarters(q) * sin
             k = k * cos + _rotate_quarters(k) * sin
-        if q.dtype != v.dtype:  # under autocast the LayerNorm output stays float32
-            q, k = q.to(v.dtype), k.to(v.dtype)
-        x = F.scaled_dot_product_attention(q, k, v)
+        if self.float32_attention:
+            with torch.autocast(x.device.type, enabled=False):
+                x = F.scaled_dot_product_attention(q.float(), k.float(), v.float())
+        else:
+            if q.dtype != v.dtype:  # under autocast the LayerNorm output stays float32
+                q, k = q.to(v.dtype), k.to(v.dtype)
+            x = F.scaled_dot_product_attention(q, k, v)
         return self.proj(x.transpose(1, 2).reshape(B, N, C))
 
 

@@ -16,7 +16,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from vggtdp.encoders.vggt import build_aggregator, validate_config
+from vggtdp.encoders.vggt import Attention, build_aggregator, validate_config
 from vggtdp.pretraining.geometry import POSE_ENCODING_DIM, relative_pose_encoding
 
 FORMAT = "vggtdp-geometry-1"
@@ -119,6 +119,9 @@ class GeometryModel(nn.Module):
         self.camera_per_view = camera_per_view
         token_dim = 2 * arch["embed_dim"]
         self.aggregator = build_aggregator(arch)
+        for module in self.aggregator.modules():  # bf16 training: matmuls in bf16, attention in float32
+            if isinstance(module, Attention):
+                module.float32_attention = True
         self.camera_head = CameraHead(token_dim, camera_hidden, camera_attention_pool)
         self.depth_head = DepthHead(token_dim, self.depth_layers, head_features)
 
@@ -128,12 +131,15 @@ class GeometryModel(nn.Module):
                 "camera_per_view": self.camera_per_view}
 
     def forward_heads(self, layers: list[torch.Tensor], start: int, image_hw) -> dict:
-        """The heads on aggregator outputs (all layers), for callers that ran the aggregator themselves."""
-        pose = self.camera_head(layers[-1][:, :, 0], layers[-1][:, :, start:]).float()
-        if self.camera_per_view:
-            pose = relative_pose_encoding(pose)
-        depth, confidence = self.depth_head([layers[i][:, :, start:] for i in self.depth_layers], image_hw,
-                                            self.aggregator.patch_size)
+        """The heads on aggregator outputs (all layers), for callers that ran the aggregator themselves.
+        They run in float32 even under bf16 autocast: they are small, and bf16 GroupNorm's backward is slow."""
+        with torch.autocast(layers[-1].device.type, enabled=False):
+            layers = [layer.float() for layer in layers]
+            pose = self.camera_head(layers[-1][:, :, 0], layers[-1][:, :, start:])
+            if self.camera_per_view:
+                pose = relative_pose_encoding(pose)
+            depth, confidence = self.depth_head([layers[i][:, :, start:] for i in self.depth_layers], image_hw,
+                                                self.aggregator.patch_size)
         return {"pose_encoding": pose.float(), "depth": depth, "depth_conf": confidence}
 
     def forward(self, images: torch.Tensor) -> dict:
