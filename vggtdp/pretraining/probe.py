@@ -47,9 +47,11 @@ def collect_probe_frames(cfg: ProbeConfig, image_size: int, *, progress: bool = 
 
 
 @torch.no_grad()
-def token_features(aggregator, images: np.ndarray, grid: int, batch_size: int = 16) -> np.ndarray:
-    """[N, V, H, W, 3] uint8 -> [N, V * (1 + grid^2) * 2C]: last-layer tokens of the V views encoded jointly."""
-    feats = []
+@torch.no_grad()
+def token_features(aggregator, images: np.ndarray, grids, batch_size: int = 16) -> dict[str, np.ndarray]:
+    """[N, V, H, W, 3] uint8 -> {"grid<g>": [N, V * (1 + g^2) * 2C]} for each g in `grids`: last-layer
+    tokens of the V views encoded jointly (once), the patch tokens average-pooled to g x g."""
+    feats = {f"grid{g}": [] for g in grids}
     aggregator.eval()
     for start in range(0, len(images), batch_size):
         x = torch.from_numpy(images[start:start + batch_size]).permute(0, 1, 4, 2, 3).float() / 255.0
@@ -58,9 +60,10 @@ def token_features(aggregator, images: np.ndarray, grid: int, batch_size: int = 
         B, V, _, C = tokens.shape
         rows = x.shape[-1] // aggregator.patch_size
         patches = tokens[:, :, first_patch:].reshape(B * V, rows, rows, C).permute(0, 3, 1, 2)
-        pooled = F.adaptive_avg_pool2d(patches, grid).reshape(B, V, C, grid * grid).transpose(-1, -2)
-        feats.append(torch.cat((tokens[:, :, :1], pooled), dim=2).reshape(B, -1).numpy())
-    return np.concatenate(feats)
+        for g in grids:
+            pooled = F.adaptive_avg_pool2d(patches, g).reshape(B, V, C, g * g).transpose(-1, -2)
+            feats[f"grid{g}"].append(torch.cat((tokens[:, :, :1], pooled), dim=2).reshape(B, -1).numpy())
+    return {name: np.concatenate(parts) for name, parts in feats.items()}
 
 
 def pixel_features(images: np.ndarray, size: int) -> np.ndarray:

@@ -72,13 +72,12 @@ def run_pretraining(cfg: PretrainConfig, *, scenes_path: Path, state_dir: Path, 
     random_agg = _fresh_model(cfg).aggregator
     probe = cfg.probe
 
-    def tokens(aggregator):
-        return {f"grid{g}": token_features(aggregator, frames, g) for g in probe.token_grids}
-
     report["probe"] = {
         "task": probe.task,
-        "pretrained": ridge_probe(tokens(pretrained_agg), targets, episodes, probe.train_episodes),
-        "random_weights": ridge_probe(tokens(random_agg), targets, episodes, probe.train_episodes),
+        "pretrained": ridge_probe(token_features(pretrained_agg, frames, probe.token_grids), targets, episodes,
+                                  probe.train_episodes),
+        "random_weights": ridge_probe(token_features(random_agg, frames, probe.token_grids), targets, episodes,
+                                      probe.train_episodes),
         "raw_pixels": ridge_probe({f"pixels{s}": pixel_features(frames, s) for s in probe.pixel_sizes}, targets,
                                   episodes, probe.train_episodes),
     }

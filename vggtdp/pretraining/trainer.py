@@ -135,7 +135,7 @@ def pretrain(model: GeometryModel, scenes: SceneSet, cfg: PretrainConfig, state_
             if heads_only:
                 with torch.no_grad():
                     layers, start_idx = model.aggregator(batch["images"])
-                pred = model.forward_heads([layer.float() for layer in layers], start_idx, batch["images"].shape[-2:])
+                pred = model.forward_heads(layers, start_idx, batch["images"].shape[-2:])
             else:
                 pred = model(batch["images"])
         losses = geometry_losses(pred, target, cfg)
