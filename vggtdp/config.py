@@ -223,7 +223,7 @@ class PretrainConfig:
     random_action_episodes: float = 0.3  # fraction of episodes driven by random actions instead
     seed: int = 1000000  # episode seeds seed + task_index * episodes_per_task + episode
     workers: int = 2  # render processes, one torch thread each
-    steps: int = 2200
+    steps: int = 2350
     batch_size: int = 8  # scenes per step
     lr: float = 5.0e-4
     weight_decay: float = 0.05
@@ -238,7 +238,7 @@ class PretrainConfig:
     camera_hidden: int = 256
     camera_attention_pool: bool = False  # the camera head also attends over its view's patch tokens
     camera_per_view: bool = True  # per-view poses in a learned scene frame, composed to the relative encoding
-    dtype: Literal["auto", "bf16", "fp32"] = "fp32"  # bf16: matmuls only (attention, heads in float32)
+    dtype: Literal["auto", "bf16", "fp32"] = "bf16"  # bf16: matmuls only (attention, heads in float32)
     threads: int = 2
     checkpoint_every: int = 200  # steps; a killed stage resumes from the latest
     log_every: int = 20

@@ -54,7 +54,7 @@ def test_pretrain_step_time_and_its_split(benchmark):
     frozen = [layer.detach() for layer in layers]
 
     def heads_only():
-        geometry_losses(model.forward_heads(frozen, start, images.shape[-2:]), target, CFG)["total"].backward()
+        geometry_losses(model.forward_heads(frozen, start, images), target, CFG)["total"].backward()
 
     # the same step in float32 and in bf16 (matmuls only), one after the other: their ratio is the figure
     fp32_s, bf16_s = median_seconds(lambda: step(False)), median_seconds(lambda: step(True))

@@ -1,5 +1,6 @@
 """The geometry model's checkpoint, the scene store and a tiny pretraining run on real renders."""
 
+import json
 import shutil
 
 import numpy as np
@@ -10,7 +11,12 @@ from tests.conftest import TINY_AGGREGATOR
 from vggtdp.config import PretrainConfig, ProbeConfig
 from vggtdp.encoders.tokens import build_frozen_encoder
 from vggtdp.encoders.vggt import CheckpointMismatchError, build_aggregator, load_official_checkpoint
-from vggtdp.pretraining.model import GeometryModel, load_geometry_model, save_geometry_checkpoint
+from vggtdp.pretraining.model import (
+    GeometryModel,
+    load_geometry_model,
+    read_checkpoint_metadata,
+    save_geometry_checkpoint,
+)
 from vggtdp.pretraining.probe import r2_score, ridge_probe
 from vggtdp.pretraining.scenes import SceneStoreError, data_fingerprint, ensure_scenes, load_scene_sets, open_scene_store
 from vggtdp.pretraining.trainer import evaluate_geometry, mean_baseline, pretrain
@@ -28,6 +34,17 @@ def test_forward_shapes():
     assert out["pose_encoding"].shape == (2, 3, 9)
     assert out["depth"].shape == out["depth_conf"].shape == (2, 3, 56, 56)
     assert torch.all(out["depth"] > 0) and torch.all(out["depth_conf"] > 0)
+
+
+def test_depth_head_reads_the_image_as_well_as_the_tokens():
+    """Same aggregator tokens, a different image: the depth changes (the image stem places depth edges)."""
+    model = tiny_model().eval()
+    images = torch.rand(1, 2, 3, 56, 56)
+    with torch.no_grad():
+        layers, start = model.aggregator(images)
+        depth = model.forward_heads(layers, start, images)["depth"]
+        other = model.forward_heads(layers, start, images.flip(-1))["depth"]
+    assert not torch.allclose(depth, other)
 
 
 def test_bf16_autocast_keeps_attention_and_heads_in_float32_and_stays_close():
@@ -75,6 +92,16 @@ def test_checkpoint_of_another_architecture_is_refused_by_name(tmp_path):
     path = save_geometry_checkpoint(tiny_model(), tmp_path / "geo.safetensors")
     with pytest.raises(CheckpointMismatchError, match="shape mismatch: aggregator.camera_token"):
         load_official_checkpoint(build_aggregator({**TINY_ARCH, "embed_dim": 64, "num_heads": 4}), path)
+
+
+def test_checkpoint_of_an_older_head_design_is_refused_by_name(tmp_path):
+    from safetensors.torch import load_file, save_file
+
+    path = save_geometry_checkpoint(tiny_model(), tmp_path / "geo.safetensors")
+    meta = {k: (v if k == "format" else json.dumps(v)) for k, v in read_checkpoint_metadata(path).items()}
+    save_file(load_file(str(path)), str(path), metadata={**meta, "format": "vggtdp-geometry-1"})
+    with pytest.raises(ValueError, match="format 'vggtdp-geometry-1', expected 'vggtdp-geometry-2'"):
+        load_geometry_model(path)
 
 
 def test_missing_checkpoint_names_the_stage(tmp_path):

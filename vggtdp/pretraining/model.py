@@ -19,7 +19,7 @@ from torch import nn
 from vggtdp.encoders.vggt import Attention, build_aggregator, validate_config
 from vggtdp.pretraining.geometry import POSE_ENCODING_DIM, relative_pose_encoding
 
-FORMAT = "vggtdp-geometry-1"
+FORMAT = "vggtdp-geometry-2"  # 2: the depth head reads the image too
 
 
 class CameraHead(nn.Module):
@@ -54,17 +54,24 @@ class CameraHead(nn.Module):
         return self.mlp(x)
 
 
+IMAGE_STEM_CHANNELS = 8
+
+
 def _conv_block(c_in: int, c_out: int) -> nn.Sequential:
     return nn.Sequential(nn.Conv2d(c_in, c_out, 3, padding=1), nn.GroupNorm(min(8, c_out), c_out), nn.GELU())
 
 
 class DepthHead(nn.Module):
-    """Patch tokens of `len(layers)` aggregator layers -> metric depth and confidence at full resolution.
+    """Patch tokens of `len(layers)` aggregator layers (+ the image) -> metric depth and confidence at full
+    resolution.
 
     Each layer's tokens are normalised and projected, summed on the patch grid, then upsampled in
-    three bilinear steps (to 1/4, 1/2 and full size) with a conv block after each. Depth = exp(x)
-    (positive, metres), confidence = 1 + exp(y) (as VGGT: >= 1, so the depth error keeps its gradient
-    everywhere and the -alpha * log(c) term only up-weights pixels it predicts well)."""
+    three bilinear steps (to 1/4, 1/2 and full size) with a conv block after each; before the last, a
+    one-conv stem of the RGB image is concatenated, because the tokens (one per 14 px patch) do not
+    place depth edges to the pixel: more than half of the held-out depth error was within 2 px of an
+    edge (issue 7 notes). The full-resolution block has no GroupNorm (scored no worse without it).
+    Depth = exp(x) (positive, metres), confidence = 1 + exp(y) (as VGGT: >= 1, so the depth error
+    keeps its gradient everywhere and the -alpha * log(c) term only up-weights pixels it predicts well)."""
 
     def __init__(self, token_dim: int, layers: list[int], features: int):
         super().__init__()
@@ -74,7 +81,8 @@ class DepthHead(nn.Module):
         widths = [features, features, features // 2, features // 4]
         self.grid = _conv_block(widths[0], widths[1])
         self.up = nn.ModuleList(_conv_block(widths[i], widths[i + 1]) for i in range(1, 3))
-        self.last = _conv_block(widths[3], widths[3])
+        self.image_stem = nn.Sequential(nn.Conv2d(3, IMAGE_STEM_CHANNELS, 3, padding=1), nn.GELU())
+        self.last = nn.Sequential(nn.Conv2d(widths[3] + IMAGE_STEM_CHANNELS, widths[3], 3, padding=1), nn.GELU())
         self.out = nn.Conv2d(widths[3], 2, 3, padding=1)
         self.log_depth_bias = nn.Parameter(torch.zeros(()))
 
@@ -82,17 +90,19 @@ class DepthHead(nn.Module):
         with torch.no_grad():
             self.log_depth_bias.fill_(float(torch.log(torch.tensor(mean_depth))))
 
-    def forward(self, layer_tokens: list[torch.Tensor], image_hw: tuple[int, int], patch_size: int):
-        """layer_tokens: one [B, S, N_p, 2C] tensor per entry of `layers` -> depth, confidence [B, S, H, W]."""
+    def forward(self, layer_tokens: list[torch.Tensor], images: torch.Tensor, patch_size: int):
+        """layer_tokens: one [B, S, N_p, 2C] tensor per entry of `layers`, images [B, S, 3, H, W] in [0, 1]
+        -> depth, confidence [B, S, H, W]."""
         B, S, N, _ = layer_tokens[0].shape
-        H, W = image_hw
+        H, W = images.shape[-2:]
         rows, cols = H // patch_size, W // patch_size
         x = sum(project(tokens) for project, tokens in zip(self.project, layer_tokens))
         x = x.reshape(B * S, rows, cols, -1).permute(0, 3, 1, 2)
         x = self.grid(x)
         for block, scale in zip(self.up, (4, 2)):
             x = block(F.interpolate(x, size=(H // scale, W // scale), mode="bilinear", align_corners=False))
-        x = self.last(F.interpolate(x, size=(H, W), mode="bilinear", align_corners=False))
+        x = F.interpolate(x, size=(H, W), mode="bilinear", align_corners=False)
+        x = self.last(torch.cat((x, self.image_stem(images.reshape(B * S, 3, H, W).to(x.dtype))), dim=1))
         x = self.out(x).float()
         depth = torch.exp(x[:, 0] + self.log_depth_bias)
         confidence = 1 + torch.exp(x[:, 1].clamp(max=10.0))  # >= 1 (VGGT): hard pixels are never ignored
@@ -130,21 +140,21 @@ class GeometryModel(nn.Module):
                 "camera_hidden": self.camera_hidden, "camera_attention_pool": self.camera_attention_pool,
                 "camera_per_view": self.camera_per_view}
 
-    def forward_heads(self, layers: list[torch.Tensor], start: int, image_hw) -> dict:
-        """The heads on aggregator outputs (all layers), for callers that ran the aggregator themselves.
+    def forward_heads(self, layers: list[torch.Tensor], start: int, images: torch.Tensor) -> dict:
+        """The heads on aggregator outputs (all layers) of `images`, for callers that ran the aggregator themselves.
         They run in float32 even under bf16 autocast: they are small, and bf16 GroupNorm's backward is slow."""
         with torch.autocast(layers[-1].device.type, enabled=False):
             layers = [layer.float() for layer in layers]
             pose = self.camera_head(layers[-1][:, :, 0], layers[-1][:, :, start:])
             if self.camera_per_view:
                 pose = relative_pose_encoding(pose)
-            depth, confidence = self.depth_head([layers[i][:, :, start:] for i in self.depth_layers], image_hw,
-                                                self.aggregator.patch_size)
+            depth, confidence = self.depth_head([layers[i][:, :, start:] for i in self.depth_layers],
+                                                images.float(), self.aggregator.patch_size)
         return {"pose_encoding": pose.float(), "depth": depth, "depth_conf": confidence}
 
     def forward(self, images: torch.Tensor) -> dict:
         layers, start = self.aggregator(images)
-        return self.forward_heads(layers, start, images.shape[-2:])
+        return self.forward_heads(layers, start, images)
 
 
 def save_geometry_checkpoint(model: GeometryModel, path: str | Path, metadata: dict | None = None,
@@ -183,9 +193,11 @@ def load_geometry_model(path: str | Path) -> GeometryModel:
     if not path.is_file():
         raise FileNotFoundError(f"geometry checkpoint not found: {path} (written by `dvc repro pretrain`)")
     meta = read_checkpoint_metadata(path)
-    if meta.get("format") != FORMAT:
-        raise ValueError(f"{path} is not a geometry checkpoint of this project (format {meta.get('format')!r}, "
-                         f"expected {FORMAT!r})")
+    found = meta.get("format")
+    if found != FORMAT:
+        what = ("was written for an older design of the heads: regenerate it with `dvc repro -f pretrain`"
+                if str(found).startswith("vggtdp-geometry-") else "is not a geometry checkpoint of this project")
+        raise ValueError(f"{path} {what} (format {found!r}, expected {FORMAT!r})")
     model = GeometryModel(meta["arch"], **meta["heads"])
     model.load_state_dict({k: v.float() for k, v in load_file(str(path)).items()}, strict=True)
     return model

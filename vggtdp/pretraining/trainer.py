@@ -29,6 +29,7 @@ from vggtdp.pretraining.geometry import (
     pose_encoding,
     pose_errors,
 )
+from vggtdp.pretraining.model import FORMAT as MODEL_FORMAT
 from vggtdp.pretraining.model import GeometryModel
 from vggtdp.pretraining.scenes import SceneSet
 from vggtdp.runtime import save_atomic
@@ -84,7 +85,9 @@ def set_priors(model: GeometryModel, scenes: SceneSet) -> None:
 
 def settings_fingerprint(cfg: PretrainConfig, data_fingerprint: str, heads_only: bool) -> str:
     settings = {k: getattr(cfg, k) for k in TRAIN_KEYS}
-    blob = json.dumps({"train": settings, "data": data_fingerprint, "heads_only": heads_only}, sort_keys=True)
+    # the model format too: a state saved by another design of the heads starts over instead of failing to load
+    blob = json.dumps({"train": settings, "data": data_fingerprint, "heads_only": heads_only,
+                       "model_format": MODEL_FORMAT}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -135,7 +138,7 @@ def pretrain(model: GeometryModel, scenes: SceneSet, cfg: PretrainConfig, state_
             if heads_only:
                 with torch.no_grad():
                     layers, start_idx = model.aggregator(batch["images"])
-                pred = model.forward_heads(layers, start_idx, batch["images"].shape[-2:])
+                pred = model.forward_heads(layers, start_idx, batch["images"])
             else:
                 pred = model(batch["images"])
         losses = geometry_losses(pred, target, cfg)
