@@ -153,7 +153,7 @@ pretrain:                    # geometry pretraining of encoder.arch on multi-vie
   heldout_episodes: 4        # per task: the last 4 episodes are the held-out split
   seed: 1000000              # episode seeds, apart from demo and evaluation seeds
   workers: 2                 # render processes
-  steps: 2350                # training steps (about 17-19.5 minutes in bf16 on 2 cores)
+  steps: 2650                # training steps (about 18.5-20 minutes in bf16 on 2 cores)
   batch_size: 8              # scenes per step
   lr: 5.0e-4
   weight_decay: 0.05

@@ -223,7 +223,7 @@ class PretrainConfig:
     random_action_episodes: float = 0.3  # fraction of episodes driven by random actions instead
     seed: int = 1000000  # episode seeds seed + task_index * episodes_per_task + episode
     workers: int = 2  # render processes, one torch thread each
-    steps: int = 2350
+    steps: int = 2650
     batch_size: int = 8  # scenes per step
     lr: float = 5.0e-4
     weight_decay: float = 0.05
