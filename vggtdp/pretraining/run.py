@@ -95,7 +95,7 @@ def plot_depth(kept: list[dict], path: Path, scenes: int = 4) -> None:
     views = [(b, s, v) for b in kept for s in range(len(b["images"])) for v in range(b["images"].shape[1])]
     views = [views[i] for i in np.linspace(0, len(views) - 1, min(scenes * 2, len(views))).astype(int)]
     fig, axes = plt.subplots(len(views), 5, figsize=(10, 2.1 * len(views)), squeeze=False)
-    titles = ["RGB", "true depth (m)", "predicted depth (m)", "|error| (m)", "confidence"]
+    titles = ["RGB", "true depth (m)", "predicted depth (m)", "|error| (m)", "log confidence"]
     for row, (b, s, v) in zip(axes, views):
         true, pred = b["depth"][s, v].numpy(), b["pred"][s, v].numpy()
         valid = true > 0
@@ -106,7 +106,12 @@ def plot_depth(kept: list[dict], path: Path, scenes: int = 4) -> None:
         fig.colorbar(im, ax=row[2], fraction=0.046)
         err = row[3].imshow(np.where(valid, np.abs(pred - true), np.nan), vmin=0, vmax=0.2, cmap="magma")
         fig.colorbar(err, ax=row[3], fraction=0.046)
-        row[4].imshow(np.log(b["conf"][s, v].numpy()), cmap="gray")
+        # log confidence over the supervised pixels only: the background's is unsupervised and, unmasked,
+        # stretched the scale until the scene was black
+        log_conf = np.where(valid, np.log(b["conf"][s, v].numpy()), np.nan)
+        low, high = np.nanpercentile(log_conf, [2, 98]) if valid.any() else (0, 1)
+        conf = row[4].imshow(log_conf, cmap="gray", vmin=low, vmax=max(high, low + 1e-6))
+        fig.colorbar(conf, ax=row[4], fraction=0.046)
     for ax, title in zip(axes[0], titles):
         ax.set_title(title, fontsize=9)
     for ax in axes.flat:
