@@ -153,7 +153,9 @@ pretrain:                    # geometry pretraining of encoder.arch on multi-vie
   heldout_episodes: 4        # per task: the last 4 episodes are the held-out split
   seed: 1000000              # episode seeds, apart from demo and evaluation seeds
   workers: 2                 # render processes
-  steps: 2650                # training steps (about 18.5-20 minutes in bf16 on 2 cores)
+  steps: 3700                # training steps (about 17-19 minutes in bf16 on 2 cores)
+  low_res_fraction: 0.75     # the first 75 % of the steps see the scenes resized by low_res_scale (84 px):
+  low_res_scale: 0.75        # 0.7x the time per step; the last steps are at image_size (issue 7 notes)
   batch_size: 8              # scenes per step
   lr: 5.0e-4
   weight_decay: 0.05
@@ -169,8 +171,8 @@ pretrain:                    # geometry pretraining of encoder.arch on multi-vie
   camera_attention_pool: false  # the camera head also attends over its view's patch tokens
   camera_per_view: true      # each view's pose in a scene frame the model learns, composed to the relative
                              # encoding: 10.7 vs 17.4 degrees after 600 steps (issue 7 notes)
-  dtype: bf16                # bf16 matmuls, float32 attention and heads: 0.41-0.50 s per step here against
-                             # 0.53-0.64 in fp32 (issue 7 notes); auto = bf16 on AMX CPUs only
+  dtype: bf16                # bf16 matmuls and depth-head convolutions, float32 attention, camera head and
+                             # losses: 1.3-1.5x faster than fp32 here (issue 7 notes); auto = bf16 on AMX CPUs only
   threads: 2
   checkpoint_every: 200      # steps; a killed stage resumes from data/pretrain/*_state.pt
   log_every: 20

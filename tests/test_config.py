@@ -18,6 +18,12 @@ def test_project_params_parse_into_typed_sections():
     assert isinstance(params.methods["vggt_dp"].prune_ratio, float)
 
 
+def test_low_resolution_pretraining_size_is_a_multiple_of_the_patch():
+    pretrain = load_params(ROOT / "params.yaml").pretrain
+    assert (pretrain.image_size, pretrain.low_res_size) == (112, 84)
+    assert parse_params(_with("pretrain.low_res_scale", 0.6)).pretrain.low_res_size == 70  # 67.2 -> 5 patches
+
+
 def test_missing_sections_take_defaults():
     params = parse_params({"tasks": {"reach-v3": {}}, "viewpoint": {"task": "reach-v3"}})
     assert params.demos == Params().demos
@@ -74,6 +80,9 @@ BAD_INPUTS = [
     ("unknown choice", _with("encoder.view_mode", "both"), "encoder.view_mode", "['joint', 'separate']"),
     ("empty workspace", _with("point_cloud.workspace_max", [-1.0, 1.0, 1.0]), "point_cloud.workspace_min", "below"),
     ("section that is not a mapping", _with("demos", [1, 2]), "demos", "mapping"),
+    ("pretraining entirely at low resolution", _with("pretrain.low_res_fraction", 1.0), "pretrain.low_res_fraction",
+     "[0, 1)"),
+    ("low-resolution scale above 1", _with("pretrain.low_res_scale", 1.5), "pretrain.low_res_scale", "(0, 1]"),
 ]
 
 

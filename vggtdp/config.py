@@ -223,7 +223,11 @@ class PretrainConfig:
     random_action_episodes: float = 0.3  # fraction of episodes driven by random actions instead
     seed: int = 1000000  # episode seeds seed + task_index * episodes_per_task + episode
     workers: int = 2  # render processes, one torch thread each
-    steps: int = 2650
+    steps: int = 3700
+    # the first low_res_fraction of the steps see the scenes resized by low_res_scale (to a multiple of
+    # the patch size): 0.7x the time per step at 84 px, so more steps fit the budget (issue 7 notes)
+    low_res_fraction: float = 0.75
+    low_res_scale: float = 0.75
     batch_size: int = 8  # scenes per step
     lr: float = 5.0e-4
     weight_decay: float = 0.05
@@ -238,7 +242,8 @@ class PretrainConfig:
     camera_hidden: int = 256
     camera_attention_pool: bool = False  # the camera head also attends over its view's patch tokens
     camera_per_view: bool = True  # per-view poses in a learned scene frame, composed to the relative encoding
-    dtype: Literal["auto", "bf16", "fp32"] = "bf16"  # bf16: matmuls only (attention, heads in float32)
+    dtype: Literal["auto", "bf16", "fp32"] = "bf16"  # bf16: matmuls and the depth head's convolutions
+    #                                                    (attention, the camera head and the losses in float32)
     threads: int = 2
     checkpoint_every: int = 200  # steps; a killed stage resumes from the latest
     log_every: int = 20
@@ -246,6 +251,11 @@ class PretrainConfig:
     baseline_steps: int = 800  # heads trained on the frozen random-weight aggregator (baseline b)
     init_seed: int = 0  # random init of the aggregator (and of the random-weight baseline)
     probe: ProbeConfig = field(default_factory=ProbeConfig)
+
+    @property
+    def low_res_size(self) -> int:
+        """The image size of the low-resolution steps: image_size * low_res_scale, to a multiple of the patch."""
+        return max(1, round(self.image_size * self.low_res_scale / VGGT_PATCH_SIZE)) * VGGT_PATCH_SIZE
 
     def __post_init__(self):
         _check(len(self.tasks) > 0, "pretrain.tasks", self.tasks, "list at least one MetaWorld v3 task")
@@ -265,6 +275,9 @@ class PretrainConfig:
         for name in ("position_jitter", "rotation_jitter", "action_noise", "weight_decay", "camera_weight", "rotation_weight",
                      "depth_weight", "gradient_weight", "confidence_alpha"):
             _at_least(f"pretrain.{name}", getattr(self, name), 0)
+        _check(0 <= self.low_res_fraction < 1, "pretrain.low_res_fraction", self.low_res_fraction,
+               "must be in [0, 1): the last steps are at pretrain.image_size")
+        _check(0 < self.low_res_scale <= 1, "pretrain.low_res_scale", self.low_res_scale, "must be in (0, 1]")
         _check(self.rotation_jitter < 90, "pretrain.rotation_jitter", self.rotation_jitter, "must be < 90 degrees")
         _check(0 <= self.random_action_episodes <= 1, "pretrain.random_action_episodes",
                self.random_action_episodes, "must be a fraction in [0, 1]")

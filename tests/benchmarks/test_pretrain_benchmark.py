@@ -1,7 +1,9 @@
 """Where a geometry-pretraining step spends its time, at the default `pretrain:` params, measured in one run:
-the whole step (forward, losses, backward, AdamW), the aggregator alone (forward and backward) and the
-two heads alone on frozen tokens. Issue 7's targets are compute-bound (the 20-minute budget buys about
-2,200 steps), so this is the figure to move; synthetic images, as the timing does not depend on them.
+the whole step (forward, losses, backward, AdamW) in float32 and in bf16, the bf16 step at the
+low-resolution size of the first `low_res_fraction` of the steps, the aggregator alone (forward and
+backward) and the two heads alone on frozen tokens. Issue 7's targets are compute-bound (the 20-minute
+budget buys about 3,000 steps), so this is the figure to move; synthetic images, as the timing does not
+depend on them.
 
 `scripts/test.sh tests/benchmarks/test_pretrain_benchmark.py -s` prints the split.
 """
@@ -19,9 +21,9 @@ from vggtdp.pretraining.trainer import geometry_losses
 CFG = load_params(PROJECT_ROOT / "params.yaml").pretrain
 
 
-def _batch(views: int):
+def _batch(views: int, size: int = CFG.image_size):
     """One step's batch: cfg.batch_size scenes of `views` views, with targets of the right kinds."""
-    B, H = CFG.batch_size, CFG.image_size
+    B, H = CFG.batch_size, size
     images = torch.rand(B, views, 3, H, H)
     depth = torch.rand(B, views, H, H) * 1.5 + 0.5
     target = {"pose_encoding": torch.randn(B, views, 9) * 0.1, "depth": depth, "valid": depth < 1.8}
@@ -32,15 +34,16 @@ def _batch(views: int):
 def test_pretrain_step_time_and_its_split(benchmark):
     torch.set_num_threads(CFG.threads)
     model = _fresh_model(CFG)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=CFG.lr, weight_decay=CFG.weight_decay)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=CFG.lr, weight_decay=CFG.weight_decay, fused=True)
     views = (CFG.min_views + CFG.views_per_scene) // 2  # the mean view count of a training step
     images, target = _batch(views)
+    low_res = _batch(views, CFG.low_res_size)
     model.train()
 
-    def step(bf16=resolve_dtype(CFG.dtype, torch.device("cpu")) == "bf16"):
+    def step(bf16=resolve_dtype(CFG.dtype, torch.device("cpu")) == "bf16", batch=(images, target)):
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):  # as the trainer does
-            pred = model(images)
-        losses = geometry_losses(pred, target, CFG)
+            pred = model(batch[0])
+        losses = geometry_losses(pred, batch[1], CFG)
         optimizer.zero_grad(set_to_none=True)
         losses["total"].backward()
         optimizer.step()
@@ -56,16 +59,22 @@ def test_pretrain_step_time_and_its_split(benchmark):
     def heads_only():
         geometry_losses(model.forward_heads(frozen, start, images), target, CFG)["total"].backward()
 
-    # the same step in float32 and in bf16 (matmuls only), one after the other: their ratio is the figure
+    # the same step in float32, in bf16 and in bf16 at the low resolution, one after the other: their ratios
+    # are the figures
     fp32_s, bf16_s = median_seconds(lambda: step(False)), median_seconds(lambda: step(True))
+    low_res_s = median_seconds(lambda: step(True, low_res))
     aggregator_s, heads_s = median_seconds(aggregator_only), median_seconds(heads_only)
+    f = CFG.low_res_fraction
+    schedule_s = f * low_res_s + (1 - f) * bf16_s  # the mean step of the default schedule
     benchmark.extra_info.update(batch_scenes=CFG.batch_size, views=views, fp32_step_ms=1000 * fp32_s,
                                 bf16_step_ms=1000 * bf16_s, bf16_speedup=fp32_s / bf16_s,
+                                bf16_low_res_step_ms=1000 * low_res_s, low_res_ratio=low_res_s / bf16_s,
                                 fp32_aggregator_fwd_bwd_ms=1000 * aggregator_s, fp32_heads_fwd_bwd_ms=1000 * heads_s,
-                                fp32_steps_in_20_min=int(1200 / fp32_s), bf16_steps_in_20_min=int(1200 / bf16_s))
+                                fp32_steps_in_20_min=int(1200 / fp32_s), schedule_steps_in_20_min=int(1200 / schedule_s))
     losses = benchmark.pedantic(step, rounds=3, warmup_rounds=0)
     print(f"\npretrain step ({CFG.batch_size} scenes x {views} views, {CFG.image_size} px, {CFG.threads} threads): "
-          f"fp32 {1000 * fp32_s:.0f} ms ({int(1200 / fp32_s)} steps in 20 min: aggregator forward+backward "
-          f"{1000 * aggregator_s:.0f} ms, heads {1000 * heads_s:.0f} ms); bf16 matmuls {1000 * bf16_s:.0f} ms "
-          f"({fp32_s / bf16_s:.2f}x)")
+          f"fp32 {1000 * fp32_s:.0f} ms (aggregator forward+backward {1000 * aggregator_s:.0f} ms, heads "
+          f"{1000 * heads_s:.0f} ms); bf16 {1000 * bf16_s:.0f} ms ({fp32_s / bf16_s:.2f}x); bf16 at "
+          f"{CFG.low_res_size} px {1000 * low_res_s:.0f} ms ({low_res_s / bf16_s:.2f} of the full size); the default "
+          f"schedule ({f:.0%} at {CFG.low_res_size} px) fits {int(1200 / schedule_s)} steps in 20 min")
     assert torch.isfinite(losses["total"])

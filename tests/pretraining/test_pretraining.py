@@ -18,8 +18,15 @@ from vggtdp.pretraining.model import (
     save_geometry_checkpoint,
 )
 from vggtdp.pretraining.probe import r2_score, ridge_probe
-from vggtdp.pretraining.scenes import SceneStoreError, data_fingerprint, ensure_scenes, load_scene_sets, open_scene_store
-from vggtdp.pretraining.trainer import evaluate_geometry, mean_baseline, pretrain
+from vggtdp.pretraining.scenes import (
+    SceneStoreError,
+    data_fingerprint,
+    ensure_scenes,
+    load_scene_sets,
+    open_scene_store,
+    resize_batch,
+)
+from vggtdp.pretraining.trainer import evaluate_geometry, mean_baseline, pretrain, targets
 
 TINY_ARCH = {**TINY_AGGREGATOR, "img_size": 56}
 
@@ -135,6 +142,25 @@ def test_scene_store_contents(scenes):
     poses = train.cam_to_world[0]
     assert len({tuple(np.round(p[:3, 3].numpy(), 4)) for p in poses}) == 3
     assert set(train.camera_index.flatten().tolist()) <= {0, 1, 2}
+
+
+def test_low_resolution_batch_keeps_the_camera_geometry(scenes):
+    _, _, root = scenes
+    train, _ = load_scene_sets(root)
+    full = train.batch(torch.arange(2))
+    small = resize_batch(full, 42)
+    assert small["images"].shape == (2, 3, 3, 42, 42) and small["depth"].shape == (2, 3, 42, 42)
+    # the same cameras: poses and fields of view are unchanged
+    torch.testing.assert_close(targets(small, (42, 42))["pose_encoding"], targets(full, (56, 56))["pose_encoding"])
+    # a small pixel's ray is the ray through the same point of the full image: u = (u' + 1/2) * 56/42 - 1/2
+    u_small = torch.tensor([0.0, 20.0, 41.0])
+    u_full = (u_small + 0.5) * 56 / 42 - 0.5
+    K, K_small = full["intrinsics"][0, 0], small["intrinsics"][0, 0]
+    torch.testing.assert_close((u_small - K_small[0, 2]) / K_small[0, 0], (u_full - K[0, 2]) / K[0, 0])
+    torch.testing.assert_close((u_small - K_small[1, 2]) / K_small[1, 1], (u_full - K[1, 2]) / K[1, 1])
+    # depth is sampled, not blended: every value is one the full image has (no mixed foreground/background)
+    assert torch.isin(small["depth"][0, 0], full["depth"][0, 0]).all()
+    assert resize_batch(full, 56) is full
 
 
 def test_scene_store_is_reused_with_same_settings_and_refused_with_others(scenes):

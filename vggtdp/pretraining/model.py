@@ -102,7 +102,7 @@ class DepthHead(nn.Module):
         for block, scale in zip(self.up, (4, 2)):
             x = block(F.interpolate(x, size=(H // scale, W // scale), mode="bilinear", align_corners=False))
         x = F.interpolate(x, size=(H, W), mode="bilinear", align_corners=False)
-        x = self.last(torch.cat((x, self.image_stem(images.reshape(B * S, 3, H, W).to(x.dtype))), dim=1))
+        x = self.last(torch.cat((x, self.image_stem(images.reshape(B * S, 3, H, W))), dim=1))
         x = self.out(x).float()
         depth = torch.exp(x[:, 0] + self.log_depth_bias)
         confidence = 1 + torch.exp(x[:, 1].clamp(max=10.0))  # >= 1 (VGGT): hard pixels are never ignored
@@ -142,14 +142,15 @@ class GeometryModel(nn.Module):
 
     def forward_heads(self, layers: list[torch.Tensor], start: int, images: torch.Tensor) -> dict:
         """The heads on aggregator outputs (all layers) of `images`, for callers that ran the aggregator themselves.
-        They run in float32 even under bf16 autocast: they are small, and bf16 GroupNorm's backward is slow."""
+        The camera head runs in float32 even under bf16 autocast (it is tiny, and the pose composition wants
+        the precision); the depth head's convolutions follow the autocast: 1.7x faster in bf16 here."""
         with torch.autocast(layers[-1].device.type, enabled=False):
-            layers = [layer.float() for layer in layers]
-            pose = self.camera_head(layers[-1][:, :, 0], layers[-1][:, :, start:])
+            last = layers[-1].float()
+            pose = self.camera_head(last[:, :, 0], last[:, :, start:])
             if self.camera_per_view:
                 pose = relative_pose_encoding(pose)
-            depth, confidence = self.depth_head([layers[i][:, :, start:] for i in self.depth_layers],
-                                                images.float(), self.aggregator.patch_size)
+        depth, confidence = self.depth_head([layers[i][:, :, start:] for i in self.depth_layers], images,
+                                            self.aggregator.patch_size)
         return {"pose_encoding": pose.float(), "depth": depth, "depth_conf": confidence}
 
     def forward(self, images: torch.Tensor) -> dict:

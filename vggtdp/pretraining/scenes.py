@@ -244,6 +244,24 @@ class SceneSet:
                 "camera_index": self.camera_index[rows, view_indices]}
 
 
+def resize_batch(batch: dict[str, torch.Tensor], size: int) -> dict[str, torch.Tensor]:
+    """A batch of `SceneSet.batch` at size x size pixels: images by antialiased bilinear resampling, depth
+    by nearest sample (a mean would blend surfaces at edges), intrinsics scaled with pixel centres at
+    integer coordinates (u' = (u + 1/2) s - 1/2). Poses and fields of view are unchanged."""
+    B, S, _, H, W = batch["images"].shape
+    if (H, W) == (size, size):
+        return batch
+    images = torch.nn.functional.interpolate(batch["images"].flatten(0, 1), size=(size, size), mode="bilinear",
+                                             antialias=True, align_corners=False)
+    depth = torch.nn.functional.interpolate(batch["depth"].flatten(0, 1)[:, None], size=(size, size),
+                                            mode="nearest-exact")[:, 0]
+    scale = torch.tensor([size / W, size / H], dtype=batch["intrinsics"].dtype)
+    intrinsics = batch["intrinsics"].clone()
+    intrinsics[..., [0, 1], [0, 1]] *= scale
+    intrinsics[..., [0, 1], [2, 2]] = (intrinsics[..., [0, 1], [2, 2]] + 0.5) * scale - 0.5
+    return {**batch, "images": images.reshape(B, S, 3, size, size), "depth": depth.reshape(B, S, size, size),
+            "intrinsics": intrinsics}
+
 def load_scene_sets(root: zarr.Group) -> tuple[SceneSet, SceneSet]:
     """(training scenes, held-out scenes) in memory."""
     arrays = {k: np.asarray(root[k][:]) for k in ARRAYS}

@@ -3,6 +3,8 @@
 Each step draws `batch_size` training scenes and S in [min_views, views_per_scene] of each scene's
 views in random order (view 0 is the reference frame of the pose encoding); batches come from a
 generator seeded by (seed, step), so a resumed run sees the same batches as an uninterrupted one.
+The first `low_res_fraction` of the steps see the scenes at `low_res_size` (progressive resizing:
+cheaper early steps, then the full resolution the encoder is used at).
 """
 
 from __future__ import annotations
@@ -31,13 +33,14 @@ from vggtdp.pretraining.geometry import (
 )
 from vggtdp.pretraining.model import FORMAT as MODEL_FORMAT
 from vggtdp.pretraining.model import GeometryModel
-from vggtdp.pretraining.scenes import SceneSet
+from vggtdp.pretraining.scenes import SceneSet, resize_batch
 from vggtdp.runtime import save_atomic
 
 logger = logging.getLogger(__name__)
 TRAIN_KEYS = ("arch", "steps", "batch_size", "lr", "weight_decay", "warmup_steps", "camera_weight", "rotation_weight",
               "depth_weight", "gradient_weight", "confidence_alpha", "depth_layers", "head_features", "camera_hidden",
-              "camera_attention_pool", "camera_per_view", "dtype", "init_seed", "min_views", "views_per_scene")
+              "camera_attention_pool", "camera_per_view", "dtype", "init_seed", "min_views", "views_per_scene",
+              "low_res_fraction", "low_res_scale")
 
 
 @dataclass
@@ -103,10 +106,13 @@ def pretrain(model: GeometryModel, scenes: SceneSet, cfg: PretrainConfig, state_
     if heads_only:
         model.aggregator.requires_grad_(False)
     params = [p for p in model.parameters() if p.requires_grad]
-    optimizer = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    optimizer = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)  # 2x faster step
     scheduler = get_cosine_schedule_with_warmup(optimizer, min(cfg.warmup_steps, steps // 2), steps)
     fingerprint = settings_fingerprint(cfg, data_fingerprint, heads_only) + f"-{steps}"
     bf16 = resolve_dtype(cfg.dtype, torch.device("cpu")) == "bf16"
+    # the random-weight baseline trains its heads at full resolution throughout: its steps are cheap (no
+    # aggregator backward), and it should not be handicapped by a schedule that serves the aggregator's budget
+    low_res_steps = 0 if heads_only else int(cfg.low_res_fraction * steps)
 
     start, train_s = 0, 0.0
     if state_path.exists():
@@ -133,6 +139,8 @@ def pretrain(model: GeometryModel, scenes: SceneSet, cfg: PretrainConfig, state_
         t0 = time.perf_counter()
         scene_idx, view_idx = sample_views(len(scenes), n_views, cfg, step, cfg.init_seed)
         batch = scenes.batch(scene_idx, view_idx)
+        if step < low_res_steps:
+            batch = resize_batch(batch, cfg.low_res_size)
         target = targets(batch, batch["images"].shape[-2:])
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
             if heads_only:
