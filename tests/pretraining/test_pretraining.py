@@ -54,8 +54,9 @@ def test_depth_head_reads_the_image_as_well_as_the_tokens():
     assert not torch.allclose(depth, other)
 
 
-def test_bf16_autocast_keeps_attention_and_heads_in_float32_and_stays_close():
-    """The pretraining bf16 mode: matmuls in bf16, the attention and both heads in float32."""
+def test_bf16_autocast_gives_float32_outputs_close_to_float32_ones():
+    """The pretraining bf16 mode: matmuls and the depth head's convolutions in bf16; the attention, the camera
+    head and every output in float32."""
     model = tiny_model().eval()
     images = torch.rand(1, 2, 3, 56, 56)
     with torch.no_grad():
