@@ -31,8 +31,7 @@ from vggtdp.pretraining.geometry import (
     pose_encoding,
     pose_errors,
 )
-from vggtdp.pretraining.model import FORMAT as MODEL_FORMAT
-from vggtdp.pretraining.model import GeometryModel
+from vggtdp.pretraining.model import FORMAT as MODEL_FORMAT, GeometryModel
 from vggtdp.pretraining.scenes import SceneSet, resize_batch
 from vggtdp.runtime import save_atomic
 
