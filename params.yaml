@@ -171,6 +171,9 @@ pretrain:                    # geometry pretraining of encoder.arch on multi-vie
   camera_attention_pool: false  # the camera head also attends over its view's patch tokens
   camera_per_view: true      # each view's pose in a scene frame the model learns, composed to the relative
                              # encoding: 10.7 vs 17.4 degrees after 600 steps (issue 7 notes)
+  camera_rays: true          # a ray head (an MLP of camera_hidden) predicts each patch's ray direction and the
+                             # rotation is fitted to the rays: 8.5-9.5 vs 11.1-11.6 degrees after 600 steps
+  ray_weight: 64.0           # loss += ray_weight * L1 of the unit ray directions
   dtype: bf16                # bf16 matmuls and depth-head convolutions, float32 attention, camera head and
                              # losses: 1.3-1.5x faster than fp32 here (issue 7 notes); auto = bf16 on AMX CPUs only
   threads: 2

@@ -1,6 +1,6 @@
 """DVC stage `pretrain`: geometry pretraining of the CPU aggregator on multi-view MetaWorld renders.
 
-Writes the checkpoint (official layout: aggregator.*, camera_head.*, depth_head.*) that the tokens
+Writes the checkpoint (official layout: aggregator.*, camera_head.*, depth_head.*, ray_head.*) that the tokens
 stage loads by default, metrics/pretrain.json (held-out depth and camera metrics against the two
 baselines, and the linear probe) and plots/pretrain_depth.png. Rendered scenes and training state
 live in data/pretrain/ (not stage outputs): a killed stage resumes, a rerun reuses matching scenes.

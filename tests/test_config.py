@@ -83,6 +83,7 @@ BAD_INPUTS = [
     ("pretraining entirely at low resolution", _with("pretrain.low_res_fraction", 1.0), "pretrain.low_res_fraction",
      "[0, 1)"),
     ("low-resolution scale above 1", _with("pretrain.low_res_scale", 1.5), "pretrain.low_res_scale", "(0, 1]"),
+    ("camera rays without their loss", _with("pretrain.ray_weight", 0.0), "pretrain.ray_weight", "camera_rays"),
 ]
 
 

@@ -242,6 +242,8 @@ class PretrainConfig:
     camera_hidden: int = 256
     camera_attention_pool: bool = False  # the camera head also attends over its view's patch tokens
     camera_per_view: bool = True  # per-view poses in a learned scene frame, composed to the relative encoding
+    camera_rays: bool = True  # a ray head; the pose encoding's rotation is the fit to its rays
+    ray_weight: float = 64.0  # loss += ray_weight * L1 of the unit ray directions
     dtype: Literal["auto", "bf16", "fp32"] = "bf16"  # bf16: matmuls and the depth head's convolutions
     #                                                    (attention, the camera head and the losses in float32)
     threads: int = 2
@@ -273,8 +275,10 @@ class PretrainConfig:
         for name in ("max_depth", "lr"):
             _check(getattr(self, name) > 0, f"pretrain.{name}", getattr(self, name), "must be > 0")
         for name in ("position_jitter", "rotation_jitter", "action_noise", "weight_decay", "camera_weight", "rotation_weight",
-                     "depth_weight", "gradient_weight", "confidence_alpha"):
+                     "depth_weight", "gradient_weight", "confidence_alpha", "ray_weight"):
             _at_least(f"pretrain.{name}", getattr(self, name), 0)
+        _check(self.ray_weight > 0 or not self.camera_rays, "pretrain.ray_weight", self.ray_weight,
+               "must be > 0 with pretrain.camera_rays (the ray head learns from this loss alone)")
         _check(0 <= self.low_res_fraction < 1, "pretrain.low_res_fraction", self.low_res_fraction,
                "must be in [0, 1): the last steps are at pretrain.image_size")
         _check(0 < self.low_res_scale <= 1, "pretrain.low_res_scale", self.low_res_scale, "must be in (0, 1]")

@@ -26,7 +26,9 @@ def _batch(views: int, size: int = CFG.image_size):
     B, H = CFG.batch_size, size
     images = torch.rand(B, views, 3, H, H)
     depth = torch.rand(B, views, H, H) * 1.5 + 0.5
-    target = {"pose_encoding": torch.randn(B, views, 9) * 0.1, "depth": depth, "valid": depth < 1.8}
+    rays = torch.randn(B, views, (H // 14) ** 2, 3)
+    target = {"pose_encoding": torch.randn(B, views, 9) * 0.1, "depth": depth, "valid": depth < 1.8,
+              "rays": rays / rays.norm(dim=-1, keepdim=True)}
     return images, target
 
 

@@ -8,6 +8,7 @@ import torch
 from vggtdp.envs.cameras import rotation_from_rpy
 from vggtdp.pretraining.geometry import (
     camera_loss,
+    camera_ray_directions,
     depth_loss,
     depth_metrics,
     matrix_to_quaternion,
@@ -15,8 +16,12 @@ from vggtdp.pretraining.geometry import (
     pose_encoding,
     pose_errors,
     quaternion_to_matrix,
+    ray_loss,
     relative_pose_encoding,
     rotation_angle_deg,
+    rotation_from_rays,
+    with_relative_rotations,
+    world_ray_directions,
 )
 
 
@@ -120,3 +125,42 @@ def test_per_view_poses_compose_into_the_relative_encoding():
     per_view = torch.cat((poses[..., :3, 3], matrix_to_quaternion(poses[..., :3, :3]), fov), dim=-1)
     composed = relative_pose_encoding(per_view)
     assert float(camera_loss(composed.float(), expected.float())) < 1e-5
+
+
+def test_exact_rays_fit_back_to_each_camera_rotation_and_the_relative_encoding():
+    """The ray head's targets, fitted with the camera-frame rays that the field of view gives, recover each
+    view's rotation; with those rotations the pose encoding is unchanged."""
+    poses = random_poses(2, 3, seed=5)
+    K = intrinsics(2, 3, focal=97.0)
+    K[1, 2, 0, 0] = K[1, 2, 1, 1] = 135.0  # views with another field of view
+    expected = pose_encoding(poses, K, (112, 112))
+    world = world_ray_directions(poses, K, (112, 112), 14)
+    assert world.shape == (2, 3, 64, 3)
+    torch.testing.assert_close(world.norm(dim=-1), torch.ones(2, 3, 64, dtype=torch.float64))
+    camera = camera_ray_directions(expected[..., 7:], (112, 112), 14)
+    torch.testing.assert_close(rotation_from_rays(world, camera), poses[..., :3, :3])
+    # the ray through the image centre is the optical axis (one patch as large as the image is centred there)
+    centre = camera_ray_directions(expected[..., 7:], (113, 113), 113)
+    torch.testing.assert_close(centre[..., 0, :], torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64).expand(2, 3, 3))
+    noisy = expected.clone()
+    noisy[..., 3:7] = torch.tensor([0.3, 0.1, 0.2, 0.9])
+    refitted = with_relative_rotations(noisy, rotation_from_rays(world, camera))
+    assert float(camera_loss(refitted.float(), expected.float())) < 1e-5
+
+
+def test_ray_fit_averages_independent_ray_errors():
+    """Each ray off by about 3 degrees at random: the fitted rotation is much closer than that."""
+    poses = random_poses(4, 1, seed=7)
+    K = intrinsics(4, 1)
+    world = world_ray_directions(poses, K, (112, 112), 14)
+    gen = torch.Generator().manual_seed(0)
+    noisy = world + 0.05 * torch.randn(world.shape, generator=gen, dtype=torch.float64)
+    camera = camera_ray_directions(pose_encoding(poses, K, (112, 112))[..., 7:], (112, 112), 14)
+    error = rotation_angle_deg(rotation_from_rays(noisy, camera), poses[..., :3, :3])
+    assert float(error.max()) < 1.5
+
+
+def test_ray_loss_is_zero_on_exact_rays_and_positive_otherwise():
+    rays = world_ray_directions(random_poses(1, 2), intrinsics(1, 2), (56, 56), 14).float()
+    assert float(ray_loss(rays, rays)) == 0.0
+    assert float(ray_loss(rays.flip(-1), rays)) > 0

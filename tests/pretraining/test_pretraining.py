@@ -33,12 +33,15 @@ TINY_ARCH = {**TINY_AGGREGATOR, "img_size": 56}
 
 def tiny_model(seed=0):
     torch.manual_seed(seed)
-    return GeometryModel(TINY_ARCH, depth_layers=[0, 1], head_features=8, camera_hidden=16)
+    return GeometryModel(TINY_ARCH, depth_layers=[0, 1], head_features=8, camera_hidden=16, camera_per_view=True,
+                         camera_rays=True)
 
 
 def test_forward_shapes():
     out = tiny_model()(torch.rand(2, 3, 3, 56, 56))
-    assert out["pose_encoding"].shape == (2, 3, 9)
+    assert out["pose_encoding"].shape == out["camera_encoding"].shape == (2, 3, 9)
+    assert out["rays"].shape == (2, 3, 16, 3)  # a unit direction per 14 px patch
+    torch.testing.assert_close(out["rays"].norm(dim=-1), torch.ones(2, 3, 16))
     assert out["depth"].shape == out["depth_conf"].shape == (2, 3, 56, 56)
     assert torch.all(out["depth"] > 0) and torch.all(out["depth_conf"] > 0)
 
@@ -75,10 +78,11 @@ def test_checkpoint_has_the_official_layout_and_loads_like_vggt_1b(tmp_path):
     from safetensors.torch import load_file
 
     prefixes = {key.split(".")[0] for key in load_file(str(path))}
-    assert prefixes == {"aggregator", "camera_head", "depth_head"}
+    assert prefixes == {"aggregator", "camera_head", "depth_head", "ray_head"}
     aggregator = build_aggregator(TINY_ARCH)
     info = load_official_checkpoint(aggregator, path)
-    assert info["skipped"] == len(model.camera_head.state_dict()) + len(model.depth_head.state_dict())
+    assert info["skipped"] == sum(len(head.state_dict()) for head in (model.camera_head, model.depth_head,
+                                                                        model.ray_head))
     images = torch.rand(1, 2, 3, 56, 56)
     torch.testing.assert_close(aggregator(images)[0][-1], model.aggregator(images)[0][-1])
     # the frozen encoder of the tokens stage takes the file as its checkpoint
@@ -86,7 +90,8 @@ def test_checkpoint_has_the_official_layout_and_loads_like_vggt_1b(tmp_path):
     assert encoder.weights.startswith("sha256:")
     # and the whole model comes back from it
     again = load_geometry_model(path)
-    torch.testing.assert_close(again(images)["depth"], model.eval()(images)["depth"])
+    for key in ("depth", "rays", "pose_encoding"):
+        torch.testing.assert_close(again(images)[key], model.eval()(images)[key])
 
 
 def test_fp16_checkpoint_stays_close(tmp_path):
@@ -107,8 +112,8 @@ def test_checkpoint_of_an_older_head_design_is_refused_by_name(tmp_path):
 
     path = save_geometry_checkpoint(tiny_model(), tmp_path / "geo.safetensors")
     meta = {k: (v if k == "format" else json.dumps(v)) for k, v in read_checkpoint_metadata(path).items()}
-    save_file(load_file(str(path)), str(path), metadata={**meta, "format": "vggtdp-geometry-1"})
-    with pytest.raises(ValueError, match="format 'vggtdp-geometry-1', expected 'vggtdp-geometry-2'"):
+    save_file(load_file(str(path)), str(path), metadata={**meta, "format": "vggtdp-geometry-2"})
+    with pytest.raises(ValueError, match="format 'vggtdp-geometry-2', expected 'vggtdp-geometry-3'"):
         load_geometry_model(path)
 
 

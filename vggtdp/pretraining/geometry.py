@@ -4,6 +4,9 @@ Pose encoding (VGGT's "absT_quaR_FoV", 9 numbers per view): the view's world-to-
 expressed with the FIRST view's camera frame as the world (so view 0 is the identity), as
 translation (3, metres), rotation quaternion (4, x y z w) and field of view (2, vertical then
 horizontal, radians). Cameras follow OpenCV axes (x right, y down, z forward).
+
+Camera rays (as RayDiffusion's "cameras as rays"): the unit direction, in the world frame, of the ray
+through each patch centre. A view's rotation is the Kabsch fit of its camera-frame rays to them.
 """
 
 from __future__ import annotations
@@ -108,6 +111,66 @@ def pose_errors(pred: torch.Tensor, target: torch.Tensor) -> dict[str, torch.Ten
             "translation_deg": torch.rad2deg(torch.arccos(cos))}
 
 
+# ----------------------------------------------------------------------------- camera rays
+
+
+def patch_centres(image_hw: tuple[int, int], patch_size: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Pixel coordinates (u, v), each [N], of the patch centres in row-major patch order (pixel centres at
+    integer coordinates, as the intrinsics)."""
+    rows, cols = image_hw[0] // patch_size, image_hw[1] // patch_size
+    centre = (patch_size - 1) / 2
+    v = torch.arange(rows, dtype=torch.float64) * patch_size + centre
+    u = torch.arange(cols, dtype=torch.float64) * patch_size + centre
+    vv, uu = torch.meshgrid(v, u, indexing="ij")
+    return uu.flatten(), vv.flatten()
+
+
+def _unit(x: torch.Tensor) -> torch.Tensor:
+    return x / x.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+
+
+def camera_ray_directions(fov: torch.Tensor, image_hw: tuple[int, int], patch_size: int) -> torch.Tensor:
+    """[..., 2] fields of view (vertical, horizontal; radians) -> [..., N, 3] unit rays through the patch
+    centres in the camera frame (OpenCV), with the principal point at the image centre."""
+    height, width = image_hw
+    u, v = (c.to(fov.device) for c in patch_centres(image_hw, patch_size))
+    fy = height / (2 * torch.tan(fov[..., 0:1].double() / 2))
+    fx = width / (2 * torch.tan(fov[..., 1:2].double() / 2))
+    x, y = (u - (width - 1) / 2) / fx, (v - (height - 1) / 2) / fy
+    return _unit(torch.stack((x, y, torch.ones_like(x)), dim=-1))
+
+
+def world_ray_directions(cam_to_world: torch.Tensor, intrinsics: torch.Tensor, image_hw: tuple[int, int],
+                         patch_size: int) -> torch.Tensor:
+    """[..., 4, 4] camera-to-world + [..., 3, 3] intrinsics -> [..., N, 3] unit directions, in the world
+    frame, of the rays through the patch centres: the ray head's targets."""
+    k = intrinsics.double()
+    u, v = (c.to(k.device) for c in patch_centres(image_hw, patch_size))
+    x = (u - k[..., 0, 2, None]) / k[..., 0, 0, None]
+    y = (v - k[..., 1, 2, None]) / k[..., 1, 1, None]
+    rays = _unit(torch.stack((x, y, torch.ones_like(x)), dim=-1))
+    return rays @ cam_to_world[..., :3, :3].double().transpose(-1, -2)
+
+
+def rotation_from_rays(world_rays: torch.Tensor, camera_rays: torch.Tensor) -> torch.Tensor:
+    """[..., N, 3] ray directions in the world and in the camera frame -> [..., 3, 3] the camera-to-world
+    rotation R minimising sum_n |world_n - R camera_n|^2 (Kabsch). Not for backpropagation: a square
+    image's ray bundle has two equal singular values, where the SVD's gradient is unbounded."""
+    cross = world_rays.double().transpose(-1, -2) @ camera_rays.double()
+    u, _, vh = torch.linalg.svd(cross)
+    det = torch.det(u @ vh)
+    fix = torch.diag_embed(torch.stack((torch.ones_like(det), torch.ones_like(det), det), dim=-1))
+    return u @ fix @ vh
+
+
+def with_relative_rotations(encoding: torch.Tensor, cam_to_world_rotations: torch.Tensor) -> torch.Tensor:
+    """[B, S, 9] pose encoding with its rotation replaced by the one the [B, S, 3, 3] camera-to-world
+    rotations give relative to view 0 (R_i^T R_0, as `pose_encoding`)."""
+    relative = cam_to_world_rotations.transpose(-1, -2) @ cam_to_world_rotations[:, :1]
+    quat = matrix_to_quaternion(relative).to(encoding.dtype)
+    return torch.cat((encoding[..., :3], quat, encoding[..., 7:]), dim=-1)
+
+
 # ----------------------------------------------------------------------------- losses
 
 
@@ -121,6 +184,11 @@ def camera_loss(pred: torch.Tensor, target: torch.Tensor, rotation_weight: float
     rotation = torch.minimum((q_pred - q_true).abs().sum(-1), (q_pred + q_true).abs().sum(-1)).mean() / 4
     fov = (pred[..., 7:] - target[..., 7:]).abs().mean()
     return translation + rotation_weight * rotation + fov
+
+
+def ray_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """L1 between predicted and true unit ray directions [..., N, 3] (mean over components)."""
+    return (pred.float() - target.float()).abs().mean()
 
 
 def _masked_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

@@ -4,7 +4,9 @@ the camera token + a light dense depth head (with confidence) on patch tokens of
 Parameter names follow the official VGGT checkpoint: `aggregator.*`, `camera_head.*`, `depth_head.*`,
 so `vggtdp.encoders.vggt.load_official_checkpoint` loads the aggregator out of the file like VGGT-1B's.
 The heads are lighter than VGGT's (an MLP instead of the iterative camera trunk, a small convolutional
-upsampler instead of the DPT), sized for a 2-core CPU.
+upsampler instead of the DPT), sized for a 2-core CPU. With `camera_rays`, a ray head (`ray_head.*`)
+predicts each patch's ray direction in the world frame, and the pose encoding's rotation is fitted to
+those rays: at equal steps, that is a fifth closer than the camera head's own rotation (issue 7 notes).
 """
 
 from __future__ import annotations
@@ -17,9 +19,15 @@ import torch.nn.functional as F
 from torch import nn
 
 from vggtdp.encoders.vggt import Attention, build_aggregator, validate_config
-from vggtdp.pretraining.geometry import POSE_ENCODING_DIM, relative_pose_encoding
+from vggtdp.pretraining.geometry import (
+    POSE_ENCODING_DIM,
+    camera_ray_directions,
+    relative_pose_encoding,
+    rotation_from_rays,
+    with_relative_rotations,
+)
 
-FORMAT = "vggtdp-geometry-2"  # 2: the depth head reads the image too
+FORMAT = "vggtdp-geometry-3"  # 2: the depth head reads the image too; 3: the ray head
 
 
 class CameraHead(nn.Module):
@@ -52,6 +60,21 @@ class CameraHead(nn.Module):
             pooled, _ = self.pool(x.reshape(B * S, 1, D), patches, patches, need_weights=False)
             x = torch.cat((x, pooled.reshape(B, S, D)), dim=-1)
         return self.mlp(x)
+
+
+class RayHead(nn.Module):
+    """Last layer's patch tokens [B, S, N, 2C] -> unit ray directions [B, S, N, 3] in the world frame: one
+    target per patch instead of one pose per view (RayDiffusion's argument: a dense, local target is
+    easier to regress than a global pose, and the fit over N rays averages their errors)."""
+
+    def __init__(self, token_dim: int, hidden: int):
+        super().__init__()
+        self.norm = nn.LayerNorm(token_dim)
+        self.mlp = nn.Sequential(nn.Linear(token_dim, hidden), nn.GELU(), nn.Linear(hidden, 3))
+
+    def forward(self, patch_tokens: torch.Tensor) -> torch.Tensor:
+        rays = self.mlp(self.norm(patch_tokens))
+        return rays / rays.norm(dim=-1, keepdim=True).clamp(min=1e-6)
 
 
 IMAGE_STEM_CHANNELS = 8
@@ -110,10 +133,12 @@ class DepthHead(nn.Module):
 
 
 class GeometryModel(nn.Module):
-    """images [B, S, 3, H, W] in [0, 1] -> {"pose_encoding" [B, S, 9], "depth", "depth_conf" [B, S, H, W]}."""
+    """images [B, S, 3, H, W] in [0, 1] -> {"pose_encoding" [B, S, 9], "depth", "depth_conf" [B, S, H, W]},
+    and with camera_rays also "rays" [B, S, N_p, 3] and "camera_encoding" [B, S, 9] (the camera head's own
+    encoding, which the camera loss trains; "pose_encoding" takes its rotation from the rays)."""
 
     def __init__(self, arch: dict, depth_layers: list[int], head_features: int, camera_hidden: int,
-                 camera_attention_pool: bool = False, camera_per_view: bool = False):
+                 camera_attention_pool: bool = False, camera_per_view: bool = False, camera_rays: bool = False):
         super().__init__()
         arch = validate_config(dict(arch))
         depth = arch["depth"]
@@ -134,24 +159,33 @@ class GeometryModel(nn.Module):
                 module.float32_attention = True
         self.camera_head = CameraHead(token_dim, camera_hidden, camera_attention_pool)
         self.depth_head = DepthHead(token_dim, self.depth_layers, head_features)
+        self.camera_rays = camera_rays
+        self.ray_head = RayHead(token_dim, camera_hidden) if camera_rays else None
 
     def heads_config(self) -> dict:
         return {"depth_layers": self.depth_layers, "head_features": self.head_features,
                 "camera_hidden": self.camera_hidden, "camera_attention_pool": self.camera_attention_pool,
-                "camera_per_view": self.camera_per_view}
+                "camera_per_view": self.camera_per_view, "camera_rays": self.camera_rays}
 
     def forward_heads(self, layers: list[torch.Tensor], start: int, images: torch.Tensor) -> dict:
         """The heads on aggregator outputs (all layers) of `images`, for callers that ran the aggregator themselves.
         The camera head runs in float32 even under bf16 autocast (it is tiny, and the pose composition wants
         the precision); the depth head's convolutions follow the autocast: 1.7x faster in bf16 here."""
+        patch_size = self.aggregator.patch_size
+        out = {}
         with torch.autocast(layers[-1].device.type, enabled=False):
             last = layers[-1].float()
-            pose = self.camera_head(last[:, :, 0], last[:, :, start:])
-            if self.camera_per_view:
-                pose = relative_pose_encoding(pose)
-        depth, confidence = self.depth_head([layers[i][:, :, start:] for i in self.depth_layers], images,
-                                            self.aggregator.patch_size)
-        return {"pose_encoding": pose.float(), "depth": depth, "depth_conf": confidence}
+            per_view = self.camera_head(last[:, :, 0], last[:, :, start:])
+            pose = relative_pose_encoding(per_view) if self.camera_per_view else per_view
+            if self.ray_head is not None:
+                rays = self.ray_head(last[:, :, start:])
+                with torch.no_grad():  # the rays are trained by their own loss, not through the fit
+                    camera = camera_ray_directions(per_view[..., 7:], images.shape[-2:], patch_size)
+                    rotations = rotation_from_rays(rays, camera)
+                out = {"rays": rays, "camera_encoding": pose.float()}
+                pose = with_relative_rotations(pose.detach(), rotations)
+        depth, confidence = self.depth_head([layers[i][:, :, start:] for i in self.depth_layers], images, patch_size)
+        return {"pose_encoding": pose.float(), "depth": depth, "depth_conf": confidence, **out}
 
     def forward(self, images: torch.Tensor) -> dict:
         layers, start = self.aggregator(images)

@@ -25,7 +25,7 @@ def _fresh_model(cfg: PretrainConfig) -> GeometryModel:
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(cfg.init_seed)  # the same random aggregator the tokens stage would build
         return GeometryModel(preset_config(cfg.arch), cfg.depth_layers, cfg.head_features, cfg.camera_hidden,
-                             cfg.camera_attention_pool, cfg.camera_per_view)
+                             cfg.camera_attention_pool, cfg.camera_per_view, cfg.camera_rays)
 
 
 def run_pretraining(cfg: PretrainConfig, *, scenes_path: Path, state_dir: Path, checkpoint_path: Path,

@@ -21,7 +21,7 @@ import torch
 from diffusers.optimization import get_cosine_schedule_with_warmup
 from tqdm import tqdm
 
-from vggtdp.config import PretrainConfig
+from vggtdp.config import VGGT_PATCH_SIZE, PretrainConfig
 from vggtdp.encoders.tokens import resolve_dtype
 from vggtdp.pretraining.geometry import (
     camera_loss,
@@ -30,6 +30,8 @@ from vggtdp.pretraining.geometry import (
     mean_rotation,
     pose_encoding,
     pose_errors,
+    ray_loss,
+    world_ray_directions,
 )
 from vggtdp.pretraining.model import FORMAT as MODEL_FORMAT, GeometryModel
 from vggtdp.pretraining.scenes import SceneSet, resize_batch
@@ -39,7 +41,7 @@ logger = logging.getLogger(__name__)
 TRAIN_KEYS = ("arch", "steps", "batch_size", "lr", "weight_decay", "warmup_steps", "camera_weight", "rotation_weight",
               "depth_weight", "gradient_weight", "confidence_alpha", "depth_layers", "head_features", "camera_hidden",
               "camera_attention_pool", "camera_per_view", "dtype", "init_seed", "min_views", "views_per_scene",
-              "low_res_fraction", "low_res_scale")
+              "low_res_fraction", "low_res_scale", "camera_rays", "ray_weight")
 
 
 @dataclass
@@ -64,16 +66,22 @@ def sample_views(n_scenes: int, n_views: int, cfg: PretrainConfig, step: int, se
 def targets(batch: dict, image_hw) -> dict:
     return {"pose_encoding": pose_encoding(batch["cam_to_world"].double(), batch["intrinsics"].double(),
                                            image_hw).float(),
+            "rays": world_ray_directions(batch["cam_to_world"], batch["intrinsics"], image_hw,
+                                         VGGT_PATCH_SIZE).float(),
             "depth": batch["depth"], "valid": batch["depth"] > 0}
 
 
 def geometry_losses(pred: dict, target: dict, cfg: PretrainConfig) -> dict[str, torch.Tensor]:
-    cam = camera_loss(pred["pose_encoding"], target["pose_encoding"], cfg.rotation_weight)
+    cam = camera_loss(pred.get("camera_encoding", pred["pose_encoding"]), target["pose_encoding"], cfg.rotation_weight)
     depth = depth_loss(pred["depth"].flatten(0, 1), pred["depth_conf"].flatten(0, 1), target["depth"].flatten(0, 1),
                        target["valid"].flatten(0, 1), gradient_weight=cfg.gradient_weight,
                        confidence_alpha=cfg.confidence_alpha)
     total = cfg.camera_weight * cam + cfg.depth_weight * depth["depth"]
-    return {"total": total, "camera": cam, **depth}
+    losses = {"camera": cam, **depth}
+    if "rays" in pred:
+        losses["ray"] = ray_loss(pred["rays"], target["rays"])
+        total = total + cfg.ray_weight * losses["ray"]
+    return {"total": total, **losses}
 
 
 def set_priors(model: GeometryModel, scenes: SceneSet) -> None:
@@ -178,7 +186,7 @@ def pretrain(model: GeometryModel, scenes: SceneSet, cfg: PretrainConfig, state_
 # ----------------------------------------------------------------------------- evaluation
 
 
-def _summarise(abs_rel, delta1, errors) -> dict:
+def _summarise(abs_rel, delta1, errors, head_errors=()) -> dict:
     rot = torch.cat([e["rotation_deg"].flatten() for e in errors])
     trans = torch.cat([e["translation_m"].flatten() for e in errors])
     trans_deg = torch.cat([e["translation_deg"].flatten() for e in errors])
@@ -187,7 +195,10 @@ def _summarise(abs_rel, delta1, errors) -> dict:
             "rotation_error_deg_median": float(rot.median()), "rotation_error_deg_mean": float(rot.mean()),
             "translation_error_m_median": float(trans.median()),
             "translation_direction_error_deg_median": float(trans_deg.median()),
-            "images": int(len(abs_rel)), "view_pairs": int(len(rot))}
+            "images": int(len(abs_rel)), "view_pairs": int(len(rot)),
+            # with camera rays, the rotation above is the rays' fit; this one, the camera head's own
+            **({"camera_head_rotation_error_deg_median": float(torch.cat(
+                [e["rotation_deg"].flatten() for e in head_errors]).median())} if head_errors else {})}
 
 
 @torch.no_grad()
@@ -196,7 +207,7 @@ def evaluate_geometry(model: GeometryModel, scenes: SceneSet, cfg: PretrainConfi
     returned for plotting. Returns (metrics, kept)."""
     model.eval()
     bf16 = resolve_dtype(cfg.dtype, torch.device("cpu")) == "bf16"
-    abs_rel, delta1, errors, kept = [], [], [], []
+    abs_rel, delta1, errors, head_errors, kept = [], [], [], [], []
     for start in range(0, len(scenes), cfg.eval_batch_size):
         batch = scenes.batch(torch.arange(start, min(start + cfg.eval_batch_size, len(scenes))))
         target = targets(batch, batch["images"].shape[-2:])
@@ -207,10 +218,12 @@ def evaluate_geometry(model: GeometryModel, scenes: SceneSet, cfg: PretrainConfi
         abs_rel.append(metrics["abs_rel"])
         delta1.append(metrics["delta1"])
         errors.append(pose_errors(pred["pose_encoding"], target["pose_encoding"]))
+        if "camera_encoding" in pred:
+            head_errors.append(pose_errors(pred["camera_encoding"], target["pose_encoding"]))
         if len(kept) < keep:
             kept.append({"images": batch["images"], "depth": target["depth"], "pred": pred["depth"].float(),
                          "conf": pred["depth_conf"].float()})
-    return _summarise(abs_rel, delta1, errors), kept
+    return _summarise(abs_rel, delta1, errors, head_errors), kept
 
 
 def mean_baseline(train: SceneSet, heldout: SceneSet) -> dict:
