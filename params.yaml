@@ -153,7 +153,7 @@ pretrain:                    # geometry pretraining of encoder.arch on multi-vie
   heldout_episodes: 4        # per task: the last 4 episodes are the held-out split
   seed: 1000000              # episode seeds, apart from demo and evaluation seeds
   workers: 2                 # render processes
-  steps: 3700                # training steps (about 17-19 minutes in bf16 on 2 cores)
+  steps: 3700                # training steps (16-19 minutes in bf16 on 2 cores, with the machine's speed)
   low_res_fraction: 0.75     # the first 75 % of the steps see the scenes resized by low_res_scale (84 px):
   low_res_scale: 0.75        # 0.7x the time per step; the last steps are at image_size (issue 7 notes)
   batch_size: 8              # scenes per step

@@ -78,8 +78,11 @@ def geometry_table(metrics: dict) -> list[str]:
              "|---|---|---|---|---|"]
     for name, m in rows:
         if m:
+            rotation = f"{m['rotation_error_deg_median']:.2f}"
+            if "camera_head_rotation_error_deg_median" in m:  # rotation from the ray head's fit; the head's own too
+                rotation += f" (camera head {m['camera_head_rotation_error_deg_median']:.2f})"
             lines.append(f"| {name} | {m['depth_abs_rel']:.3f} | {m['depth_delta1']:.3f} | "
-                         f"{m['rotation_error_deg_median']:.2f} | {m['translation_error_m_median']:.3f} |")
+                         f"{rotation} | {m['translation_error_m_median']:.3f} |")
     probe = metrics.get("probe")
     if probe:
         lines += ["", f"Linear probe R² (frozen tokens → end-effector and object positions, {probe['task']}, "
