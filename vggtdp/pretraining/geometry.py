@@ -129,15 +129,21 @@ def _unit(x: torch.Tensor) -> torch.Tensor:
     return x / x.norm(dim=-1, keepdim=True).clamp(min=1e-12)
 
 
+def _patch_rays(fx, fy, cx, cy, image_hw: tuple[int, int], patch_size: int) -> torch.Tensor:
+    """Focal lengths and principal point, each [..., 1] -> [..., N, 3] unit camera-frame rays (OpenCV)
+    through the patch centres."""
+    u, v = (c.to(fx.device) for c in patch_centres(image_hw, patch_size))
+    x, y = (u - cx) / fx, (v - cy) / fy
+    return _unit(torch.stack((x, y, torch.ones_like(x)), dim=-1))
+
+
 def camera_ray_directions(fov: torch.Tensor, image_hw: tuple[int, int], patch_size: int) -> torch.Tensor:
     """[..., 2] fields of view (vertical, horizontal; radians) -> [..., N, 3] unit rays through the patch
-    centres in the camera frame (OpenCV), with the principal point at the image centre."""
+    centres in the camera frame, with the principal point at the image centre."""
     height, width = image_hw
-    u, v = (c.to(fov.device) for c in patch_centres(image_hw, patch_size))
     fy = height / (2 * torch.tan(fov[..., 0:1].double() / 2))
     fx = width / (2 * torch.tan(fov[..., 1:2].double() / 2))
-    x, y = (u - (width - 1) / 2) / fx, (v - (height - 1) / 2) / fy
-    return _unit(torch.stack((x, y, torch.ones_like(x)), dim=-1))
+    return _patch_rays(fx, fy, (width - 1) / 2, (height - 1) / 2, image_hw, patch_size)
 
 
 def world_ray_directions(cam_to_world: torch.Tensor, intrinsics: torch.Tensor, image_hw: tuple[int, int],
@@ -145,10 +151,8 @@ def world_ray_directions(cam_to_world: torch.Tensor, intrinsics: torch.Tensor, i
     """[..., 4, 4] camera-to-world + [..., 3, 3] intrinsics -> [..., N, 3] unit directions, in the world
     frame, of the rays through the patch centres: the ray head's targets."""
     k = intrinsics.double()
-    u, v = (c.to(k.device) for c in patch_centres(image_hw, patch_size))
-    x = (u - k[..., 0, 2, None]) / k[..., 0, 0, None]
-    y = (v - k[..., 1, 2, None]) / k[..., 1, 1, None]
-    rays = _unit(torch.stack((x, y, torch.ones_like(x)), dim=-1))
+    rays = _patch_rays(k[..., 0, 0, None], k[..., 1, 1, None], k[..., 0, 2, None], k[..., 1, 2, None], image_hw,
+                       patch_size)
     return rays @ cam_to_world[..., :3, :3].double().transpose(-1, -2)
 
 
