@@ -161,6 +161,7 @@ stages:
     deps:
       - stages/report.py
       - vggtdp/report
+      - vggtdp/pretraining/run.py   # rotation_summary for the encoder table
       - metrics/eval
       - metrics/viewpoint.json
       - metrics/pretrain.json

@@ -123,16 +123,25 @@ def plot_depth(kept: list[dict], path: Path, scenes: int = 4) -> None:
     plt.close(fig)
 
 
+def rotation_summary(metrics: dict) -> str:
+    """The median rotation error in degrees; with a ray head, the camera head's own beside the rays' fit
+    (for the random-weight baseline the fit is far worse than the head, so both are shown)."""
+    text = f"{metrics['rotation_error_deg_median']:.2f}"
+    if "camera_head_rotation_error_deg_median" in metrics:
+        text += f" (camera head {metrics['camera_head_rotation_error_deg_median']:.2f})"
+    return text
+
+
 def format_summary(report: dict) -> str:
     p, m = report["pretrained"], report["mean_baseline"]
     lines = [f"pretrained: AbsRel {p['depth_abs_rel']:.4f}, delta<1.25 {p['depth_delta1']:.4f}, rotation error "
-             f"{p['rotation_error_deg_median']:.2f} deg (median), translation {p['translation_error_m_median']:.3f} m",
+             f"{rotation_summary(p)} deg (median), translation {p['translation_error_m_median']:.3f} m",
              f"mean baseline: AbsRel {m['depth_abs_rel']:.4f}, delta<1.25 {m['depth_delta1']:.4f}, rotation "
              f"{m['rotation_error_deg_median']:.2f} deg, translation {m['translation_error_m_median']:.3f} m"]
     if "random_weights_trained_heads" in report:
         r = report["random_weights_trained_heads"]
         lines.append(f"random weights + trained heads: AbsRel {r['depth_abs_rel']:.4f}, delta<1.25 "
-                     f"{r['depth_delta1']:.4f}, rotation {r['rotation_error_deg_median']:.2f} deg")
+                     f"{r['depth_delta1']:.4f}, rotation {rotation_summary(r)} deg")
     probe = report["probe"]
     lines.append("probe R^2 ({}): pretrained {:.3f}, random weights {:.3f}, raw pixels {:.3f}".format(
         probe["task"], probe["pretrained"]["mean_r2"], probe["random_weights"]["mean_r2"],

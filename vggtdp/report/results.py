@@ -11,6 +11,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from vggtdp.pretraining.run import rotation_summary  # noqa: E402
+
 PAPER = json.loads((Path(__file__).with_name("paper_results.json")).read_text())
 
 
@@ -78,11 +80,8 @@ def geometry_table(metrics: dict) -> list[str]:
              "|---|---|---|---|---|"]
     for name, m in rows:
         if m:
-            rotation = f"{m['rotation_error_deg_median']:.2f}"
-            if "camera_head_rotation_error_deg_median" in m:  # rotation from the ray head's fit; the head's own too
-                rotation += f" (camera head {m['camera_head_rotation_error_deg_median']:.2f})"
             lines.append(f"| {name} | {m['depth_abs_rel']:.3f} | {m['depth_delta1']:.3f} | "
-                         f"{rotation} | {m['translation_error_m_median']:.3f} |")
+                         f"{rotation_summary(m)} | {m['translation_error_m_median']:.3f} |")
     probe = metrics.get("probe")
     if probe:
         lines += ["", f"Linear probe R² (frozen tokens → end-effector and object positions, {probe['task']}, "
