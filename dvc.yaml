@@ -1,6 +1,6 @@
 stages:
   pretrain:                  # geometry pretraining of the CPU aggregator; its checkpoint is kept in git, so a
-    cmd: python stages/pretrain.py   # fresh `dvc repro` skips this stage (`dvc repro -f pretrain` reruns it)
+    cmd: scripts/stage.sh python stages/pretrain.py   # fresh `dvc repro` skips this stage (`dvc repro -f pretrain` reruns it)
     deps:
       - stages/pretrain.py
       - vggtdp/pretraining
@@ -22,7 +22,7 @@ stages:
   demos:
     foreach: ${tasks}
     do:
-      cmd: python stages/demos.py --task ${key}
+      cmd: scripts/stage.sh python stages/demos.py --task ${key}
       deps:
         - stages/demos.py
         - vggtdp/envs
@@ -43,7 +43,7 @@ stages:
   tokens:
     foreach: ${tasks}
     do:
-      cmd: python stages/tokens.py --task ${key}
+      cmd: scripts/stage.sh python stages/tokens.py --task ${key}
       deps:
         - stages/tokens.py
         - vggtdp/encoders
@@ -63,7 +63,7 @@ stages:
     matrix:
       method: ${methods}
       task: ${tasks}
-    cmd: python stages/train.py --method ${item.method} --task ${item.task}
+    cmd: scripts/stage.sh python stages/train.py --method ${item.method} --task ${item.task}
     deps:
       - stages/train.py
       - vggtdp/policies
@@ -87,7 +87,7 @@ stages:
     matrix:
       method: ${methods}
       task: ${tasks}
-    cmd: python stages/eval.py --method ${item.method} --task ${item.task}
+    cmd: scripts/stage.sh python stages/eval.py --method ${item.method} --task ${item.task}
     deps:
       - stages/eval.py
       - vggtdp/evaluation
@@ -104,7 +104,7 @@ stages:
           cache: false
 
   viewpoint:
-    cmd: python stages/viewpoint.py
+    cmd: scripts/stage.sh python stages/viewpoint.py
     deps:
       - stages/viewpoint.py
       - vggtdp/evaluation
@@ -128,7 +128,7 @@ stages:
           y: success
 
   bench:
-    cmd: python stages/bench.py
+    cmd: scripts/stage.sh python stages/bench.py
     deps:
       - stages/bench.py
       - vggtdp/benchmarks
@@ -157,7 +157,7 @@ stages:
           y: speedup
 
   report:
-    cmd: python stages/report.py
+    cmd: scripts/stage.sh python stages/report.py
     deps:
       - stages/report.py
       - vggtdp/report
