@@ -46,12 +46,12 @@ RUN set -e; [ -n "$PIP_CERT" ] || unset PIP_CERT; \
         pip install --no-deps --index-url "$TORCH_INDEX_URL" "$TORCH_SPEC"; \
     fi; \
     python -c "from importlib.metadata import version; print('torch==' + version('torch'))" > torch-constraint.txt; cat torch-constraint.txt
-# The project's dependencies (and dev extras) at the tested versions: installed from a stub of the package, then
-# the stub is removed.
+# The project's dependencies (and dev extras) at the tested versions, installed with a stub of the package. The
+# stub's empty package is removed, its metadata (vggtdp's version, which the demo store records) stays.
 RUN set -e; [ -n "$PIP_CERT" ] || unset PIP_CERT; \
     mkdir -p vggtdp && touch vggtdp/__init__.py README.md; \
     pip install ".[dev]" -c constraints.txt -c torch-constraint.txt; \
-    pip uninstall -y vggtdp; rm -rf vggtdp README.md build *.egg-info; \
+    rm -rf "$(python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')/vggtdp" vggtdp README.md build; \
     python -c "import torch, mujoco, metaworld, dvc, mlflow; print('torch', torch.__version__, 'cuda', torch.version.cuda)"
 
 # The repository (a git clone, with dvc.yaml and params.yaml) is mounted here, or at its own path.

@@ -8,6 +8,7 @@ test command (scripts/test.sh) and CI therefore never build images. Run it with
 """
 
 import hashlib
+import json
 import os
 import subprocess
 from pathlib import Path
@@ -31,13 +32,26 @@ def image():
     return engine.stdout.strip()
 
 
+def _timeless(value):
+    """Metadata without the run's own speed and wall time, which differ between any two runs."""
+    if isinstance(value, dict):
+        return {k: _timeless(v) for k, v in value.items() if not (k == "wall_s" or k.endswith("_per_s"))}
+    return [_timeless(v) for v in value] if isinstance(value, list) else value
+
+
 def _tree_sha256(path: Path) -> dict[str, str]:
-    return {str(f.relative_to(path)): hashlib.sha256(f.read_bytes()).hexdigest()
-            for f in sorted(path.rglob("*")) if f.is_file()}
+    """sha256 of every file of a zarr store: the chunks' bytes, and each zarr.json without timings."""
+    def digest(f: Path) -> str:
+        data = f.read_bytes()
+        if f.name == "zarr.json":
+            data = json.dumps(_timeless(json.loads(data)), sort_keys=True).encode()
+        return hashlib.sha256(data).hexdigest()
+    return {str(f.relative_to(path)): digest(f) for f in sorted(path.rglob("*")) if f.is_file()}
 
 
 def test_a_stage_in_the_image_writes_what_it_writes_on_the_host(image, project):
     copy, env = project
+    env = {**env, "PYTHONPATH": str(copy)}  # the copy's vggtdp on the host too (as in the image), not an editable install's
     store = copy / "data" / "demos" / "reach-v3.zarr"
     _run(["dvc", "repro", "demos@reach-v3"], copy, env)
     host = _tree_sha256(store)
