@@ -176,6 +176,7 @@ cmd_run() {
 
 cmd_engine() {
   [ -n "$ENGINE" ] || die "no container engine: neither a working docker (\`docker info\`) nor podman is installed"
+  command -v "$ENGINE" >/dev/null 2>&1 || die "no container engine: VGGTDP_ENGINE=$ENGINE is not installed"
   local out
   out=$(eng info 2>&1 >/dev/null) || die "$ENGINE is installed but \`$ENGINE info\` fails: $(echo "$out" | tail -n1)"
   echo "$ENGINE $(eng --version | sed 's/^[^0-9]*//')"
