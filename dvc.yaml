@@ -93,6 +93,7 @@ stages:
       - vggtdp/evaluation
       - vggtdp/envs
       - models/${item.method}/${item.task}
+      - data/demos/${item.task}.zarr                       # its demo seeds, replayed
       - models/pretrained/cpu-small-geometry.safetensors   # the default encoder.checkpoint
     params:
       - eval

@@ -89,6 +89,8 @@ methods:                     # a method = an observation encoder and its setting
     out_dim: 64
     state_feature_dim: 64
     use_rgb: false
+  state:                     # the ceiling: MetaWorld's full 39-d state (object and goal positions included),
+    feature_dim: 64          # same U-Net, trainer and evaluator; a visual method should approach it
 
 train:                       # paper: 3000 epochs, batch 128, lr 1e-4, 500 warm-up steps
   epochs: 20
@@ -113,6 +115,9 @@ eval:                        # the paper's protocol (every 200 epochs, 20 episod
   top_k: 5
   n_envs: 2                  # parallel env processes
   seed: 100000               # evaluation episode seeds, disjoint from the demo seeds
+  demo_episodes: 10          # the best snapshot also replays this many of its demo seeds (0: off) ...
+  check_episodes: 20         # ... and this many check seeds from check_seed, on which nothing was chosen
+  check_seed: 200000
   device: auto
   threads: 1
 

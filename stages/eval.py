@@ -1,5 +1,6 @@
 """DVC stage `eval@<method>-<task>`: roll out every EMA snapshot of every training seed in MetaWorld
-and score them with the paper's protocol -> metrics/eval/<method>/<task>.json."""
+and score them with the paper's protocol -> metrics/eval/<method>/<task>.json. Each seed's best snapshot
+is also rolled out from the demo seeds it was trained on and from check seeds no choice was made on."""
 
 import argparse
 import json
@@ -10,7 +11,8 @@ from pathlib import Path
 
 from vggtdp.config import load_params
 from vggtdp.evaluation.evaluate import Evaluator, snapshot_epochs
-from vggtdp.evaluation.protocol import aggregate_seeds, seed_score
+from vggtdp.data.demo_store import open_demo_store
+from vggtdp.evaluation.protocol import aggregate_seeds, rate_summary, seed_score
 from vggtdp.policies.methods import METHODS
 from vggtdp.tracking import stage_run
 
@@ -22,6 +24,7 @@ def main() -> int:
     parser.add_argument("--params", default="params.yaml")
     parser.add_argument("--models-dir", default="models")
     parser.add_argument("--tokens-dir", default="data/tokens")
+    parser.add_argument("--demos-dir", default="data/demos")
     parser.add_argument("--metrics-dir", default="metrics/eval")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
@@ -32,6 +35,9 @@ def main() -> int:
     tokens = Path(args.tokens_dir) / f"{args.task}.zarr" if "tokens" in METHODS[args.method].obs_keys else None
     snapshots = {seed: snapshot_epochs(models / f"seed_{seed}") for seed in params.train.seeds}
     name = f"eval@{args.method}-{args.task}"
+    demo_seeds = open_demo_store(Path(args.demos_dir) / f"{args.task}.zarr")["meta/episode_seeds"][:].tolist()
+    other_seeds = {"demo_seeds": demo_seeds[:cfg.demo_episodes],
+                   "check_seeds": list(range(cfg.check_seed, cfg.check_seed + cfg.check_episodes))}
 
     import mlflow
 
@@ -49,19 +55,33 @@ def main() -> int:
                     mlflow.log_metric(f"seed{seed}/success", summary.success_rate, step=epoch)
                     print(f"{name} seed {seed} epoch {epoch}: success {summary.success_rate:.2f} "
                           f"({summary.env_steps_per_s:.1f} env steps/s, {summary.frames_encoded} frames encoded)")
-                per_seed[seed] = seed_score(success, cfg.top_k)
+                per_seed[seed] = seed_score(success, cfg.top_k, cfg.n_episodes)
+                best = by_epoch[per_seed[seed]["best_epochs"][0]]
+                for kind, seeds in other_seeds.items():
+                    if seeds:
+                        summary = evaluator.evaluate(best, seeds=seeds)
+                        per_seed[seed][kind] = rate_summary(sum(e.success for e in summary.episodes), len(seeds))
+                        print(f"{name} seed {seed} epoch {per_seed[seed]['best_epochs'][0]} from its {kind}: "
+                              f"success {per_seed[seed][kind]['rate']:.2f} of {len(seeds)}")
         finally:
             evaluator.close()
-        result = {**aggregate_seeds(per_seed), "per_seed": {str(k): v for k, v in per_seed.items()},
+        pooled = {kind: rate_summary(sum(s[kind]["successes"] for s in per_seed.values()),
+                                     sum(s[kind]["episodes"] for s in per_seed.values()))
+                  for kind, seeds in other_seeds.items() if seeds}
+        result = {**aggregate_seeds(per_seed), **pooled, "per_seed": {str(k): v for k, v in per_seed.items()},
                   "env_steps_per_s": steps / max(wall, 1e-9), "episodes_per_evaluation": cfg.n_episodes,
                   "encoder_weights": evaluator.encoder.weights if evaluator.encoder else None}
         mlflow.log_metrics({"success_mean": result["success_mean"], "success_std": result["success_std"],
-                            "last_mean": result["last_mean"], "env_steps_per_s": result["env_steps_per_s"]})
+                            "last_mean": result["last_mean"], "env_steps_per_s": result["env_steps_per_s"],
+                            **{f"success_{kind}": v["rate"] for kind, v in pooled.items()}})
         out = Path(args.metrics_dir) / args.method / f"{args.task}.json"
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(result, indent=2) + "\n")
+    low, high = result["ci95"]
     print(f"{name}: success {100 * result['success_mean']:.1f} +- {100 * result['success_std']:.1f} % "
-          f"(top-{cfg.top_k} over {len(per_seed)} seeds)")
+          f"(top-{cfg.top_k} over {len(per_seed)} seeds; {result['successes']}/{result['episodes']} episodes, "
+          f"95 % interval {100 * low:.0f}-{100 * high:.0f} %)"
+          + "".join(f"; {kind.replace('_', ' ')} {v['successes']}/{v['episodes']}" for kind, v in pooled.items()))
     return 0
 
 

@@ -349,6 +349,7 @@ class VGGTDPMethodConfig:
     prune_ratio: float = 0.5  # fraction of patch tokens dropped per view in training; the camera token stays
     prune_at_inference: bool = False
     proprio_loss_weight: float = 1.0  # lambda of L_proprio
+    token_norm: Literal["none", "center"] = "none"  # center: subtract each token slot's training mean
 
     def __post_init__(self):
         for name in ("width", "layers", "heads", "condition_dim", "proprio_dim"):
@@ -395,8 +396,20 @@ class DP3MethodConfig:
         _at_least("methods.dp3.state_feature_dim", self.state_feature_dim, 1)
 
 
+@dataclass
+class StateMethodConfig:
+    """The ceiling the visual methods are measured against: MetaWorld's full 39-d state (object and goal
+    positions included) through an MLP per frame, on the same U-Net, trainer and evaluator."""
+
+    feature_dim: int = 64
+
+    def __post_init__(self):
+        _at_least("methods.state.feature_dim", self.feature_dim, 1)
+
+
 # method name -> its config dataclass; a method is an observation encoder plus this config
-METHOD_CONFIGS: dict[str, type] = {"vggt_dp": VGGTDPMethodConfig, "dp": DPMethodConfig, "dp3": DP3MethodConfig}
+METHOD_CONFIGS: dict[str, type] = {"vggt_dp": VGGTDPMethodConfig, "dp": DPMethodConfig, "dp3": DP3MethodConfig,
+                                   "state": StateMethodConfig}
 
 
 @dataclass
@@ -416,6 +429,9 @@ class TrainConfig:
     seeds: list[int] = field(default_factory=lambda: [0])  # one training run per seed (paper: 0, 1, 2)
     threads: int = 1  # torch threads per process, set explicitly
     device: str = "auto"
+    # bf16: the forward pass autocasts matmuls and convolutions to bfloat16 (weights, optimizer, losses and
+    # normalisations stay float32); fast on AMX CPUs and GPUs. fp32: full precision throughout.
+    precision: Literal["fp32", "bf16"] = "fp32"
     log_every: int = 10  # steps between MLflow loss logs
 
     def __post_init__(self):
@@ -463,14 +479,52 @@ class EvalConfig:
     top_k: int = 5
     n_envs: int = 2  # parallel env processes (one GL context each)
     seed: int = 100_000  # episode seeds seed .. seed + n_episodes - 1, disjoint from the demo seeds
+    # Beside the protocol, the best snapshot of each training seed is also rolled out from the first
+    # `demo_episodes` demo seeds (does it replay what it was shown?) and from `check_episodes` seeds
+    # check_seed ... that no choice was made on (does it generalise, or was the snapshot picked by luck?).
+    demo_episodes: int = 10  # at most the task's demos
+    check_episodes: int = 20
+    check_seed: int = 200_000
     device: str = "auto"
     threads: int = 1
 
     def __post_init__(self):
         for name in ("n_episodes", "max_steps", "every_epochs", "top_k", "n_envs", "threads"):
             _at_least(f"eval.{name}", getattr(self, name), 1)
+        for name in ("demo_episodes", "check_episodes"):
+            _at_least(f"eval.{name}", getattr(self, name), 0)
+        _check(not set(range(self.seed, self.seed + self.n_episodes))
+               & set(range(self.check_seed, self.check_seed + self.check_episodes)),
+               "eval.check_seed", self.check_seed, "check seeds must differ from the evaluation seeds")
         _check(self.max_steps <= METAWORLD_MAX_PATH_LENGTH, "eval.max_steps", self.max_steps,
                f"must be <= {METAWORLD_MAX_PATH_LENGTH} (MetaWorld's episode limit)")
+
+
+@dataclass
+class DiagnoseConfig:
+    """Where the episode's information is lost (vggtdp.evaluation.diagnostics): first frames of
+    `n_episodes` new episodes (seeds seed ...), probes fitted on the first `train_fraction` of them and
+    scored on the rest; the eval stage also probes each policy's condition on them and runs it open loop."""
+
+    n_episodes: int = 100
+    train_fraction: float = 0.75
+    seed: int = 300_000
+    projector_steps: int = 200  # training steps of the projector-shaped probe (0: skip it)
+    threads: int = 2
+
+    def __post_init__(self):
+        _at_least("diagnose.n_episodes", self.n_episodes, 8)
+        _check(0.2 <= self.train_fraction <= 0.9, "diagnose.train_fraction", self.train_fraction, "must be in [0.2, 0.9]")
+        _at_least("diagnose.projector_steps", self.projector_steps, 0)
+        _at_least("diagnose.threads", self.threads, 1)
+
+    @property
+    def seeds(self) -> list[int]:
+        return list(range(self.seed, self.seed + self.n_episodes))
+
+    @property
+    def n_train(self) -> int:
+        return int(round(self.train_fraction * self.n_episodes))
 
 
 @dataclass
@@ -512,6 +566,7 @@ class Params:
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     viewpoint: ViewpointConfig = field(default_factory=ViewpointConfig)
+    diagnose: DiagnoseConfig = field(default_factory=DiagnoseConfig)
     bench: BenchConfig = field(default_factory=BenchConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
     pretrain: PretrainConfig = field(default_factory=PretrainConfig)
@@ -551,6 +606,10 @@ class Params:
                                                                                       self.viewpoint.n_episodes)))
             _check(not overlap, "eval.seed", self.eval.seed,
                    f"evaluation seeds must differ from {task}'s demo seeds {demo_seeds.start}..{demo_seeds.stop - 1}")
+            for name, first, count in (("eval.check_seed", self.eval.check_seed, self.eval.check_episodes),
+                                       ("diagnose.seed", self.diagnose.seed, self.diagnose.n_episodes)):
+                _check(not set(demo_seeds) & set(range(first, first + count)), name, first,
+                       f"these seeds must differ from {task}'s demo seeds {demo_seeds.start}..{demo_seeds.stop - 1}")
 
     @property
     def encoder_cameras(self) -> list[str]:

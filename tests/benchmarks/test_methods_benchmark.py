@@ -25,12 +25,13 @@ class _Shapes:
     def __init__(self, method, encoder):
         views = len(METHODS[method].cameras(PARAMS))
         self.arrays = {"tokens": torch.zeros(1, views, encoder.num_tokens, encoder.token_dim),
-                       "rgb": torch.zeros(1, views, SIZE, SIZE, 3, dtype=torch.uint8)}
+                       "rgb": torch.zeros(1, views, SIZE, SIZE, 3, dtype=torch.uint8), "state": torch.zeros(1, 39)}
 
 
 def _obs(method, encoder, batch, views):
     """One observation window per sample, as the dataset (training) or the env runner gives it."""
-    obs = {"proprio": torch.randn(batch, P.n_obs_steps, 10), "gripper": torch.rand(batch, P.n_obs_steps, 1)}
+    obs = {"proprio": torch.randn(batch, P.n_obs_steps, 10), "gripper": torch.rand(batch, P.n_obs_steps, 1),
+           "state": torch.randn(batch, P.n_obs_steps, 39)}
     if method == "vggt_dp":
         obs["tokens"] = torch.randn(batch, P.n_obs_steps, views, encoder.num_tokens, encoder.token_dim)
     elif method == "dp":
@@ -54,7 +55,7 @@ def test_method_speed_at_the_default_params(benchmark, method, encoder):
     views = len(METHODS[method].cameras(PARAMS))
     policy = build_policy(method, PARAMS, _Shapes(method, encoder))
     policy.fit_normalizer({"action": torch.rand(100, 4) * 2 - 1, "proprio": torch.randn(100, 10),
-                           "gripper": torch.rand(100, 1)})
+                           "gripper": torch.rand(100, 1), "state": torch.randn(100, 39)})
     batch = PARAMS.train.batch_size
     train_obs = _obs(method, encoder, batch, views)
     action = torch.rand(batch, P.horizon, 4) * 2 - 1

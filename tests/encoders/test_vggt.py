@@ -24,20 +24,8 @@ from vggtdp.encoders.vggt import (
 TINY_CONV = TINY_AGGREGATOR
 
 
-def _fixtures_dir() -> Path | None:
-    root = os.environ.get("VGGTDP_SHARED")
-    candidates = [Path(root)] if root else []
-    candidates.append(Path(__file__).resolve().parents[2].parent / "shared")
-    for shared in candidates:
-        if (shared / "fixtures" / "vggt" / "README.md").is_file():
-            return shared / "fixtures" / "vggt"
-    return None
-
-
-FIXTURES = _fixtures_dir()
-needs_fixtures = pytest.mark.skipif(
-    FIXTURES is None, reason="VGGT fixtures not found: set VGGTDP_SHARED to the shared/ folder "
-                             "(holding fixtures/vggt/) or place it at <repo>/../shared")
+# Copied from shared/fixtures/vggt (their README says how they were made), so a fresh clone checks fidelity.
+FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "vggt"
 
 
 def _official_layout(module) -> dict:
@@ -48,7 +36,6 @@ def _official_layout(module) -> dict:
     return state
 
 
-@needs_fixtures
 def test_vggt_1b_preset_has_exactly_the_official_parameter_names_and_shapes():
     expected = json.loads((FIXTURES / "aggregator_1b_keys.json").read_text())
     with torch.device("meta"):  # 909M parameters: nothing is allocated
@@ -59,7 +46,6 @@ def test_vggt_1b_preset_has_exactly_the_official_parameter_names_and_shapes():
     assert count_parameters(module) == expected["num_parameters"] == 909_112_320
 
 
-@needs_fixtures
 @pytest.mark.parametrize("name", ["tiny_dinov2", "tiny_conv"])
 def test_loaded_fixture_checkpoint_reproduces_reference_layer_outputs(name):
     expected = torch.load(FIXTURES / f"{name}.expected.pt", weights_only=True)
@@ -78,7 +64,6 @@ def test_loaded_fixture_checkpoint_reproduces_reference_layer_outputs(name):
         torch.testing.assert_close(ours, reference, atol=1e-4, rtol=0)
 
 
-@needs_fixtures
 def test_num_layers_and_last_only_give_the_same_outputs():
     expected = torch.load(FIXTURES / "tiny_conv.expected.pt", weights_only=True)
     module = build_aggregator(expected["config"]).eval()

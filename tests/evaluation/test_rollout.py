@@ -1,11 +1,12 @@
 import gymnasium as gym
 import numpy as np
+import pytest
 import torch
 
 from tests.conftest import TINY_AGGREGATOR
 from vggtdp.config import EnvConfig
 from vggtdp.encoders.tokens import build_frozen_encoder
-from vggtdp.evaluation.protocol import aggregate_seeds, seed_score
+from vggtdp.evaluation.protocol import aggregate_seeds, intervals_overlap, rate_summary, seed_score, wilson_interval
 from vggtdp.evaluation.rollout import make_vector_env, run_episodes
 from vggtdp.policies.diffusion import DiffusionPolicy
 from vggtdp.policies.obs_encoders import LowDimEncoder, VGGTDPEncoder
@@ -86,9 +87,27 @@ def test_a_short_real_rollout_through_the_eval_code_path():
 
 
 def test_protocol_scores_the_top_k_per_seed_then_averages_seeds():
-    first = seed_score({10: 0.2, 20: 0.6, 30: 0.4, 40: 0.5}, top_k=2)
+    first = seed_score({10: 0.2, 20: 0.6, 30: 0.4, 40: 0.5}, top_k=2, n_episodes=10)
     assert first["top_k_mean"] == 0.55 and first["best_epochs"] == [20, 40] and first["last"] == 0.5
-    second = seed_score({10: 0.1, 20: 0.3}, top_k=5)  # fewer evaluations than k: all of them
+    assert (first["top_k_successes"], first["top_k_episodes"]) == (11, 20)
+    second = seed_score({10: 0.1, 20: 0.3}, top_k=5, n_episodes=10)  # fewer evaluations than k: all of them
     assert second["k"] == 2 and abs(second["top_k_mean"] - 0.2) < 1e-9
     total = aggregate_seeds({0: first, 1: second})
     assert abs(total["success_mean"] - 0.375) < 1e-9 and abs(total["success_std"] - 0.175) < 1e-9
+    assert (total["successes"], total["episodes"]) == (15, 40)
+    assert total["ci95"] == wilson_interval(15, 40)
+
+
+def test_wilson_interval_matches_the_textbook_values_and_stays_inside_0_1():
+    low, high = wilson_interval(7, 20)  # 35 %: about 18-57 % (REFERENCE.md)
+    assert abs(low - 0.1812) < 1e-3 and abs(high - 0.5671) < 1e-3
+    assert wilson_interval(0, 20)[0] == 0.0 and 0.15 < wilson_interval(0, 20)[1] < 0.17
+    assert wilson_interval(20, 20)[1] == 1.0 and 0.83 < wilson_interval(20, 20)[0] < 0.85
+    assert wilson_interval(50, 100)[1] - wilson_interval(50, 100)[0] < wilson_interval(10, 20)[1] - wilson_interval(10, 20)[0]
+    with pytest.raises(ValueError):
+        wilson_interval(3, 2)
+
+
+def test_rates_are_told_apart_only_when_their_intervals_do_not_overlap():
+    assert intervals_overlap(rate_summary(7, 20)["ci95"], rate_summary(2, 20)["ci95"])  # 35 % vs 10 %: noise
+    assert not intervals_overlap(rate_summary(18, 20)["ci95"], rate_summary(3, 20)["ci95"])

@@ -48,7 +48,8 @@ def test_windows_are_padded_at_episode_edges():
 def test_dataset_reads_tokens_and_never_needs_the_encoder(synthetic_task):
     _, data = _setup(synthetic_task)
     batch = data.batch(torch.arange(3))
-    assert batch["obs"]["tokens"].shape == (3, 2, 1, 5, 64) and batch["obs"]["tokens"].dtype == torch.float32
+    # fp16 as stored (half the memory traffic): the encoder casts once, to the dtype it computes in
+    assert batch["obs"]["tokens"].shape == (3, 2, 1, 5, 64) and batch["obs"]["tokens"].dtype == torch.float16
     assert batch["obs"]["proprio"].shape == (3, 2, 10) and batch["action"].shape == (3, 8, 4)
 
 
@@ -132,7 +133,7 @@ def test_two_process_torchrun_completes_on_cpu(synthetic_task, tmp_path):
 def test_every_method_trains_and_reloads_through_the_one_trainer(synthetic_task, tmp_path, method):
     demos_path, tokens_path = synthetic_task
     params = parse_params({**SMALL, "env": {"cameras": ["corner2"], "image_size": 28},
-                           "methods": {**SMALL["methods"], "dp": {"widths": [8, 16]}, "dp3": {}},
+                           "methods": {**SMALL["methods"], "dp": {"widths": [8, 16]}, "dp3": {}, "state": {}},
                            "train": {**SMALL["train"], "epochs": 1}})
     p, spec = params.policy, METHODS[method]
     data = WindowDataset(open_demo_store(demos_path), spec.obs_keys, horizon=p.horizon, n_obs_steps=p.n_obs_steps,
@@ -143,3 +144,16 @@ def test_every_method_trains_and_reloads_through_the_one_trainer(synthetic_task,
     reloaded = load_policy(tmp_path / FINAL_POLICY)
     action = reloaded.predict_action(data.batch(torch.arange(3))["obs"])["action"]
     assert action.shape == (3, p.n_action_steps, 4) and torch.isfinite(action).all()
+
+
+def test_centred_tokens_are_fitted_on_the_training_tokens_and_saved_with_the_policy(synthetic_task, tmp_path):
+    params, data = _setup(synthetic_task)
+    params.methods["vggt_dp"] = dataclasses.replace(params.methods["vggt_dp"], token_norm="center")
+    policy = build_policy("vggt_dp", params, data)
+    train_policy(policy, data, dataclasses.replace(params.train, epochs=1), tmp_path, data_identity={}, progress=False)
+    tokens = data.arrays["tokens"].double()
+    encoder = load_policy(tmp_path / FINAL_POLICY).obs_encoder
+    assert torch.allclose(encoder.token_mean, tokens.mean(0).float(), atol=1e-4)
+    assert torch.isclose(encoder.token_scale, (tokens - tokens.mean(0)).pow(2).mean().sqrt().float(), rtol=1e-4)
+    centred = (tokens.float() - encoder.token_mean) / encoder.token_scale
+    assert abs(float(centred.mean())) < 1e-3 and abs(float(centred.std()) - 1) < 1e-2

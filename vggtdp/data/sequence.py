@@ -71,14 +71,14 @@ class WindowDataset:
         obs_frames = frames[:, : self.n_obs_steps]
         obs = {}
         for key, array in self.arrays.items():
-            values = array[obs_frames]
-            obs[key] = values.float() if values.dtype in (torch.float16, torch.bfloat16) else values
+            obs[key] = array[obs_frames]  # tokens stay fp16: the encoder casts them once, to its compute dtype
         return {"obs": obs, "action": self.action[frames]}
 
     def normalizer_arrays(self) -> dict[str, torch.Tensor]:
-        """What the policy's normalizer is fitted on: actions and low-dimensional observations."""
+        """What the policy's normalizer (and its encoder's statistics) are fitted on: actions, low-dimensional
+        observations and tokens."""
         out = {"action": self.action}
-        for key in ("proprio", "gripper", "state"):
+        for key in ("proprio", "gripper", "state", "tokens"):
             if key in self.arrays:
                 out[key] = self.arrays[key]
         return out

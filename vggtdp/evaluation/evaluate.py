@@ -53,9 +53,11 @@ class Evaluator:
                                        point_cloud=params.point_cloud if needs_cloud else None,
                                        noise_degrees=noise_degrees, noise_cameras=noise_cameras)
 
-    def evaluate(self, checkpoint: Path, n_episodes: int) -> RolloutSummary:
+    def evaluate(self, checkpoint: Path, n_episodes: int, seeds: list[int] | None = None) -> RolloutSummary:
+        """Roll out `checkpoint` from `seeds` (default: the n_episodes evaluation seeds eval.seed ...)."""
         policy = load_policy(checkpoint, map_location=resolve_device(self.params.eval.device))
-        seeds = list(range(self.params.eval.seed, self.params.eval.seed + n_episodes))
+        if seeds is None:
+            seeds = list(range(self.params.eval.seed, self.params.eval.seed + n_episodes))
         return run_episodes(policy, self.method.obs_keys, self.vec_env, seeds, encoder=self.encoder)
 
     def close(self) -> None:

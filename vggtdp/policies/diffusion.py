@@ -80,8 +80,8 @@ class DiffusionPolicy(nn.Module):
         return ("action",) + tuple(self.obs_encoder.normalized_keys)
 
     def fit_normalizer(self, dataset_arrays: Mapping[str, Tensor]) -> None:
-        """Fit min-max stats on the training set: {"action": [N, action_dim], "proprio": [N, 10], ...}.
-        Only the fields the policy normalises are used (others, e.g. tokens, are ignored)."""
+        """Fit min-max stats on the training set: {"action": [N, action_dim], "proprio": [N, 10], ...}, and
+        whatever statistics the observation encoder keeps (e.g. VGGT-DP's token centring on "tokens")."""
         missing = [k for k in self.normalized_fields if k not in dataset_arrays]
         if missing:
             raise KeyError(f"fit_normalizer needs {list(self.normalized_fields)}; missing {missing}")
@@ -90,6 +90,8 @@ class DiffusionPolicy(nn.Module):
                              f"policy action_dim is {self.action_dim}")
         self.normalizer.fit({k: dataset_arrays[k] for k in self.normalized_fields})
         self.normalizer.to(self.device)
+        self.obs_encoder.fit(dataset_arrays)
+        self.obs_encoder.to(self.device)
 
     def _prepare_obs(self, obs: Mapping[str, Tensor]) -> dict[str, Tensor]:
         """Keep the first n_obs_steps frames of every field and normalise the encoder's state fields."""

@@ -13,7 +13,7 @@ from vggtdp.config import Params
 from vggtdp.data.sequence import WindowDataset
 from vggtdp.policies.diffusion import DiffusionPolicy
 from vggtdp.policies.baseline_encoders import DP3PointEncoder, DPImageEncoder
-from vggtdp.policies.obs_encoders import ObservationEncoder, VGGTDPEncoder
+from vggtdp.policies.obs_encoders import LowDimEncoder, ObservationEncoder, VGGTDPEncoder
 
 
 @dataclass(frozen=True)
@@ -28,7 +28,7 @@ def _vggt_dp(cfg, n_obs_steps: int, data: WindowDataset) -> ObservationEncoder:
     return VGGTDPEncoder(token_dim=tokens.shape[-1], n_views=tokens.shape[1], n_obs_steps=n_obs_steps,
                          n_patch_tokens=tokens.shape[2] - 1, width=cfg.width, layers=cfg.layers, heads=cfg.heads,
                          condition_dim=cfg.condition_dim, proprio_dim=cfg.proprio_dim, prune_ratio=cfg.prune_ratio,
-                         prune_at_inference=cfg.prune_at_inference)
+                         prune_at_inference=cfg.prune_at_inference, token_norm=cfg.token_norm)
 
 
 def _dp(cfg, n_obs_steps: int, data: WindowDataset) -> ObservationEncoder:
@@ -43,11 +43,18 @@ def _dp3(cfg, n_obs_steps: int, data: WindowDataset) -> ObservationEncoder:
                            use_rgb=cfg.use_rgb)
 
 
+def _state(cfg, n_obs_steps: int, data: WindowDataset) -> ObservationEncoder:
+    return LowDimEncoder(n_obs_steps=n_obs_steps, state_dim=data.arrays["state"].shape[-1],
+                         feature_dim=cfg.feature_dim, keys=("state",))
+
+
 METHODS: dict[str, Method] = {
     "vggt_dp": Method(("tokens", "proprio", "gripper"), _vggt_dp, lambda p: p.encoder_cameras),
     "dp": Method(("rgb", "proprio", "gripper"), _dp, lambda p: list(p.methods["dp"].cameras or p.env.cameras)),
     # DP3 sees no image: the closed loop renders the point-cloud cameras' depth
     "dp3": Method(("point_cloud", "proprio", "gripper"), _dp3, lambda p: list(p.point_cloud.cameras)),
+    # no image is read; the closed loop renders one camera only because an env needs one
+    "state": Method(("state",), _state, lambda p: list(p.env.cameras[:1])),
 }
 
 

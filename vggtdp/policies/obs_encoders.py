@@ -18,6 +18,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 OBS_ENCODERS: dict[str, type[ObservationEncoder]] = {}
+TOKEN_NORMS = ("none", "center")  # how VGGT tokens enter the projector: as they are, or centred per slot
 
 
 def register_obs_encoder(name: str):
@@ -46,6 +47,9 @@ class ObservationEncoder(nn.Module):
     n_obs_steps: int
     hparams: dict[str, Any]
 
+    def fit(self, arrays: Mapping[str, Tensor]) -> None:
+        """Fit statistics the encoder keeps (as buffers) on the training arrays; most encoders keep none."""
+
     def encode(self, obs: Mapping[str, Tensor], with_aux: bool = True) -> tuple[Tensor, dict[str, Tensor]]:
         """-> (condition [B, output_dim], auxiliary losses {name: scalar}; empty when with_aux=False)."""
         raise NotImplementedError
@@ -72,6 +76,16 @@ def _state(obs: Mapping[str, Tensor], keys: tuple[str, ...], n_obs_steps: int, d
     if state.shape[-1] != dim:
         raise ValueError(f"obs {list(keys)} concatenate to {state.shape[-1]} dims, encoder expects {dim}")
     return state
+
+
+class _TransformerLayer(nn.TransformerEncoderLayer):
+    """nn.TransformerEncoderLayer whose attention stays in float32 under bf16 autocast: on CPUs the bf16
+    flash-attention backward is several times slower than the float32 one, while the linear layers
+    around it gain from bf16."""
+
+    def _sa_block(self, x, attn_mask, key_padding_mask, is_causal=False):
+        with torch.autocast(x.device.type, enabled=False):
+            return super()._sa_block(x.float(), attn_mask, key_padding_mask, is_causal)
 
 
 @register_obs_encoder("state")
@@ -113,16 +127,19 @@ class VGGTDPEncoder(ObservationEncoder):
     def __init__(self, token_dim: int, n_views: int, n_obs_steps: int, n_patch_tokens: int,
                  width: int = 128, layers: int = 2, heads: int = 4, condition_dim: int = 64,
                  proprio_dim: int = 64, prune_ratio: float = 0.5, prune_at_inference: bool = False,
-                 proprio_input_dim: int = 11):
+                 proprio_input_dim: int = 11, token_norm: str = "none"):
         super().__init__()
         if not 0.0 <= prune_ratio < 1.0:
             raise ValueError(f"prune_ratio must be in [0, 1), got {prune_ratio}")
         if width % heads:
             raise ValueError(f"width {width} must be divisible by heads {heads}")
+        if token_norm not in TOKEN_NORMS:
+            raise ValueError(f"token_norm {token_norm!r}; allowed: {list(TOKEN_NORMS)}")
         self.hparams = dict(token_dim=token_dim, n_views=n_views, n_obs_steps=n_obs_steps,
                             n_patch_tokens=n_patch_tokens, width=width, layers=layers, heads=heads,
                             condition_dim=condition_dim, proprio_dim=proprio_dim, prune_ratio=prune_ratio,
-                            prune_at_inference=prune_at_inference, proprio_input_dim=proprio_input_dim)
+                            prune_at_inference=prune_at_inference, proprio_input_dim=proprio_input_dim,
+                            token_norm=token_norm)
         self.token_dim, self.n_views, self.n_obs_steps = token_dim, n_views, n_obs_steps
         self.n_patch_tokens, self.prune_ratio = n_patch_tokens, prune_ratio
         self.prune_at_inference = prune_at_inference
@@ -131,18 +148,38 @@ class VGGTDPEncoder(ObservationEncoder):
         # N_in = (1 - r) N_p + 1 (paper); rounded with Python's round (half to even), at least 1 patch.
         self.n_kept_patches = max(1, int(round((1.0 - prune_ratio) * n_patch_tokens)))
 
+        self.token_norm = token_norm
+        if token_norm == "center":  # fitted on the training tokens (fit), saved with the policy
+            self.register_buffer("token_mean", torch.zeros(n_views, n_patch_tokens + 1, token_dim))
+            self.register_buffer("token_scale", torch.ones(()))
         self.input_proj = nn.Linear(token_dim, width) if width != token_dim else nn.Identity()
         # The transformer has no other way to know a token's view, or which token is the camera token.
         self.view_embed = nn.Parameter(torch.randn(n_views, width) * 0.02)
         self.type_embed = nn.Parameter(torch.randn(2, width) * 0.02)  # 0: camera token, 1: patch
-        layer = nn.TransformerEncoderLayer(width, heads, dim_feedforward=4 * width, dropout=0.0,
-                                           activation="gelu", batch_first=True, norm_first=True)
+        layer = _TransformerLayer(width, heads, dim_feedforward=4 * width, dropout=0.0,
+                                  activation="gelu", batch_first=True, norm_first=True)
         # Pre-norm layers leave the residual stream unnormalised: the final LayerNorm closes it.
         self.transformer = nn.TransformerEncoder(layer, layers, norm=nn.LayerNorm(width),
                                                  enable_nested_tensor=False)
         self.condition_mlp = mlp(width, width, condition_dim)
         self.proprio_mlp = mlp(proprio_input_dim, proprio_dim, proprio_dim)
         self.proprio_decoder = mlp(condition_dim, proprio_dim, proprio_input_dim)
+
+    @torch.no_grad()
+    def fit(self, arrays):
+        """token_norm "center": each token slot's (view, position) mean over the training frames, and one
+        global scale. The episodes differ in a few tokens by ~1 % of the tokens' magnitude, under a large
+        static part shared by every frame; subtracting it lets those differences reach the transformer."""
+        if self.token_norm != "center":
+            return
+        tokens = arrays["tokens"]  # [N, V, T, D], fp16
+        total = torch.zeros(self.token_mean.shape, dtype=torch.float64)
+        for start in range(0, len(tokens), 256):
+            total += tokens[start:start + 256].double().sum(0)
+        mean = total / len(tokens)
+        square = sum(((tokens[i:i + 256].double() - mean) ** 2).sum() for i in range(0, len(tokens), 256))
+        self.token_mean.copy_(mean.float())
+        self.token_scale.fill_(float((square / tokens.numel()).sqrt()))
 
     @property
     def n_tokens_per_view(self) -> int:
@@ -172,8 +209,14 @@ class VGGTDPEncoder(ObservationEncoder):
             raise ValueError(f"obs['tokens'] must be [B, {', '.join(map(str, expected))}] "
                              f"(B, To, V, 1 + N_p, D), got {tuple(tokens.shape)}")
         batch = tokens.shape[0]
-        tokens = self.prune(tokens)
-        x = self.input_proj(tokens.to(self.view_embed.dtype))  # [B, To, V, N_in, W]; cast after pruning
+        with torch.autocast(tokens.device.type, enabled=False):  # a gather: nothing to autocast (fp16 in)
+            if self.token_norm == "center":
+                tokens = (tokens.float() - self.token_mean) / self.token_scale
+            tokens = self.prune(tokens)
+        # one cast after pruning, to what the projection computes in (bf16 under autocast)
+        device = tokens.device.type
+        dtype = torch.get_autocast_dtype(device) if torch.is_autocast_enabled(device) else self.view_embed.dtype
+        x = self.input_proj(tokens.to(dtype))  # [B, To, V, N_in, W]
         token_type = torch.ones(x.shape[-2], dtype=torch.long, device=x.device)
         token_type[0] = 0
         x = x + self.view_embed[:, None, :] + self.type_embed[token_type]

@@ -11,29 +11,39 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from vggtdp.evaluation.protocol import intervals_overlap  # noqa: E402
 from vggtdp.pretraining.run import rotation_summary  # noqa: E402
 
 PAPER = json.loads((Path(__file__).with_name("paper_results.json")).read_text())
 
 
 def _name(method: str) -> str:
-    return PAPER["methods"].get(method, method)
+    return PAPER["methods"].get(method, {"state": "state (39-d)"}.get(method, method))
+
+
+SEED_SETS = {"eval": "evaluation seeds (protocol)", "demo_seeds": "its demo seeds", "check_seeds": "check seeds"}
 
 
 def results_table(tasks: list[str], methods: list[str], eval_dir: Path) -> dict:
-    """{"rows": [{task, ours: {method: [mean, std] %}, paper: {...}}], "average": {...}}; missing -> None."""
+    """{"rows": [{task, ours: {method: [mean, std] %}, ci95: {method: [low, high] %}, episodes: {...},
+    seed_sets: {method: {set: [successes, episodes]}}, paper: {...}}], "average": {...}}; missing -> None."""
     rows = []
     for task in tasks:
-        ours = {}
+        ours, ci95, episodes, seed_sets = {}, {}, {}, {}
         for method in methods:
             path = eval_dir / method / f"{task}.json"
             if path.exists():
                 m = json.loads(path.read_text())
                 ours[method] = [100 * m["success_mean"], 100 * m["success_std"]]
+                ci95[method] = [100 * v for v in m["ci95"]]
+                episodes[method] = m["episodes"]
+                seed_sets[method] = {"eval": [m["successes"], m["episodes"]],
+                                     **{k: [m[k]["successes"], m[k]["episodes"]] for k in SEED_SETS if k in m}}
             else:
-                ours[method] = None
+                ours[method] = ci95[method] = episodes[method] = seed_sets[method] = None
         paper = {m: PAPER["success"].get(task, {}).get(m) for m in methods}
-        rows.append({"task": task, "ours": ours, "paper": paper})
+        rows.append({"task": task, "ours": ours, "ci95": ci95, "episodes": episodes, "seed_sets": seed_sets,
+                     "paper": paper})
     average = {}
     for method in methods:
         values = [r["ours"][method][0] for r in rows if r["ours"][method] is not None]
@@ -43,8 +53,36 @@ def results_table(tasks: list[str], methods: list[str], eval_dir: Path) -> dict:
     return {"rows": rows, "average": average}
 
 
-def _cell(value) -> str:
-    return "n/a" if value is None else f"{value[0]:.1f} ± {value[1]:.1f}"
+def comparisons(table: dict, methods: list[str]) -> list[str]:
+    """Per task, every pair of methods: told apart by the 95 % intervals, or inside each other's noise."""
+    lines = []
+    for row in table["rows"]:
+        done = [m for m in methods if row["ci95"][m] is not None]
+        apart, noise = [], []
+        for i, a in enumerate(done):
+            for b in done[i + 1:]:
+                if intervals_overlap(row["ci95"][a], row["ci95"][b]):
+                    noise.append(f"{_name(a)} ~ {_name(b)}")
+                else:
+                    hi, lo = (a, b) if row["ours"][a][0] > row["ours"][b][0] else (b, a)
+                    apart.append(f"{_name(hi)} > {_name(lo)}")
+        if apart or noise:
+            lines.append(f"{row['task']}: " + "; ".join(
+                ([f"outside the intervals: {', '.join(apart)}"] if apart else [])
+                + ([f"inside each other's intervals (no difference can be claimed): {', '.join(noise)}"]
+                   if noise else [])))
+    return lines
+
+
+def _cell(value, ci=None, episodes=None) -> str:
+    if value is None:
+        return "n/a"
+    text = f"{value[0]:.1f} ± {value[1]:.1f}"
+    return text if ci is None else f"{text} [{ci[0]:.0f}–{ci[1]:.0f}] (n={episodes})"
+
+
+def _count(pair) -> str:
+    return "n/a" if pair is None else f"{pair[0]}/{pair[1]} ({100 * pair[0] / pair[1]:.0f} %)"
 
 
 def markdown(table: dict, methods: list[str], notes: list[str], labels: dict[str, str] | None = None,
@@ -54,16 +92,28 @@ def markdown(table: dict, methods: list[str], notes: list[str], labels: dict[str
     labels = labels or {}
     head = "| task | " + " | ".join(f"{_name(m)}{' ' + labels[m] if m in labels else ''} (ours) | {_name(m)} (paper)"
                                     for m in methods) + " |"
-    lines = ["# Results", "", "Success rate (%), mean ± std over training seeds of each seed's top-k evaluations.", "",
+    lines = ["# Results", "",
+             "Success rate (%), mean ± std over training seeds of each seed's top-k evaluations, "
+             "[95 % Wilson interval] over the n episodes behind it.", "",
              head, "|---|" + "---|---|" * len(methods)]
     for row in table["rows"]:
-        cells = " | ".join(f"{_cell(row['ours'][m])} | {_cell(row['paper'][m])}" for m in methods)
+        cells = " | ".join(f"{_cell(row['ours'][m], row['ci95'][m], row['episodes'][m])} | {_cell(row['paper'][m])}"
+                           for m in methods)
         lines.append(f"| {row['task']} | {cells} |")
     avg = table["average"]
     fmt = lambda v: "n/a" if v is None else f"{v:.1f}"  # noqa: E731
     lines.append("| **average** | " + " | ".join(f"**{fmt(avg[m]['ours'])}** | {fmt(avg[m]['paper'])}"
                                               for m in methods) + " |")
-    lines += ["", *[f"- {n}" for n in notes], ""]
+    lines += ["", *[f"- {n}" for n in notes + comparisons(table, methods)], ""]
+    lines += ["## Beyond the protocol: the best snapshot from other seeds", "",
+              "Successes / episodes. Demo seeds: the episodes it was trained on (does it replay them?); "
+              "check seeds: episodes no choice was made on (was the snapshot picked by luck?).", "",
+              "| task | method | " + " | ".join(SEED_SETS.values()) + " |", "|---|---|" + "---|" * len(SEED_SETS)]
+    for row in table["rows"]:
+        for m in methods:
+            sets = row["seed_sets"][m] or {}
+            lines.append(f"| {row['task']} | {_name(m)} | " + " | ".join(_count(sets.get(k)) for k in SEED_SETS) + " |")
+    lines.append("")
     if geometry:
         lines += geometry_table(geometry)
     lines += ["![success](success.png)", "", "![viewpoint](viewpoint.png)", "", "![latency](latency.png)", ""]
@@ -99,9 +149,11 @@ def success_figure(table: dict, methods: list[str], out: Path) -> Path:
     colors = plt.get_cmap("tab10")
     for i, method in enumerate(methods):
         ours = [r["ours"][method] or [np.nan, 0] for r in table["rows"]]
+        ci = [r["ci95"][method] or [np.nan, np.nan] for r in table["rows"]]
         paper = [r["paper"][method] or [np.nan, 0] for r in table["rows"]]
-        ax.bar(x + (2 * i) * width, [o[0] for o in ours], width, yerr=[o[1] for o in ours], color=colors(i),
-               label=f"{_name(method)} (ours)")
+        errors = [[o[0] - c[0] for o, c in zip(ours, ci)], [c[1] - o[0] for o, c in zip(ours, ci)]]
+        ax.bar(x + (2 * i) * width, [o[0] for o in ours], width, yerr=errors, capsize=2, color=colors(i),
+               label=f"{_name(method)} (ours, 95 % interval)")
         ax.bar(x + (2 * i + 1) * width, [p[0] for p in paper], width, color=colors(i), alpha=0.35,
                label=f"{_name(method)} (paper)")
     ax.set_xticks(x + width * (len(methods) - 0.5), [t.replace("-v3", "") for t in tasks], rotation=20, fontsize=8)

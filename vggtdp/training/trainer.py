@@ -100,8 +100,10 @@ def train_policy(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig,
 
     policy.fit_normalizer(data.normalizer_arrays())
     policy.to(device)
+    # fused: one kernel for every parameter instead of a loop of small ones (same update)
     optimizer = torch.optim.AdamW(policy.parameters(), lr=cfg.lr, betas=tuple(cfg.betas), eps=cfg.eps,
-                                  weight_decay=cfg.weight_decay)
+                                  weight_decay=cfg.weight_decay, fused=True)
+    autocast = lambda: torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.precision == "bf16")  # noqa: E731
     steps_per_epoch = math.ceil(len(data) / cfg.batch_size)
     scheduler = get_cosine_schedule_with_warmup(optimizer, cfg.warmup_steps, cfg.epochs * steps_per_epoch)
     ema = EMAModel(policy.parameters(), decay=cfg.ema_max_decay, min_decay=0.0, use_ema_warmup=True,
@@ -151,7 +153,8 @@ def train_policy(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig,
         for i in range(steps_per_epoch):
             indices = order[i * cfg.batch_size:(i + 1) * cfg.batch_size][rank::world][:local_batch]
             batch = _to(data.batch(indices), device)
-            losses = model(batch)
+            with autocast():
+                losses = model(batch)
             optimizer.zero_grad(set_to_none=True)
             losses["total"].backward()
             optimizer.step()
