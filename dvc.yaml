@@ -59,6 +59,28 @@ stages:
         - metrics/tokens/${key}.json:
             cache: false
 
+  probe:
+    foreach: ${tasks}
+    do:
+      cmd: scripts/stage.sh python stages/probe.py --task ${key}
+      deps:
+        - stages/probe.py
+        - vggtdp/evaluation/diagnostics.py
+        - vggtdp/envs
+        - vggtdp/encoders
+        - models/pretrained/cpu-small-geometry.safetensors   # the default encoder.checkpoint
+      params:
+        - diagnose
+        - env
+        - point_cloud
+        - encoder
+        - methods.vggt_dp       # the projector-shaped probe has the projector's size
+      outs:
+        - data/probe/${key}.npz
+      metrics:
+        - metrics/probe/${key}.json:
+            cache: false
+
   train:
     matrix:
       method: ${methods}
@@ -93,13 +115,19 @@ stages:
       - vggtdp/evaluation
       - vggtdp/envs
       - models/${item.method}/${item.task}
-      - data/demos/${item.task}.zarr                       # its demo seeds, replayed
+      - data/demos/${item.task}.zarr                       # its demo seeds, replayed, and the open loop
+      - data/tokens/${item.task}.zarr
+      - data/probe/${item.task}.npz                        # first frames its condition is probed on
       - models/pretrained/cpu-small-geometry.safetensors   # the default encoder.checkpoint
     params:
       - eval
       - env
       - encoder
       - train.seeds
+      - diagnose
+      - policy.horizon
+      - policy.n_obs_steps
+      - policy.n_action_steps
     metrics:
       - metrics/eval/${item.method}/${item.task}.json:
           cache: false
@@ -164,6 +192,7 @@ stages:
       - vggtdp/report
       - vggtdp/pretraining/run.py   # rotation_summary for the encoder table
       - metrics/eval
+      - metrics/probe
       - metrics/viewpoint.json
       - metrics/pretrain.json
       - bench/latency.png

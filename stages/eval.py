@@ -11,8 +11,13 @@ from pathlib import Path
 
 from vggtdp.config import load_params
 from vggtdp.evaluation.evaluate import Evaluator, snapshot_epochs
+import numpy as np
+
 from vggtdp.data.demo_store import open_demo_store
+from vggtdp.data.sequence import WindowDataset
+from vggtdp.evaluation.diagnostics import policy_diagnostics
 from vggtdp.evaluation.protocol import aggregate_seeds, rate_summary, seed_score
+from vggtdp.policies.diffusion import load_policy
 from vggtdp.policies.methods import METHODS
 from vggtdp.tracking import stage_run
 
@@ -25,6 +30,7 @@ def main() -> int:
     parser.add_argument("--models-dir", default="models")
     parser.add_argument("--tokens-dir", default="data/tokens")
     parser.add_argument("--demos-dir", default="data/demos")
+    parser.add_argument("--probe-dir", default="data/probe")
     parser.add_argument("--metrics-dir", default="metrics/eval")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
@@ -35,9 +41,14 @@ def main() -> int:
     tokens = Path(args.tokens_dir) / f"{args.task}.zarr" if "tokens" in METHODS[args.method].obs_keys else None
     snapshots = {seed: snapshot_epochs(models / f"seed_{seed}") for seed in params.train.seeds}
     name = f"eval@{args.method}-{args.task}"
-    demo_seeds = open_demo_store(Path(args.demos_dir) / f"{args.task}.zarr")["meta/episode_seeds"][:].tolist()
+    demos = open_demo_store(Path(args.demos_dir) / f"{args.task}.zarr")
+    demo_seeds = demos["meta/episode_seeds"][:].tolist()
     other_seeds = {"demo_seeds": demo_seeds[:cfg.demo_episodes],
                    "check_seeds": list(range(cfg.check_seed, cfg.check_seed + cfg.check_episodes))}
+    p, method = params.policy, METHODS[args.method]
+    data = WindowDataset(demos, method.obs_keys, horizon=p.horizon, n_obs_steps=p.n_obs_steps,
+                         n_action_steps=p.n_action_steps, tokens_path=tokens, cameras=method.cameras(params))
+    frames = dict(np.load(Path(args.probe_dir) / f"{args.task}.npz"))  # the probe stage's first frames
 
     import mlflow
 
@@ -63,12 +74,17 @@ def main() -> int:
                         per_seed[seed][kind] = rate_summary(sum(e.success for e in summary.episodes), len(seeds))
                         print(f"{name} seed {seed} epoch {per_seed[seed]['best_epochs'][0]} from its {kind}: "
                               f"success {per_seed[seed][kind]['rate']:.2f} of {len(seeds)}")
+                # where the episode's information goes: open loop on its demos, its condition probed
+                per_seed[seed]["diagnostics"] = policy_diagnostics(
+                    load_policy(best), method.obs_keys, data, demos.episode_ends, frames, params.diagnose.n_train,
+                    env_cameras=params.env.cameras, cameras=method.cameras(params), encoder=evaluator.encoder)
         finally:
             evaluator.close()
         pooled = {kind: rate_summary(sum(s[kind]["successes"] for s in per_seed.values()),
                                      sum(s[kind]["episodes"] for s in per_seed.values()))
                   for kind, seeds in other_seeds.items() if seeds}
-        result = {**aggregate_seeds(per_seed), **pooled, "per_seed": {str(k): v for k, v in per_seed.items()},
+        result = {**aggregate_seeds(per_seed), **pooled, "diagnostics": per_seed[params.train.seeds[0]]["diagnostics"],
+                  "per_seed": {str(k): v for k, v in per_seed.items()},
                   "env_steps_per_s": steps / max(wall, 1e-9), "episodes_per_evaluation": cfg.n_episodes,
                   "encoder_weights": evaluator.encoder.weights if evaluator.encoder else None}
         mlflow.log_metrics({"success_mean": result["success_mean"], "success_std": result["success_std"],

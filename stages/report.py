@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from vggtdp.config import load_params
-from vggtdp.report.results import markdown, results_table, success_figure, viewpoint_figure
+from vggtdp.report.results import diagnostics_table, markdown, results_table, success_figure, viewpoint_figure
 from vggtdp.tracking import stage_run
 
 
@@ -19,6 +19,7 @@ def main() -> int:
     parser.add_argument("--viewpoint", default="metrics/viewpoint.json")
     parser.add_argument("--latency", default="bench/latency.png")
     parser.add_argument("--geometry", default="metrics/pretrain.json")
+    parser.add_argument("--probe-dir", default="metrics/probe")
     parser.add_argument("--out-dir", default="report")
     args = parser.parse_args()
 
@@ -44,7 +45,8 @@ def main() -> int:
              "the scale in params.yaml."]
     (out / "results.json").write_text(json.dumps({"table": table, "viewpoint": viewpoint, "notes": notes,
                                                   "column_labels": labels, "geometry": geometry}, indent=2) + "\n")
-    (out / "results.md").write_text(markdown(table, methods, notes, labels, geometry))
+    diagnostics = diagnostics_table(tasks, methods, Path(args.eval_dir), Path(args.probe_dir))
+    (out / "results.md").write_text(markdown(table, methods, notes, labels, geometry, diagnostics))
     success_figure(table, methods, out / "success.png")
     viewpoint_figure(viewpoint["curve"] if viewpoint else None, out / "viewpoint.png")
     if Path(args.latency).exists():

@@ -6,6 +6,7 @@ import re
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -18,7 +19,7 @@ from vggtdp.policies.diffusion import load_policy
 
 ROOT = Path(__file__).resolve().parent.parent
 CHECKPOINT = "models/pretrained/cpu-small-geometry.safetensors"
-METHODS = ("vggt_dp", "dp", "dp3")
+METHODS = ("vggt_dp", "dp", "dp3", "state")
 TASKS = ["reach-v3", "button-press-topdown-v3"]
 TINY = {
     "tasks": {task: {} for task in TASKS},
@@ -30,7 +31,7 @@ TINY = {
     "policy": {"horizon": 8, "n_obs_steps": 2, "n_action_steps": 4, "down_dims": [16, 32], "diffusion_step_embed_dim": 16},
     "methods": {"vggt_dp": {"width": 32, "layers": 1, "heads": 2, "condition_dim": 16, "proprio_dim": 16},
                 "dp": {"widths": [8, 16], "feature_dim": 16, "num_keypoints": 8},
-                "dp3": {"out_dim": 16, "state_feature_dim": 16}},
+                "dp3": {"out_dim": 16, "state_feature_dim": 16}, "state": {"feature_dim": 16}},
     "pretrain": {"tasks": ["reach-v3"], "cameras": ["corner", "corner2"], "views_per_scene": 2, "image_size": 56,
                  "episodes_per_task": 2, "heldout_episodes": 1, "frames_per_episode": 2, "max_episode_steps": 10,
                  "workers": 1, "steps": 4, "batch_size": 2, "warmup_steps": 1, "checkpoint_every": 2, "log_every": 2,
@@ -39,7 +40,8 @@ TINY = {
                            "frame_stride": 2}},
     "train": {"epochs": 1, "batch_size": 16, "warmup_steps": 1},
     "bench": {"n_obs_steps": [1, 2], "batch_sizes": [1, 2], "warmup": 0, "repeats": 1, "threads": 1},
-    "eval": {"n_episodes": 2, "max_steps": 10, "every_epochs": 1, "n_envs": 2},
+    "eval": {"n_episodes": 2, "max_steps": 10, "every_epochs": 1, "n_envs": 2, "demo_episodes": 1, "check_episodes": 2},
+    "diagnose": {"n_episodes": 8, "projector_steps": 2, "threads": 1},
 }
 
 
@@ -69,7 +71,11 @@ def project(tmp_path_factory):
             shutil.copy2(ROOT / name, copy / name)
     params = yaml.safe_load((ROOT / "params.yaml").read_text())
     params["tasks"] = {}  # only the tiny run's tasks
-    (copy / "params.yaml").write_text(yaml.safe_dump(_merged(params, TINY), sort_keys=False))
+    tiny = _merged(params, TINY)
+    if os.environ.get("VGGTDP_SMOKE_DEVICE"):  # scripts/gpu_check.sh: the same run with every device on cuda
+        for section in ("encoder", "train", "eval"):
+            tiny[section]["device"] = os.environ["VGGTDP_SMOKE_DEVICE"]
+    (copy / "params.yaml").write_text(yaml.safe_dump(tiny, sort_keys=False))
     env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
     env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env['PATH']}"
     for args in (["git", "init", "-q"], ["git", "add", "-A"],
@@ -94,7 +100,7 @@ def _ran(out: str) -> set[str]:
 def test_dvc_repro_runs_the_pipeline_and_reruns_only_what_changed(project):
     copy, env = project
     out = _run(["dvc", "repro"], copy, env)
-    stages = {f"{stage}@{t}" for t in TASKS for stage in ("demos", "tokens")}
+    stages = {f"{stage}@{t}" for t in TASKS for stage in ("demos", "tokens", "probe")}
     stages |= {f"{stage}@{m}-{t}" for t in TASKS for stage in ("train", "eval") for m in METHODS}
     stages |= {"pretrain", "bench", "viewpoint", "report"}
     assert _ran(out) == stages
@@ -109,6 +115,12 @@ def test_dvc_repro_runs_the_pipeline_and_reruns_only_what_changed(project):
         for method in METHODS:
             evaluation = json.loads((copy / "metrics" / "eval" / method / f"{task}.json").read_text())
             assert 0 <= evaluation["success_mean"] <= 1 and evaluation["per_seed"]["0"]["k"] == 1
+            assert evaluation["episodes"] == 2 and 0 <= evaluation["ci95"][0] <= evaluation["ci95"][1] <= 1
+            assert evaluation["demo_seeds"]["episodes"] == 1 and evaluation["check_seeds"]["episodes"] == 2
+            assert set(evaluation["diagnostics"]) == {"open_loop", "condition_probe"}
+        probe = json.loads((copy / "metrics" / "probe" / f"{task}.json").read_text())
+        assert set(probe["ridge"]) == {"tokens", "random_tokens", "pixels"}
+        assert set(probe["projector"]) == {"tokens_none", "tokens_center"}
     geometry = json.loads((copy / "metrics" / "pretrain.json").read_text())
     assert geometry["training"]["steps"] == 4 and geometry["data"]["scenes_heldout"] == 2
     for section in ("pretrained", "mean_baseline", "random_weights_trained_heads"):
@@ -123,7 +135,8 @@ def test_dvc_repro_runs_the_pipeline_and_reruns_only_what_changed(project):
     assert "reach-v3" in report and "42.0 ± 8.0" in report  # ours beside the paper's number
     assert "| DP (ours) | DP (paper) | DP3 (ours) | DP3 (paper) |" in report  # all three columns
     assert f"VGGT-DP [cpu-small, {Path(CHECKPOINT).name} (sha256:" in report  # the weights it used
-    assert "Encoder geometry" in report
+    assert "Encoder geometry" in report and "Where the episode's information goes" in report
+    assert "(n=2)" in report and "its demo seeds" in report  # every rate with its episodes
     for figure in ("success.png", "viewpoint.png", "latency.png"):
         assert (copy / "report" / figure).stat().st_size > 0
 
@@ -181,3 +194,33 @@ def test_the_shipped_encoder_weights_are_what_the_pretrain_stage_would_make():
     env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
     out = _run(["dvc", "status", "pretrain"], ROOT, env)
     assert "up to date" in out.lower(), out
+
+
+@pytest.mark.slow
+def test_a_sweep_runs_as_queued_dvc_experiments_tracked_in_mlflow(project):
+    """Two prune ratios as DVC's experiment queue: both finish, `dvc exp show` has their metrics, and
+    every stage they ran is an MLflow run in the project's store tagged with the experiment's name."""
+    copy, env = project
+    _run(["git", "checkout", "--", "params.yaml"], copy, env)  # the committed params of the first run
+    for ratio in (0.1, 0.3):
+        _run(["dvc", "exp", "run", "--queue", "-n", f"prune-{ratio}", "-S", f"methods.vggt_dp.prune_ratio={ratio}"],
+             copy, env)
+    _run(["dvc", "queue", "start", "-j", "1"], copy, env)
+    deadline = time.monotonic() + 900
+    while time.monotonic() < deadline:
+        status = _run(["dvc", "queue", "status"], copy, env)
+        if "Queued" not in status and "Running" not in status:
+            break
+        time.sleep(5)
+    assert status.count("Success") == 2, status
+    shown = subprocess.run(["dvc", "exp", "show", "--json"], cwd=copy, env=env, capture_output=True, text=True,
+                           check=True).stdout
+    experiments = {rev["name"]: rev for baseline in json.loads(shown) for exp in baseline.get("experiments") or []
+                   for rev in exp["revs"] if rev.get("name")}
+    assert set(experiments) == {"prune-0.1", "prune-0.3"}
+    for name, exp in experiments.items():
+        metrics = exp["data"]["metrics"]["metrics/eval/vggt_dp/reach-v3.json"]["data"]
+        assert 0 <= metrics["success_mean"] <= 1
+        assert exp["data"]["params"]["params.yaml"]["data"]["methods"]["vggt_dp"]["prune_ratio"] == float(name[6:])
+    tagged = {r.data.tags.get("dvc_experiment") for r in _mlflow_runs(copy) if r.data.tags.get("dvc_experiment")}
+    assert tagged == {"prune-0.1", "prune-0.3"}

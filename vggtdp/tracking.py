@@ -1,7 +1,8 @@
 """MLflow tracking: one run per stage execution, tagged with the git commit and the stage's input hashes.
 
 The tracking URI is, in order: $MLFLOW_TRACKING_URI, `tracking.uri` in params.yaml, or an embedded
-sqlite database `mlflow.db` in the project root (MLflow 3's file store is deprecated). Browse with
+sqlite database `mlflow.db` in the project root (MLflow 3's file store is deprecated), also for the
+experiments DVC's queue runs in temporary copies; runs of `dvc exp run` carry the experiment's name. Browse with
 `mlflow ui --backend-store-uri sqlite:///mlflow.db`.
 """
 
@@ -20,12 +21,22 @@ from vggtdp.config import TrackingConfig
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
 
 
+QUEUED_WORKSPACE = "/.dvc/tmp/exps/"  # DVC runs queued experiments in a copy of the repo under this
+
+
+def project_root(path: Path) -> Path:
+    """The repository a stage belongs to; for a queued DVC experiment (run in a temporary copy inside
+    the repository's .dvc/tmp/exps/) the repository itself, so its runs land in the one MLflow store."""
+    text = str(path.resolve())
+    return Path(text.split(QUEUED_WORKSPACE)[0]) if QUEUED_WORKSPACE in text else path
+
+
 def tracking_uri(cfg: TrackingConfig, root: Path | None = None) -> str:
     if os.environ.get("MLFLOW_TRACKING_URI"):
         return os.environ["MLFLOW_TRACKING_URI"]
     if cfg.uri:
         return cfg.uri
-    return f"sqlite:///{(root or Path.cwd()) / 'mlflow.db'}"
+    return f"sqlite:///{project_root(root or Path.cwd()) / 'mlflow.db'}"
 
 
 def ensure_experiment(cfg: TrackingConfig, root: Path | None = None) -> str:
@@ -88,6 +99,8 @@ def stage_run(stage: str, cfg: TrackingConfig, *, params: dict, inputs: list[str
     root = root or Path.cwd()
     experiment_id = ensure_experiment(cfg, root)
     run_tags = {"stage": stage, "git_commit": git_commit(root), **(tags or {})}
+    if os.environ.get("DVC_EXP_NAME"):  # set by `dvc exp run` (queued or not): which experiment ran this
+        run_tags["dvc_experiment"] = os.environ["DVC_EXP_NAME"]
     for path in inputs:
         path = Path(path)
         run_tags[f"input_hash.{path.as_posix()}"] = hash_path(root / path) if (root / path).exists() else "missing"

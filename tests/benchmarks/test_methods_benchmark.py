@@ -1,5 +1,5 @@
 """Every method of the default params on this machine, measured in one run: parameter counts, training
-samples/s at the default batch size, and the closed-loop policy call at batch 1 (for VGGT-DP this
+samples/s at the default batch size (fp32 as before, fp32 with fused AdamW, bf16 autocast with it), and the closed-loop policy call at batch 1 (for VGGT-DP this
 includes encoding the newest frame with FTR; DP runs its ResNets on the window, DP3 its PointNet).
 
 `scripts/test.sh tests/benchmarks/test_methods_benchmark.py -s` prints the table the issue notes quote.
@@ -58,17 +58,26 @@ def test_method_speed_at_the_default_params(benchmark, method, encoder):
                            "gripper": torch.rand(100, 1), "state": torch.randn(100, 39)})
     batch = PARAMS.train.batch_size
     train_obs = _obs(method, encoder, batch, views)
+    if "tokens" in train_obs:
+        train_obs["tokens"] = train_obs["tokens"].half()  # as the dataset gives them (fp16, as stored)
     action = torch.rand(batch, P.horizon, 4) * 2 - 1
-    optimizer = torch.optim.AdamW(policy.parameters(), lr=1e-4)
 
-    def train_step():
-        loss = policy.compute_loss({"obs": train_obs, "action": action})["total"]
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
+    def train_step_seconds(precision, fused):
+        optimizer = torch.optim.AdamW(policy.parameters(), lr=1e-4, fused=fused)
+
+        def train_step():
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
+                loss = policy.compute_loss({"obs": train_obs, "action": action})["total"]
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+
+        return median_seconds(train_step)
 
     policy.train()
-    step_s = median_seconds(train_step)
+    # one run, side by side: the previous path (fp32, per-parameter AdamW), fused AdamW, and bf16 with it
+    step_s = {"fp32": train_step_seconds("fp32", False), "fp32_fused": train_step_seconds("fp32", True),
+              "bf16_fused": train_step_seconds("bf16", True)}
     policy.eval()
     call_obs = _obs(method, encoder, 1, views)
     cache = FrameTokenCache(encoder, n_obs_steps=P.n_obs_steps, batch_size=1)
@@ -84,9 +93,13 @@ def test_method_speed_at_the_default_params(benchmark, method, encoder):
 
     call_s = median_seconds(call)
     counts = policy.parameter_counts()
-    benchmark.extra_info.update(method=method, parameters=counts, train_batch=batch,
-                                train_samples_per_s=batch / step_s, policy_call_ms=1000 * call_s, views=views)
+    samples_per_s = {k: batch / v for k, v in step_s.items()}
+    benchmark.extra_info.update(method=method, parameters=counts, train_batch=batch, policy_call_ms=1000 * call_s,
+                                views=views, train_samples_per_s=samples_per_s["fp32_fused"],
+                                **{f"train_samples_per_s_{k}": v for k, v in samples_per_s.items()},
+                                bf16_speedup_over_fp32=step_s["fp32"] / step_s["bf16_fused"])
     benchmark.pedantic(call, rounds=3, warmup_rounds=0)
     print(f"\n{method}: {counts['total'] / 1e6:.2f}M parameters (encoder {counts['obs_encoder'] / 1e6:.2f}M), "
-          f"training {batch / step_s:.1f} samples/s at batch {batch}, policy call {1000 * call_s:.1f} ms at batch 1")
+          f"training samples/s at batch {batch}: " + ", ".join(f"{k} {v:.1f}" for k, v in samples_per_s.items())
+          + f" (bf16 {step_s['fp32'] / step_s['bf16_fused']:.2f}x fp32), policy call {1000 * call_s:.1f} ms at batch 1")
     assert call().shape == (1, P.n_action_steps, 4)

@@ -53,6 +53,13 @@ def first_frames(task: str, env_cfg: EnvConfig, seeds: list[int], point_cloud: P
     return {k: np.stack(v) for k, v in rows.items()}
 
 
+@torch.no_grad()
+def encode_frames(encoder, rgb: np.ndarray, batch_size: int = 32) -> np.ndarray:
+    """[N, V, H, W, 3] uint8 -> tokens [N, V, T, D] in fp16, as the token store keeps them."""
+    return np.concatenate([encoder.encode_for_storage(torch.from_numpy(rgb[i:i + batch_size])).cpu().numpy()
+                           for i in range(0, len(rgb), batch_size)])
+
+
 def episode_targets(states: np.ndarray) -> dict[str, np.ndarray]:
     """{name: [N, d]} of the target coordinates that vary between episodes (constant ones say nothing)."""
     out = {}
@@ -88,21 +95,21 @@ class _ProjectorProbe(nn.Module):
     """VGGT-DP's projector (Linear in, view and token-type embeddings, Transformer, mean pool, MLP) with a
     linear read-out: can a model of the policy's shape pull the targets out of the tokens?"""
 
-    def __init__(self, token_dim: int, n_views: int, out_dim: int, width: int, layers: int, heads: int):
+    def __init__(self, token_shape: tuple[int, int, int], out_dim: int, **projector):
         super().__init__()
         from vggtdp.policies.obs_encoders import VGGTDPEncoder
 
-        self.encoder = VGGTDPEncoder(token_dim, n_views, n_obs_steps=1, n_patch_tokens=1, width=width,
-                                     layers=layers, heads=heads, prune_ratio=0.0)
+        n_views, n_tokens, token_dim = token_shape
+        self.encoder = VGGTDPEncoder(token_dim, n_views, n_obs_steps=1, n_patch_tokens=n_tokens - 1,
+                                     prune_ratio=0.0, **projector)
         self.head = nn.Linear(self.encoder.condition_mlp[-1].out_features, out_dim)
 
     def forward(self, tokens):  # [B, V, T, D]
-        self.encoder.n_patch_tokens = tokens.shape[2] - 1  # any token count: the shape check follows the data
         return self.head(self.encoder.visual_condition(tokens[:, None])[:, 0])
 
 
 def projector_r2(tokens: np.ndarray, targets: dict[str, np.ndarray], n_train: int, *, steps: int = 300,
-                 width: int = 128, layers: int = 2, heads: int = 4, seed: int = 0) -> dict:
+                 width: int = 128, layers: int = 2, heads: int = 4, token_norm: str = "none", seed: int = 0) -> dict:
     """Train a projector-shaped probe on the first n_train episodes' tokens [N, V, T, D] -> R^2 on the rest."""
     torch.manual_seed(seed)
     names = list(targets)
@@ -110,12 +117,14 @@ def projector_r2(tokens: np.ndarray, targets: dict[str, np.ndarray], n_train: in
     mean, std = Y[:n_train].mean(0), Y[:n_train].std(0) + 1e-8
     x = torch.from_numpy(tokens.astype(np.float32))
     y = torch.from_numpy((Y - mean) / std)
-    model = _ProjectorProbe(x.shape[-1], x.shape[1], y.shape[1], width, layers, heads)
+    model = _ProjectorProbe(tuple(x.shape[1:]), y.shape[1], width=width, layers=layers, heads=heads,
+                            token_norm=token_norm)
+    model.encoder.fit({"tokens": x[:n_train]})
     optimizer = torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=1e-4)
     generator = torch.Generator().manual_seed(seed)
     model.train()
     for _ in range(steps):
-        batch = torch.randint(0, n_train, (min(64, n_train),), generator=generator)
+        batch = torch.randint(0, n_train, (min(32, n_train),), generator=generator)
         loss = nn.functional.mse_loss(model(x[batch]), y[batch])
         optimizer.zero_grad()
         loss.backward()
@@ -177,7 +186,7 @@ def open_loop(policy, data, episode_ends: np.ndarray, sample_seed: int = 0) -> d
         window_at.setdefault(t, i)
     begin = 0
     for end in episode_ends.tolist():
-        plan = [window_at[t] for t in range(begin, end, n_act)]
+        plan = [window_at[t] for t in range(begin, end, n_act) if t in window_at]  # not the last few steps
         batch = data.batch(torch.tensor(plan))
         pred = policy.predict_action({k: v.to(policy.device) for k, v in batch["obs"].items()},
                                      generator=generator)["action"].cpu()
@@ -192,3 +201,20 @@ def open_loop(policy, data, episode_ends: np.ndarray, sample_seed: int = 0) -> d
             "demo_first_action_spread": round(float(first_demo.std(0).mean()), 4),
             "first_actions": np.round(first_pred, 3).tolist()}
 
+
+
+def policy_diagnostics(policy, obs_keys: tuple[str, ...], data, episode_ends: np.ndarray, frames: dict[str, np.ndarray],
+                       n_train: int, *, env_cameras: list[str], cameras: list[str], encoder=None) -> dict:
+    """Open loop on the policy's demos (`data`, a WindowDataset) and the episode probe of its condition on
+    the probe stage's first frames (rgb of `env_cameras`; the method sees `cameras`)."""
+    views = [env_cameras.index(c) for c in cameras]
+    obs = {"proprio": frames["proprio"], "gripper": frames["gripper"], "state": frames["state"],
+           "rgb": frames["rgb"][:, views]}
+    if "point_cloud" in frames:
+        obs["point_cloud"] = frames["point_cloud"]
+    if "tokens" in obs_keys:
+        obs["tokens"] = encode_frames(encoder, obs["rgb"])
+    obs = {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in obs.items() if k in obs_keys}
+    condition = condition_vectors(policy, obs)
+    return {"open_loop": open_loop(policy, data, episode_ends),
+            "condition_probe": ridge_r2({"condition": condition}, episode_targets(frames["state"]), n_train)}

@@ -86,9 +86,9 @@ def _count(pair) -> str:
 
 
 def markdown(table: dict, methods: list[str], notes: list[str], labels: dict[str, str] | None = None,
-             geometry: dict | None = None) -> str:
+             geometry: dict | None = None, diagnostics: list[str] | None = None) -> str:
     """`labels`: extra text for a method's column (VGGT-DP: the encoder weights it used);
-    `geometry`: the pretrain stage's metrics, shown as a second table."""
+    `geometry`: the pretrain stage's metrics, shown as a table; `diagnostics`: diagnostics_table's lines."""
     labels = labels or {}
     head = "| task | " + " | ".join(f"{_name(m)}{' ' + labels[m] if m in labels else ''} (ours) | {_name(m)} (paper)"
                                     for m in methods) + " |"
@@ -114,10 +114,41 @@ def markdown(table: dict, methods: list[str], notes: list[str], labels: dict[str
             sets = row["seed_sets"][m] or {}
             lines.append(f"| {row['task']} | {_name(m)} | " + " | ".join(_count(sets.get(k)) for k in SEED_SETS) + " |")
     lines.append("")
+    lines += diagnostics or []
     if geometry:
         lines += geometry_table(geometry)
     lines += ["![success](success.png)", "", "![viewpoint](viewpoint.png)", "", "![latency](latency.png)", ""]
     return "\n".join(lines)
+
+
+def diagnostics_table(tasks: list[str], methods: list[str], eval_dir: Path, probe_dir: Path) -> list[str]:
+    """Where the episode's information goes, per task: R^2 (held-out episodes) of what differs between
+    episodes from the frozen features and from each policy's condition, and the open-loop check."""
+    lines = ["## Where the episode's information goes", "",
+             "R² on held-out episodes of what differs between them (object / goal position; n/a: does not vary), "
+             "from frozen features (ridge; projector-shaped probe on raw and centred tokens) and from each "
+             "trained policy's condition vector; open loop on its demos: chunk error and the spread of its first "
+             "action over episodes against the demos' spread (0: the same first action for every episode).", "",
+             "| task | features or policy | object R² | goal R² | open-loop chunk error | first-action spread (demos) |",
+             "|---|---|---|---|---|---|"]
+    r2 = lambda scores, key: f"{scores[key]:.2f}" if key in scores else "n/a"  # noqa: E731
+    for task in tasks:
+        path = probe_dir / f"{task}.json"
+        if path.exists():
+            probe = json.loads(path.read_text())
+            for kind, features in (("ridge", probe["ridge"]), ("projector", probe.get("projector", {}))):
+                for feature, scores in features.items():
+                    lines.append(f"| {task} | {kind}: {feature.replace('_', ' ')} | {r2(scores, 'object')} | "
+                                 f"{r2(scores, 'goal')} | | |")
+        for method in methods:
+            path = eval_dir / method / f"{task}.json"
+            d = json.loads(path.read_text()).get("diagnostics") if path.exists() else None
+            if d:
+                ol = d["open_loop"]
+                lines.append(f"| {task} | {_name(method)} condition | {r2(d['condition_probe'], 'object')} | "
+                             f"{r2(d['condition_probe'], 'goal')} | {ol['chunk_mae']:.3f} | "
+                             f"{ol['first_action_spread']:.3f} ({ol['demo_first_action_spread']:.3f}) |")
+    return lines + [""]
 
 
 def geometry_table(metrics: dict) -> list[str]:
