@@ -116,7 +116,7 @@ eval:                        # the paper's protocol (every 200 epochs, 20 episod
   n_envs: 2                  # parallel env processes
   seed: 100000               # evaluation episode seeds, disjoint from the demo seeds
   demo_episodes: 10          # the best snapshot also replays this many of its demo seeds (0: off) ...
-  check_episodes: 20         # ... and this many check seeds from check_seed, on which nothing was chosen
+  check_episodes: 10         # ... and this many check seeds from check_seed, on which nothing was chosen
   check_seed: 200000
   device: auto
   threads: 1

@@ -53,7 +53,7 @@ class Evaluator:
                                        point_cloud=params.point_cloud if needs_cloud else None,
                                        noise_degrees=noise_degrees, noise_cameras=noise_cameras)
 
-    def evaluate(self, checkpoint: Path, n_episodes: int, seeds: list[int] | None = None) -> RolloutSummary:
+    def evaluate(self, checkpoint: Path, n_episodes: int = 0, seeds: list[int] | None = None) -> RolloutSummary:
         """Roll out `checkpoint` from `seeds` (default: the n_episodes evaluation seeds eval.seed ...)."""
         policy = load_policy(checkpoint, map_location=resolve_device(self.params.eval.device))
         if seeds is None:
