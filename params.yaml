@@ -128,6 +128,13 @@ viewpoint:                   # per-step camera orientation noise of +-degrees (p
   cameras: null              # null: every camera the policy sees
   n_episodes: 20
 
+diagnose:                    # where the episode's information is lost (docs/diagnostics.md): probe@<task>, eval
+  n_episodes: 100            # first frames of new episodes (seeds seed ...), one row per episode
+  train_fraction: 0.75       # probes are fitted on the first 75 % and scored (R^2) on the rest
+  seed: 300000
+  projector_steps: 200       # training steps of the projector-shaped probe (0: skip it)
+  threads: 2
+
 bench:                       # encoder latency with/without FTR; the paper's grid: batch_sizes [1, 2, 4, ..., 128]
   n_obs_steps: [1, 2, 3, 4, 5, 6]
   batch_sizes: [1, 2, 4, 8, 16, 32]
