@@ -106,6 +106,7 @@ train:                       # paper: 3000 epochs, batch 128, lr 1e-4, 500 warm-
   seeds: [0]                 # one training run per seed (paper: [0, 1, 2])
   threads: 2                 # torch threads (DVC runs one stage at a time; use 1 per process under torchrun)
   device: auto
+  precision: fp32            # bf16: autocast forward (1.2-1.5x the samples/s of fp32 on this CPU, docs/diagnostics.md)
   log_every: 10
 
 eval:                        # the paper's protocol (every 200 epochs, 20 episodes, top-5 mean)

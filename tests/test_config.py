@@ -1,9 +1,11 @@
 import copy
+import dataclasses
 from pathlib import Path
 
 import pytest
 import yaml
 
+from tests.conftest import PROJECT_ROOT
 from vggtdp.config import PAPER_TASKS, ConfigError, Params, load_params, parse_params
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -106,3 +108,15 @@ def test_invalid_yaml_is_a_config_error(tmp_path):
     bad.write_text("demos: [unclosed\n")
     with pytest.raises(ConfigError, match="not valid YAML"):
         load_params(bad)
+
+
+def test_params_yaml_lists_every_knob_of_every_section():
+    """Every field of every section is in params.yaml, so a user sees (and DVC tracks) each knob."""
+    raw = yaml.safe_load((PROJECT_ROOT / "params.yaml").read_text())
+    params = load_params(PROJECT_ROOT / "params.yaml")
+    for section in dataclasses.fields(Params):
+        assert section.name in raw, f"params.yaml has no section {section.name!r}"
+        value = getattr(params, section.name)
+        if dataclasses.is_dataclass(value):
+            missing = {f.name for f in dataclasses.fields(value)} - set(raw[section.name])
+            assert not missing, f"params.yaml's {section.name!r} lacks {sorted(missing)}"
