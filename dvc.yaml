@@ -193,6 +193,7 @@ stages:
       - vggtdp/pretraining/run.py   # rotation_summary for the encoder table
       - metrics/eval
       - metrics/probe
+      - metrics/train             # training steps of each snapshot, for the learning curves
       - metrics/viewpoint.json
       - metrics/pretrain.json
       - bench/latency.png
@@ -204,3 +205,8 @@ stages:
     outs:
       - report:
           cache: false
+    plots:
+      - plots/learning_curves.json:   # success against training step, every method and task
+          cache: false
+          x: step
+          y: success

@@ -8,7 +8,8 @@ import sys
 from pathlib import Path
 
 from vggtdp.config import load_params
-from vggtdp.report.results import diagnostics_table, markdown, results_table, success_figure, viewpoint_figure
+from vggtdp.report.results import (diagnostics_table, learning_curve_figure, learning_curves, markdown, results_table,
+                                   success_figure, viewpoint_figure)
 from vggtdp.tracking import stage_run
 
 
@@ -20,6 +21,8 @@ def main() -> int:
     parser.add_argument("--latency", default="bench/latency.png")
     parser.add_argument("--geometry", default="metrics/pretrain.json")
     parser.add_argument("--probe-dir", default="metrics/probe")
+    parser.add_argument("--train-dir", default="metrics/train")
+    parser.add_argument("--curves", default="plots/learning_curves.json")
     parser.add_argument("--out-dir", default="report")
     args = parser.parse_args()
 
@@ -48,6 +51,10 @@ def main() -> int:
     diagnostics = diagnostics_table(tasks, methods, Path(args.eval_dir), Path(args.probe_dir))
     (out / "results.md").write_text(markdown(table, methods, notes, labels, geometry, diagnostics))
     success_figure(table, methods, out / "success.png")
+    curves = learning_curves(tasks, methods, Path(args.eval_dir), Path(args.train_dir))
+    Path(args.curves).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.curves).write_text(json.dumps(curves, indent=1) + "\n")  # the DVC plot
+    learning_curve_figure(curves, tasks, methods, out / "learning_curves.png")
     viewpoint_figure(viewpoint["curve"] if viewpoint else None, out / "viewpoint.png")
     if Path(args.latency).exists():
         shutil.copy(args.latency, out / "latency.png")
@@ -56,8 +63,10 @@ def main() -> int:
 
     with stage_run("report", params.tracking, params={"tasks": tasks, "methods": methods},
                    inputs=[args.params, args.eval_dir, "stages/report.py", "vggtdp/report"]):
-        for name in ("results.md", "results.json", "success.png", "viewpoint.png"):
+        for name in ("results.md", "results.json", "success.png", "learning_curves.png", "viewpoint.png"):
             mlflow.log_artifact(str(out / name))
+        for row in curves:
+            mlflow.log_metric(f"success.{row['method']}.{row['task']}.seed{row['seed']}", row["success"], step=row["step"])
         for method, avg in table["average"].items():
             if avg["ours"] is not None:
                 mlflow.log_metric(f"average_success.{method}", avg["ours"])

@@ -137,7 +137,8 @@ def test_dvc_repro_runs_the_pipeline_and_reruns_only_what_changed(project):
     assert f"VGGT-DP [cpu-small, {Path(CHECKPOINT).name} (sha256:" in report  # the weights it used
     assert "Encoder geometry" in report and "Where the episode's information goes" in report
     assert "(n=2)" in report and "its demo seeds" in report  # every rate with its episodes
-    for figure in ("success.png", "viewpoint.png", "latency.png"):
+    assert json.loads((copy / "plots" / "learning_curves.json").read_text())[0]["step"] > 0
+    for figure in ("success.png", "learning_curves.png", "viewpoint.png", "latency.png"):
         assert (copy / "report" / figure).stat().st_size > 0
 
     runs = _mlflow_runs(copy)

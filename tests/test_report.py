@@ -44,3 +44,17 @@ def test_report_gives_every_rate_its_interval_and_says_which_differences_are_noi
     assert len(lines) == 1 and "state (39-d) > VGGT-DP" in lines[0] and "state (39-d) > DP" in lines[0]
     assert "no difference can be claimed): VGGT-DP ~ DP" in lines[0]
     assert "| reach-v3 | VGGT-DP | 7/20 (35 %) | 3/10 (30 %) | n/a |" in text
+
+
+def test_learning_curves_put_every_snapshot_at_its_training_step_with_its_interval(tmp_path):
+    from vggtdp.report.results import learning_curve_figure, learning_curves
+
+    evaluation = {"episodes_per_evaluation": 20, "per_seed": {"0": {"by_epoch": {"10": 0.1, "20": 0.35}}}}
+    (tmp_path / "eval" / "vggt_dp").mkdir(parents=True)
+    (tmp_path / "eval" / "vggt_dp" / "reach-v3.json").write_text(json.dumps(evaluation))
+    (tmp_path / "train" / "vggt_dp").mkdir(parents=True)
+    (tmp_path / "train" / "vggt_dp" / "reach-v3.json").write_text(json.dumps({"seeds": {"0": {"epochs": 20, "steps": 180}}}))
+    rows = learning_curves(["reach-v3"], ["vggt_dp", "dp"], tmp_path / "eval", tmp_path / "train")
+    assert [(r["epoch"], r["step"], r["success"]) for r in rows] == [(10, 90, 0.1), (20, 180, 0.35)]
+    assert abs(rows[1]["ci95"][0] - 0.181) < 1e-3  # 7 of 20
+    assert learning_curve_figure(rows, ["reach-v3"], ["vggt_dp", "dp"], tmp_path / "curves.png").stat().st_size > 0

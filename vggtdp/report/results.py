@@ -117,7 +117,8 @@ def markdown(table: dict, methods: list[str], notes: list[str], labels: dict[str
     lines += diagnostics or []
     if geometry:
         lines += geometry_table(geometry)
-    lines += ["![success](success.png)", "", "![viewpoint](viewpoint.png)", "", "![latency](latency.png)", ""]
+    lines += ["![success](success.png)", "", "![learning curves](learning_curves.png)", "",
+              "![viewpoint](viewpoint.png)", "", "![latency](latency.png)", ""]
     return "\n".join(lines)
 
 
@@ -192,6 +193,51 @@ def success_figure(table: dict, methods: list[str], out: Path) -> Path:
     ax.set_ylim(0, 100)
     ax.legend(fontsize=7, ncol=2)
     ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def learning_curves(tasks: list[str], methods: list[str], eval_dir: Path, train_dir: Path) -> list[dict]:
+    """Success of every evaluated EMA snapshot against its training step, with its 95 % interval:
+    [{task, method, seed, epoch, step, success, ci95}] (a DVC plot and the learning-curve figure)."""
+    from vggtdp.evaluation.protocol import wilson_interval
+
+    rows = []
+    for task in tasks:
+        for method in methods:
+            evaluation, training = eval_dir / method / f"{task}.json", train_dir / method / f"{task}.json"
+            if not (evaluation.exists() and training.exists()):
+                continue
+            m, t = json.loads(evaluation.read_text()), json.loads(training.read_text())
+            for seed, score in m["per_seed"].items():
+                run = t["seeds"][seed]
+                for epoch, rate in score["by_epoch"].items():
+                    n = m["episodes_per_evaluation"]
+                    rows.append({"task": task, "method": method, "seed": int(seed), "epoch": int(epoch),
+                                 "step": round(int(epoch) * run["steps"] / run["epochs"]), "success": rate,
+                                 "ci95": wilson_interval(round(rate * n), n)})
+    return rows
+
+
+def learning_curve_figure(rows: list[dict], tasks: list[str], methods: list[str], out: Path) -> Path:
+    fig, axes = plt.subplots(1, len(tasks), figsize=(4 * len(tasks), 3.2), squeeze=False)
+    colors = plt.get_cmap("tab10")
+    for ax, task in zip(axes[0], tasks):
+        for i, method in enumerate(methods):
+            points = sorted((r["step"], r["success"], r["ci95"]) for r in rows if r["task"] == task and r["method"] == method)
+            if points:
+                steps = [p[0] for p in points]
+                ax.plot(steps, [100 * p[1] for p in points], "o-", color=colors(i), label=_name(method))
+                ax.fill_between(steps, [100 * p[2][0] for p in points], [100 * p[2][1] for p in points],
+                                color=colors(i), alpha=0.12)
+        ax.set_title(task, fontsize=9)
+        ax.set_xlabel("training step")
+        ax.set_ylim(0, 100)
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("success (%), 95 % interval")
+    axes[0][-1].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out, dpi=110)
     plt.close(fig)
