@@ -9,13 +9,13 @@ import sys
 from dataclasses import asdict
 from pathlib import Path
 
-from vggtdp.config import load_params
-from vggtdp.evaluation.evaluate import Evaluator, snapshot_epochs
 import numpy as np
 
+from vggtdp.config import load_params
 from vggtdp.data.demo_store import open_demo_store
 from vggtdp.data.sequence import WindowDataset
 from vggtdp.evaluation.diagnostics import policy_diagnostics
+from vggtdp.evaluation.evaluate import Evaluator, snapshot_epochs
 from vggtdp.evaluation.protocol import aggregate_seeds, rate_summary, seed_score
 from vggtdp.policies.diffusion import load_policy
 from vggtdp.policies.methods import METHODS
@@ -60,7 +60,7 @@ def main() -> int:
             for seed, by_epoch in snapshots.items():
                 success = {}
                 for epoch, path in by_epoch.items():
-                    summary = evaluator.evaluate(path, cfg.n_episodes)
+                    summary = evaluator.evaluate(path, evaluator.protocol_seeds(cfg.n_episodes))
                     success[epoch] = summary.success_rate
                     steps, wall = steps + summary.env_steps, wall + summary.wall_s
                     mlflow.log_metric(f"seed{seed}/success", summary.success_rate, step=epoch)
@@ -70,7 +70,7 @@ def main() -> int:
                 best = by_epoch[per_seed[seed]["best_epochs"][0]]
                 for kind, seeds in other_seeds.items():
                     if seeds:
-                        summary = evaluator.evaluate(best, seeds=seeds)
+                        summary = evaluator.evaluate(best, seeds)
                         per_seed[seed][kind] = rate_summary(sum(e.success for e in summary.episodes), len(seeds))
                         print(f"{name} seed {seed} epoch {per_seed[seed]['best_epochs'][0]} from its {kind}: "
                               f"success {per_seed[seed][kind]['rate']:.2f} of {len(seeds)}")

@@ -49,7 +49,7 @@ def main() -> int:
             evaluator = Evaluator(params, cfg.method, cfg.task, tokens_path=tokens, noise_degrees=degrees,
                                   noise_cameras=cfg.cameras)
             try:
-                summary = evaluator.evaluate(checkpoint, cfg.n_episodes)
+                summary = evaluator.evaluate(checkpoint, evaluator.protocol_seeds(cfg.n_episodes))
             finally:
                 evaluator.close()
             curve.append({"degrees": degrees, "success": summary.success_rate})

@@ -60,7 +60,7 @@ def main():
             seeds = demos["meta/episode_seeds"][:].tolist()[:a.demo_eval]
             s = ev.evaluate(f"{out_dir}/policy.pt", seeds=seeds); r["demo_seeds"] = f"{sum(e.success for e in s.episodes)}/{len(seeds)}"
         if a.eval:
-            s = ev.evaluate(f"{out_dir}/policy.pt", a.eval); r["eval_seeds"] = f"{sum(e.success for e in s.episodes)}/{a.eval}"
+            s = ev.evaluate(f"{out_dir}/policy.pt", ev.protocol_seeds(a.eval)); r["eval_seeds"] = f"{sum(e.success for e in s.episodes)}/{a.eval}"
     finally:
         ev.close()
     r["total_s"] = round(time.time() - t0)

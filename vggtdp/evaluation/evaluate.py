@@ -53,11 +53,13 @@ class Evaluator:
                                        point_cloud=params.point_cloud if needs_cloud else None,
                                        noise_degrees=noise_degrees, noise_cameras=noise_cameras)
 
-    def evaluate(self, checkpoint: Path, n_episodes: int = 0, seeds: list[int] | None = None) -> RolloutSummary:
-        """Roll out `checkpoint` from `seeds` (default: the n_episodes evaluation seeds eval.seed ...)."""
+    def protocol_seeds(self, n_episodes: int) -> list[int]:
+        """The evaluation seeds eval.seed ... of the paper's protocol (disjoint from the demo seeds)."""
+        return list(range(self.params.eval.seed, self.params.eval.seed + n_episodes))
+
+    def evaluate(self, checkpoint: Path, seeds: list[int]) -> RolloutSummary:
+        """Roll out `checkpoint` once from each of `seeds`."""
         policy = load_policy(checkpoint, map_location=resolve_device(self.params.eval.device))
-        if seeds is None:
-            seeds = list(range(self.params.eval.seed, self.params.eval.seed + n_episodes))
         return run_episodes(policy, self.method.obs_keys, self.vec_env, seeds, encoder=self.encoder)
 
     def close(self) -> None:
