@@ -1,5 +1,7 @@
 """Every method of the default params on this machine, measured in one run: parameter counts, training
-samples/s at the default batch size (fp32 as before, fp32 with fused AdamW, bf16 autocast with it), and the closed-loop policy call at batch 1 (for VGGT-DP this
+samples/s at the default batch size (fp32 as before: per-parameter AdamW and PyTorch's fused attention in
+VGGT-DP's projector; fp32 with fused AdamW and the projector's matmul attention; bf16 autocast with both),
+and the closed-loop policy call at batch 1 (for VGGT-DP this
 includes encoding the newest frame with FTR; DP runs its ResNets on the window, DP3 its PointNet).
 
 `scripts/test.sh tests/benchmarks/test_methods_benchmark.py -s` prints the table the issue notes quote.
@@ -13,6 +15,7 @@ from tests.conftest import PROJECT_ROOT
 from vggtdp.config import load_params
 from vggtdp.encoders.tokens import FrameTokenCache, build_frozen_encoder
 from vggtdp.policies.methods import METHODS, build_policy
+from vggtdp.policies.obs_encoders import _TransformerLayer
 
 PARAMS = load_params(PROJECT_ROOT / "params.yaml")
 P = PARAMS.policy
@@ -50,7 +53,7 @@ def encoder():
 
 @pytest.mark.benchmark(group="methods")
 @pytest.mark.parametrize("method", sorted(PARAMS.methods))
-def test_method_speed_at_the_default_params(benchmark, method, encoder):
+def test_method_speed_at_the_default_params(benchmark, method, encoder, monkeypatch):
     torch.set_num_threads(PARAMS.train.threads)
     views = len(METHODS[method].cameras(PARAMS))
     policy = build_policy(method, PARAMS, _Shapes(method, encoder))
@@ -62,7 +65,11 @@ def test_method_speed_at_the_default_params(benchmark, method, encoder):
         train_obs["tokens"] = train_obs["tokens"].half()  # as the dataset gives them (fp16, as stored)
     action = torch.rand(batch, P.horizon, 4) * 2 - 1
 
-    def train_step_seconds(precision, fused):
+    def train_step_seconds(precision, fused, fused_attention=False):
+        if fused_attention:  # the projector's attention as it was: nn.TransformerEncoderLayer's own
+            monkeypatch.setattr(_TransformerLayer, "_sa_block", torch.nn.TransformerEncoderLayer._sa_block)
+        else:
+            monkeypatch.undo()
         optimizer = torch.optim.AdamW(policy.parameters(), lr=1e-4, fused=fused)
 
         def train_step():
@@ -76,7 +83,7 @@ def test_method_speed_at_the_default_params(benchmark, method, encoder):
 
     policy.train()
     # one run, side by side: the previous path (fp32, per-parameter AdamW), fused AdamW, and bf16 with it
-    step_s = {"fp32": train_step_seconds("fp32", False), "fp32_fused": train_step_seconds("fp32", True),
+    step_s = {"fp32": train_step_seconds("fp32", False, fused_attention=True), "fp32_fused": train_step_seconds("fp32", True),
               "bf16_fused": train_step_seconds("bf16", True)}
     policy.eval()
     call_obs = _obs(method, encoder, 1, views)

@@ -119,6 +119,17 @@ class TestVGGTDPEncoder:
         assert not any("aggregator" in name or "vggt" in name for name, _ in enc.named_parameters())
         assert sum(p.numel() for p in enc.parameters()) < 1_000_000  # VGGT-1B's aggregator is 909M
 
+    def test_its_attention_computes_what_pytorchs_transformer_layer_does(self):
+        enc = encoder().eval()
+        layer = enc.transformer.layers[0]
+        reference = torch.nn.TransformerEncoderLayer(32, 2, dim_feedforward=128, dropout=0.0, activation="gelu",
+                                                     batch_first=True, norm_first=True).eval()
+        reference.load_state_dict(layer.state_dict())  # the same parameters under the same names
+        x = torch.randn(4, 10, 32)
+        torch.testing.assert_close(layer(x), reference(x), atol=1e-5, rtol=1e-5)
+        with torch.autocast("cpu", dtype=torch.bfloat16):  # bf16 matmuls, float32 softmax: close, not equal
+            torch.testing.assert_close(layer(x).float(), reference(x), atol=0.05, rtol=0.05)
+
     def test_refuses_tokens_of_the_wrong_layout(self):
         obs = observation()
         obs["tokens"] = obs["tokens"][..., 1:, :]  # camera token missing

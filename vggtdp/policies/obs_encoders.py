@@ -79,13 +79,21 @@ def _state(obs: Mapping[str, Tensor], keys: tuple[str, ...], n_obs_steps: int, d
 
 
 class _TransformerLayer(nn.TransformerEncoderLayer):
-    """nn.TransformerEncoderLayer whose attention stays in float32 under bf16 autocast: on CPUs the bf16
-    flash-attention backward is several times slower than the float32 one, while the linear layers
-    around it gain from bf16."""
+    """nn.TransformerEncoderLayer with its self-attention written out as matmuls, so that under bf16
+    autocast the projections and both attention products run on the CPU's bf16 units while the
+    softmax stays in float32. PyTorch's fused CPU attention is slower here: in float32 it kept the
+    projections out of bf16, and its bf16 backward is several times slower than the float32 one
+    (docs/diagnostics.md, "Cheaper steps"). Same parameters and, in float32, the same outputs."""
 
     def _sa_block(self, x, attn_mask, key_padding_mask, is_causal=False):
-        with torch.autocast(x.device.type, enabled=False):
-            return super()._sa_block(x.float(), attn_mask, key_padding_mask, is_causal)
+        if attn_mask is not None or key_padding_mask is not None:  # the projector never masks
+            raise ValueError("_TransformerLayer does not support attention masks")
+        attention, (batch, length, width) = self.self_attn, x.shape
+        qkv = F.linear(x, attention.in_proj_weight, attention.in_proj_bias)
+        q, k, v = qkv.view(batch, length, 3, attention.num_heads, -1).permute(2, 0, 3, 1, 4)
+        scores = (q * q.shape[-1] ** -0.5) @ k.transpose(-2, -1)
+        mixed = scores.float().softmax(dim=-1).to(v.dtype) @ v  # [B, heads, L, head_dim]
+        return self.dropout1(attention.out_proj(mixed.transpose(1, 2).reshape(batch, length, width)))
 
 
 @register_obs_encoder("state")

@@ -1,0 +1,32 @@
+"""curves.jsonl -> curves.png (the report's learning-curve figure), curves.json and curves.md."""
+import json
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parents[1]))
+from vggtdp.report.results import _name, learning_curve_figure  # noqa: E402
+
+
+def main():
+    rows = [json.loads(line) for line in (HERE / "curves.jsonl").read_text().splitlines() if line.strip()]
+    tasks = list(dict.fromkeys(r["task"] for r in rows))
+    methods = [m for m in ("vggt_dp", "dp", "dp3", "state") if any(r["method"] == m for r in rows)]
+    curve = [{**r, "success": r["rate"]} for r in rows]
+    learning_curve_figure(curve, tasks, methods, HERE / "curves.png")
+    (HERE / "curves.json").write_text(json.dumps(curve, indent=1) + "\n")
+    lines = ["| task | method | step | success on the 20 curve seeds [95 %] | demo seeds (final) | samples/s (1 thread) |",
+             "|---|---|---|---|---|---|"]
+    for r in curve:
+        demo = r.get("demo_seeds")
+        lines.append(f"| {r['task']} | {_name(r['method'])} | {r['step']} | {r['successes']}/{r['episodes']} "
+                     f"[{100 * r['ci95'][0]:.0f}-{100 * r['ci95'][1]:.0f}] | "
+                     + (f"{demo['successes']}/{demo['episodes']}" if demo else "") + " | "
+                     + (f"{r['samples_per_s']:.0f}" if "samples_per_s" in r else "") + " |")
+    commits = sorted({r["commit"] for r in rows})
+    (HERE / "curves.md").write_text(f"Learning curves (curves.py, commit {', '.join(commits)}, params.yaml of that commit; "
+                                    "see README.md)\n\n" + "\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()
