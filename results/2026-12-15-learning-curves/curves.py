@@ -62,6 +62,7 @@ def ensure_data(params, task, data_dir):
 
 
 def run_job(params, task, method, steps, out_root, data_dir, log):
+    """Train (task, method) to about `steps` steps, then roll out its four snapshots (and the demo seeds)."""
     demos_path, tokens_path = ensure_data(params, task, data_dir)
     P, m = params.policy, METHODS[method]
     demos = open_demo_store(demos_path)
@@ -73,7 +74,7 @@ def run_job(params, task, method, steps, out_root, data_dir, log):
     train = dataclasses.replace(params.train, epochs=4 * every, threads=1)
     torch.manual_seed(0)
     policy = build_policy(method, params, data)
-    out = out_root / task / method
+    out = out_root / task / (method if params.train.precision == "fp32" else f"{method}-{params.train.precision}")
     started = time.time()
     result = train_policy(policy, data, train, out, data_identity={"demos": str(demos_path)}, seed=0,
                           snapshot_every=every, progress=False)
@@ -86,7 +87,7 @@ def run_job(params, task, method, steps, out_root, data_dir, log):
             epoch = int(snapshot.stem.split("_")[1])
             t0 = time.time()
             summary = evaluator.evaluate(snapshot, check)
-            row = {"task": task, "method": method, "epoch": epoch, "step": epoch * steps_per_epoch,
+            row = {"task": task, "method": method, "precision": params.train.precision, "epoch": epoch, "step": epoch * steps_per_epoch,
                    "seeds": f"{CURVE_SEED}+", **rate_summary(sum(e.success for e in summary.episodes), len(check)),
                    "eval_s": round(time.time() - t0, 1)}
             if i == len(snapshots) - 1:
@@ -109,10 +110,12 @@ def main():
     parser.add_argument("--log", default=str(HERE / "curves.jsonl"))
     parser.add_argument("--tasks", nargs="*", default=TASKS)
     parser.add_argument("--methods", nargs="*", default=METHOD_ORDER)
+    parser.add_argument("--precision", default="fp32", help="train.precision (the bf16 quality guard)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     params = load_params(ROOT / "params.yaml")
     params.eval = dataclasses.replace(params.eval, n_envs=1, threads=1)
+    params.train = dataclasses.replace(params.train, precision=args.precision)
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
     out_root, data_dir = Path(args.out), Path(args.out) / "data"
     (data_dir / "demos").mkdir(parents=True, exist_ok=True)
@@ -129,7 +132,7 @@ def main():
 
     for task, method in jobs:
         try:  # a job is claimed once: the first worker to create its file runs it
-            (claims / f"{task}.{method}").open("x").close()
+            (claims / f"{task}.{method}.{args.precision}").open("x").close()
         except FileExistsError:
             continue
         t0 = time.time()

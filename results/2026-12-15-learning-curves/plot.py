@@ -10,9 +10,14 @@ from vggtdp.report.results import _name, learning_curve_figure  # noqa: E402
 
 def main():
     rows = [json.loads(line) for line in (HERE / "curves.jsonl").read_text().splitlines() if line.strip()]
+    for r in rows:  # the bf16 quality guard's runs are curves of their own
+        precision = r.get("precision", "fp32")
+        r["series"] = r["method"] if precision == "fp32" else f"{r['method']}-{precision}"
     tasks = list(dict.fromkeys(r["task"] for r in rows))
-    methods = [m for m in ("vggt_dp", "dp", "dp3", "state") if any(r["method"] == m for r in rows)]
-    curve = [{**r, "success": r["rate"]} for r in rows]
+    series = list(dict.fromkeys(r["series"] for r in rows))
+    methods = [m for m in ("vggt_dp", "dp", "dp3", "state") if m in series] + [s for s in series if "-" in s]
+    curve = sorted(({**r, "method": r["series"], "success": r["rate"]} for r in rows),
+                   key=lambda r: (tasks.index(r["task"]), methods.index(r["method"]), r["step"]))
     learning_curve_figure(curve, tasks, methods, HERE / "curves.png")
     (HERE / "curves.json").write_text(json.dumps(curve, indent=1) + "\n")
     lines = ["| task | method | step | success on the 20 curve seeds [95 %] | demo seeds (final) | samples/s (1 thread) |",

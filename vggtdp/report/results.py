@@ -237,7 +237,11 @@ def learning_curve_figure(rows: list[dict], tasks: list[str], methods: list[str]
         ax.set_ylim(0, 100)
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("success (%), 95 % interval")
-    axes[0][-1].legend(fontsize=7)
+    labelled = {}  # every method once, whichever panel drew it (a task may lack some methods)
+    for ax in axes[0]:
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            labelled.setdefault(label, handle)
+    axes[0][-1].legend(labelled.values(), labelled.keys(), fontsize=7)
     fig.tight_layout()
     fig.savefig(out, dpi=110)
     plt.close(fig)
