@@ -61,6 +61,14 @@ def ensure_data(params, task, data_dir):
     return demos_path, tokens_path
 
 
+VARIANT = {}  # --set: method settings changed from the default (rows and output names carry them)
+
+
+def series_name(params, method):
+    name = method if params.train.precision == "fp32" else f"{method}-{params.train.precision}"
+    return name + "".join(f"-{k}={v}" for k, v in VARIANT.items())
+
+
 def run_job(params, task, method, steps, out_root, data_dir, log):
     """Train (task, method) to about `steps` steps, then roll out its four snapshots (and the demo seeds)."""
     demos_path, tokens_path = ensure_data(params, task, data_dir)
@@ -74,7 +82,7 @@ def run_job(params, task, method, steps, out_root, data_dir, log):
     train = dataclasses.replace(params.train, epochs=4 * every, threads=1)
     torch.manual_seed(0)
     policy = build_policy(method, params, data)
-    out = out_root / task / (method if params.train.precision == "fp32" else f"{method}-{params.train.precision}")
+    out = out_root / task / series_name(params, method)
     started = time.time()
     result = train_policy(policy, data, train, out, data_identity={"demos": str(demos_path)}, seed=0,
                           snapshot_every=every, progress=False)
@@ -87,7 +95,7 @@ def run_job(params, task, method, steps, out_root, data_dir, log):
             epoch = int(snapshot.stem.split("_")[1])
             t0 = time.time()
             summary = evaluator.evaluate(snapshot, check)
-            row = {"task": task, "method": method, "precision": params.train.precision, "epoch": epoch, "step": epoch * steps_per_epoch,
+            row = {"task": task, "method": method, "precision": params.train.precision, "variant": VARIANT, "epoch": epoch, "step": epoch * steps_per_epoch,
                    "seeds": f"{CURVE_SEED}+", **rate_summary(sum(e.success for e in summary.episodes), len(check)),
                    "eval_s": round(time.time() - t0, 1)}
             if i == len(snapshots) - 1:
@@ -111,11 +119,18 @@ def main():
     parser.add_argument("--tasks", nargs="*", default=TASKS)
     parser.add_argument("--methods", nargs="*", default=METHOD_ORDER)
     parser.add_argument("--precision", default="fp32", help="train.precision (the bf16 quality guard)")
+    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=JSON",
+                        help="method settings, e.g. token_norm='\"center\"' (one method per run)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     params = load_params(ROOT / "params.yaml")
     params.eval = dataclasses.replace(params.eval, n_envs=1, threads=1)
     params.train = dataclasses.replace(params.train, precision=args.precision)
+    for item in args.set:
+        key, value = item.split("=", 1)
+        VARIANT[key] = json.loads(value)
+    for method in args.methods if VARIANT else []:
+        params.methods[method] = dataclasses.replace(params.methods[method], **VARIANT)
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
     out_root, data_dir = Path(args.out), Path(args.out) / "data"
     (data_dir / "demos").mkdir(parents=True, exist_ok=True)
@@ -132,7 +147,7 @@ def main():
 
     for task, method in jobs:
         try:  # a job is claimed once: the first worker to create its file runs it
-            (claims / f"{task}.{method}.{args.precision}").open("x").close()
+            (claims / f"{task}.{series_name(params, method)}").open("x").close()
         except FileExistsError:
             continue
         t0 = time.time()

@@ -12,7 +12,8 @@ def main():
     rows = [json.loads(line) for line in (HERE / "curves.jsonl").read_text().splitlines() if line.strip()]
     for r in rows:  # the bf16 quality guard's runs are curves of their own
         precision = r.get("precision", "fp32")
-        r["series"] = r["method"] if precision == "fp32" else f"{r['method']}-{precision}"
+        r["series"] = (r["method"] if precision == "fp32" else f"{r['method']}-{precision}") + "".join(
+            f"-{k}={v}" for k, v in r.get("variant", {}).items())
     tasks = list(dict.fromkeys(r["task"] for r in rows))
     series = list(dict.fromkeys(r["series"] for r in rows))
     methods = [m for m in ("vggt_dp", "dp", "dp3", "state") if m in series] + [s for s in series if "-" in s]
