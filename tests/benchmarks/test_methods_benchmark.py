@@ -82,7 +82,7 @@ def test_method_speed_at_the_default_params(benchmark, method, encoder, monkeypa
         return median_seconds(train_step)
 
     policy.train()
-    # one run, side by side: the previous path (fp32, per-parameter AdamW), fused AdamW, and bf16 with it
+    # one run, side by side: the previous path (fp32, per-parameter AdamW, PyTorch attention), fused AdamW, bf16 with it
     step_s = {"fp32": train_step_seconds("fp32", False, fused_attention=True), "fp32_fused": train_step_seconds("fp32", True),
               "bf16_fused": train_step_seconds("bf16", True)}
     policy.eval()
