@@ -29,8 +29,10 @@ from vggtdp.data.demos import generate_demos  # noqa: E402
 from vggtdp.data.sequence import WindowDataset  # noqa: E402
 from vggtdp.data.token_store import precompute_tokens  # noqa: E402
 from vggtdp.encoders.tokens import build_frozen_encoder  # noqa: E402
-from vggtdp.evaluation.evaluate import Evaluator  # noqa: E402
+from vggtdp.evaluation.diagnostics import first_frames, policy_diagnostics  # noqa: E402
+from vggtdp.evaluation.evaluate import Evaluator, closed_loop_encoder  # noqa: E402
 from vggtdp.evaluation.protocol import rate_summary  # noqa: E402
+from vggtdp.policies.diffusion import load_policy  # noqa: E402
 from vggtdp.policies.methods import METHODS, build_policy  # noqa: E402
 from vggtdp.training.trainer import SNAPSHOTS, train_policy  # noqa: E402
 
@@ -41,10 +43,14 @@ CURVE_SEED = 400000
 
 
 def ensure_data(params, task, data_dir):
-    """The pipeline's demos and tokens where they exist (data/), else made here the same way."""
+    """The pipeline's demos and tokens where they exist (data/) and the renders and encoder are the
+    default's, else made here the same way (under a folder named by the changed env/encoder settings)."""
     demos_path, tokens_path = ROOT / "data/demos" / f"{task}.zarr", ROOT / "data/tokens" / f"{task}.zarr"
-    if demos_path.exists() and tokens_path.exists():
+    if not DATA_VARIANT and demos_path.exists() and tokens_path.exists():
         return demos_path, tokens_path
+    data_dir = data_dir / "".join(f"{k}={v}" for k, v in DATA_VARIANT.items()) if DATA_VARIANT else data_dir
+    (data_dir / "demos").mkdir(parents=True, exist_ok=True)
+    (data_dir / "tokens").mkdir(parents=True, exist_ok=True)
     demos_path, tokens_path = data_dir / "demos" / f"{task}.zarr", data_dir / "tokens" / f"{task}.zarr"
     with open(data_dir / f"{task}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # the other worker waits while one makes them
@@ -61,7 +67,8 @@ def ensure_data(params, task, data_dir):
     return demos_path, tokens_path
 
 
-VARIANT = {}  # --set: method settings changed from the default (rows and output names carry them)
+VARIANT = {}  # --set: settings changed from the default (rows and output names carry them)
+DATA_VARIANT = {}  # those of them (env.*, encoder.*) that change the demos' renders or the tokens
 
 
 def series_name(params, method):
@@ -69,14 +76,41 @@ def series_name(params, method):
     return name + "".join(f"-{k}={v}" for k, v in VARIANT.items())
 
 
-def run_job(params, task, method, steps, out_root, data_dir, log):
-    """Train (task, method) to about `steps` steps, then roll out its four snapshots (and the demo seeds)."""
+def job_data(params, task, method, data_dir):
     demos_path, tokens_path = ensure_data(params, task, data_dir)
     P, m = params.policy, METHODS[method]
     demos = open_demo_store(demos_path)
     data = WindowDataset(demos, m.obs_keys, horizon=P.horizon, n_obs_steps=P.n_obs_steps,
                          n_action_steps=P.n_action_steps, tokens_path=tokens_path if "tokens" in m.obs_keys else None,
                          cameras=m.cameras(params))
+    return demos_path, tokens_path, demos, data
+
+
+def diagnose_existing(params, task, method, out_root, data_dir, log):
+    """diagnose() for a job that ran before curves.py had it: its last snapshot under --out."""
+    _, tokens_path, demos, data = job_data(params, task, method, data_dir)
+    snapshot = sorted((out_root / task / series_name(params, method) / SNAPSHOTS).glob("epoch_*.pt"))[-1]
+    encoder = closed_loop_encoder(params, tokens_path) if "tokens" in METHODS[method].obs_keys else None
+    log({"task": task, "method": method, "precision": params.train.precision, "variant": VARIANT,
+         "epoch": int(snapshot.stem.split("_")[1]), "diagnostics": diagnose(params, task, method, snapshot, data,
+                                                                             demos, encoder)})
+
+
+def diagnose(params, task, method, snapshot, data, demos, encoder):
+    """The eval stage's diagnostics for the snapshot: its condition probed on the first frames of the
+    probe stage's episodes (diagnose.seed ..; object and goal R^2) and the open loop on its demos."""
+    frames = first_frames(task, params.env, params.diagnose.seeds, params.point_cloud, progress=False)
+    out = policy_diagnostics(load_policy(snapshot), METHODS[method].obs_keys, data, demos.episode_ends, frames,
+                             params.diagnose.n_train, env_cameras=params.env.cameras,
+                             cameras=METHODS[method].cameras(params), encoder=encoder)
+    out["open_loop"].pop("first_actions")
+    return out
+
+
+def run_job(params, task, method, steps, out_root, data_dir, log):
+    """Train (task, method) to about `steps` steps, then roll out its four snapshots (and the demo seeds)."""
+    demos_path, tokens_path, demos, data = job_data(params, task, method, data_dir)
+    m = METHODS[method]
     steps_per_epoch = math.ceil(len(data) / params.train.batch_size)
     every = max(1, math.ceil(steps / steps_per_epoch / 4))
     train = dataclasses.replace(params.train, epochs=4 * every, threads=1)
@@ -104,6 +138,7 @@ def run_job(params, task, method, steps, out_root, data_dir, log):
                 seeds = demos["meta/episode_seeds"][:].tolist()[:params.eval.demo_episodes]
                 replay = evaluator.evaluate(snapshot, seeds)
                 row["demo_seeds"] = rate_summary(sum(e.success for e in replay.episodes), len(seeds))
+                row["diagnostics"] = diagnose(params, task, method, snapshot, data, demos, evaluator.encoder)
             log(row)
     finally:
         evaluator.close()
@@ -119,18 +154,27 @@ def main():
     parser.add_argument("--tasks", nargs="*", default=TASKS)
     parser.add_argument("--methods", nargs="*", default=METHOD_ORDER)
     parser.add_argument("--precision", default="fp32", help="train.precision (the bf16 quality guard)")
+    parser.add_argument("--diagnose-existing", action="store_true",
+                        help="only the diagnostics of jobs that ran before (their last snapshot under --out)")
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=JSON",
-                        help="method settings, e.g. token_norm='\"center\"' (one method per run)")
+                        help="settings, e.g. token_norm='\"center\"' (a method's) or env.image_size=168 (demos and tokens remade)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     params = load_params(ROOT / "params.yaml")
     params.eval = dataclasses.replace(params.eval, n_envs=1, threads=1)
     params.train = dataclasses.replace(params.train, precision=args.precision)
-    for item in args.set:
+    for item in args.set:  # KEY: a method setting, or section.key of env / encoder
         key, value = item.split("=", 1)
         VARIANT[key] = json.loads(value)
-    for method in args.methods if VARIANT else []:
-        params.methods[method] = dataclasses.replace(params.methods[method], **VARIANT)
+        if "." in key:
+            section, name = key.split(".", 1)
+            if section not in ("env", "encoder"):
+                parser.error(f"--set {key}: only env.* and encoder.* sections (or method settings)")
+            setattr(params, section, dataclasses.replace(getattr(params, section), **{name: VARIANT[key]}))
+            DATA_VARIANT[key] = VARIANT[key]
+        else:
+            for method in args.methods:
+                params.methods[method] = dataclasses.replace(params.methods[method], **{key: VARIANT[key]})
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
     out_root, data_dir = Path(args.out), Path(args.out) / "data"
     (data_dir / "demos").mkdir(parents=True, exist_ok=True)
@@ -145,6 +189,10 @@ def main():
             f.write(json.dumps(row) + "\n")
         print(json.dumps(row), flush=True)
 
+    if args.diagnose_existing:
+        for task, method in jobs[args.worker::args.workers]:
+            diagnose_existing(params, task, method, out_root, data_dir, log)
+        return
     for task, method in jobs:
         try:  # a job is claimed once: the first worker to create its file runs it
             (claims / f"{task}.{series_name(params, method)}").open("x").close()

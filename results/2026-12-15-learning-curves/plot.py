@@ -14,6 +14,8 @@ def main():
         precision = r.get("precision", "fp32")
         r["series"] = (r["method"] if precision == "fp32" else f"{r['method']}-{precision}") + "".join(
             f"-{k}={v}" for k, v in r.get("variant", {}).items())
+    diagnosed = [r for r in rows if "diagnostics" in r]
+    rows = [r for r in rows if "rate" in r]  # the rest are diagnostics of a run evaluated before (--diagnose-existing)
     tasks = list(dict.fromkeys(r["task"] for r in rows))
     series = list(dict.fromkeys(r["series"] for r in rows))
     methods = [m for m in ("vggt_dp", "dp", "dp3", "state") if m in series] + [s for s in series if "-" in s]
@@ -29,7 +31,17 @@ def main():
                      f"[{100 * r['ci95'][0]:.0f}-{100 * r['ci95'][1]:.0f}] | "
                      + (f"{demo['successes']}/{demo['episodes']}" if demo else "") + " | "
                      + (f"{r['samples_per_s']:.0f}" if "samples_per_s" in r else "") + " |")
-    commits = sorted({r["commit"] for r in rows})
+    if diagnosed:
+        lines += ["", "Diagnostics of the last snapshot (the eval stage's: condition probe on the first frames of the "
+                  "probe episodes 300000.., ridge R^2 on held-out episodes; open loop on the demos)", "",
+                  "| task | method | step | condition R^2 object / goal | open-loop chunk error | first-action spread (demos) |",
+                  "|---|---|---|---|---|---|"]
+        for r in diagnosed:
+            probe, loop = r["diagnostics"]["condition_probe"], r["diagnostics"]["open_loop"]
+            r2 = " / ".join(f"{probe[k]:.2f}" if k in probe else "-" for k in ("object", "goal"))
+            lines.append(f"| {r['task']} | {_name(r['series'])} | {r.get('step', '')} | {r2} | {loop['chunk_mae']:.3f} | "
+                         f"{loop['first_action_spread']:.3f} ({loop['demo_first_action_spread']:.3f}) |")
+    commits = sorted({r["commit"] for r in rows + diagnosed})
     (HERE / "curves.md").write_text(f"Learning curves (curves.py, commit {', '.join(commits)}, params.yaml of that commit; "
                                     "see README.md)\n\n" + "\n".join(lines) + "\n")
 

@@ -2,17 +2,21 @@
 follows the episode from one that replays an average."""
 
 import numpy as np
+import pytest
 import torch
 
 from tests.training.test_trainer import _setup
 from vggtdp.evaluation.diagnostics import (
     condition_vectors,
     episode_targets,
+    marker_pixels,
     open_loop,
     projector_r2,
     ridge_r2,
     token_ridge_features,
 )
+from vggtdp.config import EnvConfig
+from vggtdp.envs.metaworld_env import MetaWorldEnv
 from vggtdp.policies.methods import build_policy
 
 
@@ -64,3 +68,18 @@ def test_open_loop_reports_how_the_first_action_varies_over_episodes(synthetic_t
     condition = condition_vectors(policy, {k: v[:, 0] for k, v in data.batch(torch.arange(5))["obs"].items()})
     assert condition.shape == (5, policy.obs_encoder.output_dim)
 
+
+
+def test_reachs_goal_marker_shows_in_a_few_pixels_and_is_drawn_again_afterwards():
+    env = MetaWorldEnv("reach-v3", EnvConfig(cameras=["corner", "corner2"], image_size=112), depth=False)
+    try:
+        env.reset(400000)
+        before = env.rig.render(env.data, depth=False)
+        pixels = marker_pixels(env, "goal")
+        assert 0 < pixels["corner"] < 50 and 0 < pixels["corner2"] < 50  # a 4 cm sphere at 112 px
+        after = env.rig.render(env.data, depth=False)
+        assert all(np.array_equal(before[c].rgb, after[c].rgb) for c in before)
+        with pytest.raises(KeyError, match="no site 'target'"):
+            marker_pixels(env, "target")
+    finally:
+        env.close()

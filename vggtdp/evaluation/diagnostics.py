@@ -53,6 +53,24 @@ def first_frames(task: str, env_cfg: EnvConfig, seeds: list[int], point_cloud: P
     return {k: np.stack(v) for k, v in rows.items()}
 
 
+def marker_pixels(env, site: str = "goal", threshold: int = 8) -> dict[str, int]:
+    """Pixels per camera that the `site` marker (MetaWorld draws the goal as a small sphere) covers in the
+    env's current frame: the pixels whose colour changes by more than `threshold` (of 255) when the
+    marker is hidden. A goal no pixel shows cannot be known by a visual method; one of a few pixels can,
+    but a probe on pooled features will not find it."""
+    names = [env.model.site(i).name for i in range(env.model.nsite)]
+    if site not in names:
+        raise KeyError(f"{env.task} has no site {site!r}; its sites: {names}")
+    rgba = env.model.site(site).rgba
+    shown = env.rig.render(env.data, depth=False)
+    alpha, rgba[3] = float(rgba[3]), 0.0
+    try:
+        hidden = env.rig.render(env.data, depth=False)
+    finally:
+        rgba[3] = alpha
+    return {c: int((np.abs(shown[c].rgb.astype(np.int16) - hidden[c].rgb).max(-1) > threshold).sum()) for c in shown}
+
+
 @torch.no_grad()
 def encode_frames(encoder, rgb: np.ndarray, batch_size: int = 32) -> np.ndarray:
     """[N, V, H, W, 3] uint8 -> tokens [N, V, T, D] in fp16, as the token store keeps them."""
