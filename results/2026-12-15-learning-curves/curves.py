@@ -43,8 +43,8 @@ CURVE_SEED = 400000
 
 
 def ensure_data(params, task, data_dir):
-    """The pipeline's demos and tokens where they exist (data/) and the renders and encoder are the
-    default's, else made here the same way (under a folder named by the changed env/encoder settings)."""
+    """The pipeline's demos and tokens where they exist (data/) and the demos, renders and encoder are the
+    default's, else made here the same way (under a folder named by the changed settings)."""
     demos_path, tokens_path = ROOT / "data/demos" / f"{task}.zarr", ROOT / "data/tokens" / f"{task}.zarr"
     if not DATA_VARIANT and demos_path.exists() and tokens_path.exists():
         return demos_path, tokens_path
@@ -68,7 +68,7 @@ def ensure_data(params, task, data_dir):
 
 
 VARIANT = {}  # --set: settings changed from the default (rows and output names carry them)
-DATA_VARIANT = {}  # those of them (env.*, encoder.*) that change the demos' renders or the tokens
+DATA_VARIANT = {}  # those of them (env.*, encoder.*, demos.*) that change the demos or their tokens
 
 
 def series_name(params, method):
@@ -168,8 +168,8 @@ def main():
         VARIANT[key] = json.loads(value)
         if "." in key:
             section, name = key.split(".", 1)
-            if section not in ("env", "encoder"):
-                parser.error(f"--set {key}: only env.* and encoder.* sections (or method settings)")
+            if section not in ("env", "encoder", "demos"):
+                parser.error(f"--set {key}: only env.*, encoder.* and demos.* sections (or method settings)")
             setattr(params, section, dataclasses.replace(getattr(params, section), **{name: VARIANT[key]}))
             DATA_VARIANT[key] = VARIANT[key]
         else:

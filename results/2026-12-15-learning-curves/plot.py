@@ -8,17 +8,31 @@ sys.path.insert(0, str(HERE.parents[1]))
 from vggtdp.report.results import _name, learning_curve_figure  # noqa: E402
 
 
+def series_label(row):
+    """"VGGT-DP" for a default run, "VGGT-DP, 168 px, 50 demos (bf16)" for a variant."""
+    variant = dict(row.get("variant", {}))
+    parts = []
+    if variant.get("env.image_size") is not None and variant.get("env.image_size") == variant.get("encoder.image_size"):
+        parts.append(f"{variant.pop('env.image_size')} px")
+        variant.pop("encoder.image_size")
+    if "demos.n_episodes" in variant:
+        parts.append(f"{variant.pop('demos.n_episodes')} demos")
+        variant.pop("demos.max_attempts", None)
+    parts += [f"{k} {v}" for k, v in variant.items()]
+    precision = row.get("precision", "fp32")
+    return ", ".join([_name(row["method"])] + parts) + ("" if precision == "fp32" else f" ({precision})")
+
+
 def main():
     rows = [json.loads(line) for line in (HERE / "curves.jsonl").read_text().splitlines() if line.strip()]
-    for r in rows:  # the bf16 quality guard's runs are curves of their own
-        precision = r.get("precision", "fp32")
-        r["series"] = (r["method"] if precision == "fp32" else f"{r['method']}-{precision}") + "".join(
-            f"-{k}={v}" for k, v in r.get("variant", {}).items())
+    for r in rows:  # the bf16 quality guard's runs and the variants are curves of their own
+        r["series"] = series_label(r)
     diagnosed = [r for r in rows if "diagnostics" in r]
     rows = [r for r in rows if "rate" in r]  # the rest are diagnostics of a run evaluated before (--diagnose-existing)
     tasks = list(dict.fromkeys(r["task"] for r in rows))
     series = list(dict.fromkeys(r["series"] for r in rows))
-    methods = [m for m in ("vggt_dp", "dp", "dp3", "state") if m in series] + [s for s in series if "-" in s]
+    defaults = [_name(m) for m in ("vggt_dp", "dp", "dp3", "state")]
+    methods = [m for m in defaults if m in series] + [s for s in series if s not in defaults]
     curve = sorted(({**r, "method": r["series"], "success": r["rate"]} for r in rows),
                    key=lambda r: (tasks.index(r["task"]), methods.index(r["method"]), r["step"]))
     learning_curve_figure(curve, tasks, methods, HERE / "curves.png")
@@ -36,10 +50,12 @@ def main():
                   "probe episodes 300000.., ridge R^2 on held-out episodes; open loop on the demos)", "",
                   "| task | method | step | condition R^2 object / goal | open-loop chunk error | first-action spread (demos) |",
                   "|---|---|---|---|---|---|"]
+        step = {(r["task"], r["series"], r["epoch"]): r["step"] for r in rows}
         for r in diagnosed:
+            r.setdefault("step", step.get((r["task"], r["series"], r["epoch"]), ""))
             probe, loop = r["diagnostics"]["condition_probe"], r["diagnostics"]["open_loop"]
             r2 = " / ".join(f"{probe[k]:.2f}" if k in probe else "-" for k in ("object", "goal"))
-            lines.append(f"| {r['task']} | {_name(r['series'])} | {r.get('step', '')} | {r2} | {loop['chunk_mae']:.3f} | "
+            lines.append(f"| {r['task']} | {_name(r['series'])} | {r['step']} | {r2} | {loop['chunk_mae']:.3f} | "
                          f"{loop['first_action_spread']:.3f} ({loop['demo_first_action_spread']:.3f}) |")
     commits = sorted({r["commit"] for r in rows + diagnosed})
     (HERE / "curves.md").write_text(f"Learning curves (curves.py, commit {', '.join(commits)}, params.yaml of that commit; "

@@ -241,9 +241,10 @@ def learning_curve_figure(rows: list[dict], tasks: list[str], methods: list[str]
     for ax in axes[0]:
         for handle, label in zip(*ax.get_legend_handles_labels()):
             labelled.setdefault(label, handle)
-    axes[0][-1].legend(labelled.values(), labelled.keys(), fontsize=7)
+    # beside the last panel, so that no curve is hidden however many methods there are
+    axes[0][-1].legend(labelled.values(), labelled.keys(), fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1))
     fig.tight_layout()
-    fig.savefig(out, dpi=110)
+    fig.savefig(out, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return out
 
