@@ -350,6 +350,7 @@ class VGGTDPMethodConfig:
     prune_at_inference: bool = False
     proprio_loss_weight: float = 1.0  # lambda of L_proprio
     token_norm: Literal["none", "center"] = "none"  # center: subtract each token slot's training mean
+    pool: Literal["mean", "attention"] = "mean"  # tokens -> one vector: the mean (paper) or learned attention
 
     def __post_init__(self):
         for name in ("width", "layers", "heads", "condition_dim", "proprio_dim"):

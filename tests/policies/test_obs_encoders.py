@@ -113,6 +113,23 @@ class TestVGGTDPEncoder:
         # the decoder reads C_t only: it cannot reconstruct p_t by copying the state input
         assert obs["proprio"].grad is None
 
+    def test_attention_pooling_is_the_mean_until_it_learns_to_prefer_tokens(self):
+        enc = encoder(pool="attention")
+        x = torch.randn(3, 40, 32)
+        with torch.no_grad():
+            enc.pool_query.zero_()  # every token scores alike: the paper's mean
+            torch.testing.assert_close(enc.attention_pool(x), x.mean(1))
+            enc.pool_key.weight.zero_()
+            enc.pool_key.bias.fill_(0.0)
+            marked = x.clone()
+            marked[:, :, 0] = 0.0
+            marked[:, 7, 0] = 1.0  # one token of forty carries a marker the keys see
+            enc.pool_key.weight[:, 0] = 1.0
+            enc.pool_query.fill_(20.0)
+            torch.testing.assert_close(enc.attention_pool(marked), marked[:, 7], atol=1e-3, rtol=0)
+        cond, _ = enc.encode(observation())
+        assert cond.shape == (B, enc.output_dim)
+
     def test_holds_no_vggt_weights(self):
         enc = encoder(token_dim=768, width=128, layers=2, heads=4, n_patch_tokens=64,
                       condition_dim=64, proprio_dim=64)

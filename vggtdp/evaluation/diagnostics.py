@@ -127,7 +127,8 @@ class _ProjectorProbe(nn.Module):
 
 
 def projector_r2(tokens: np.ndarray, targets: dict[str, np.ndarray], n_train: int, *, steps: int = 300,
-                 width: int = 128, layers: int = 2, heads: int = 4, token_norm: str = "none", seed: int = 0) -> dict:
+                 width: int = 128, layers: int = 2, heads: int = 4, token_norm: str = "none", pool: str = "mean",
+                 seed: int = 0) -> dict:
     """Train a projector-shaped probe on the first n_train episodes' tokens [N, V, T, D] -> R^2 on the rest."""
     torch.manual_seed(seed)
     names = list(targets)
@@ -136,7 +137,7 @@ def projector_r2(tokens: np.ndarray, targets: dict[str, np.ndarray], n_train: in
     x = torch.from_numpy(tokens.astype(np.float32))
     y = torch.from_numpy((Y - mean) / std)
     model = _ProjectorProbe(tuple(x.shape[1:]), y.shape[1], width=width, layers=layers, heads=heads,
-                            token_norm=token_norm)
+                            token_norm=token_norm, pool=pool)
     model.encoder.fit({"tokens": x[:n_train]})
     optimizer = torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=1e-4)
     generator = torch.Generator().manual_seed(seed)

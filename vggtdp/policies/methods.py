@@ -28,7 +28,8 @@ def _vggt_dp(cfg, n_obs_steps: int, data: WindowDataset) -> ObservationEncoder:
     return VGGTDPEncoder(token_dim=tokens.shape[-1], n_views=tokens.shape[1], n_obs_steps=n_obs_steps,
                          n_patch_tokens=tokens.shape[2] - 1, width=cfg.width, layers=cfg.layers, heads=cfg.heads,
                          condition_dim=cfg.condition_dim, proprio_dim=cfg.proprio_dim, prune_ratio=cfg.prune_ratio,
-                         prune_at_inference=cfg.prune_at_inference, token_norm=cfg.token_norm)
+                         prune_at_inference=cfg.prune_at_inference, token_norm=cfg.token_norm,
+                         pool=cfg.pool)
 
 
 def _dp(cfg, n_obs_steps: int, data: WindowDataset) -> ObservationEncoder:

@@ -19,6 +19,7 @@ from torch import Tensor, nn
 
 OBS_ENCODERS: dict[str, type[ObservationEncoder]] = {}
 TOKEN_NORMS = ("none", "center")  # how VGGT tokens enter the projector: as they are, or centred per slot
+POOLS = ("mean", "attention")  # how the projector's tokens become one vector: their mean (paper) or learned attention
 
 
 def register_obs_encoder(name: str):
@@ -135,7 +136,7 @@ class VGGTDPEncoder(ObservationEncoder):
     def __init__(self, token_dim: int, n_views: int, n_obs_steps: int, n_patch_tokens: int,
                  width: int = 128, layers: int = 2, heads: int = 4, condition_dim: int = 64,
                  proprio_dim: int = 64, prune_ratio: float = 0.5, prune_at_inference: bool = False,
-                 proprio_input_dim: int = 11, token_norm: str = "none"):
+                 proprio_input_dim: int = 11, token_norm: str = "none", pool: str = "mean"):
         super().__init__()
         if not 0.0 <= prune_ratio < 1.0:
             raise ValueError(f"prune_ratio must be in [0, 1), got {prune_ratio}")
@@ -143,11 +144,13 @@ class VGGTDPEncoder(ObservationEncoder):
             raise ValueError(f"width {width} must be divisible by heads {heads}")
         if token_norm not in TOKEN_NORMS:
             raise ValueError(f"token_norm {token_norm!r}; allowed: {list(TOKEN_NORMS)}")
+        if pool not in POOLS:
+            raise ValueError(f"pool {pool!r}; allowed: {list(POOLS)}")
         self.hparams = dict(token_dim=token_dim, n_views=n_views, n_obs_steps=n_obs_steps,
                             n_patch_tokens=n_patch_tokens, width=width, layers=layers, heads=heads,
                             condition_dim=condition_dim, proprio_dim=proprio_dim, prune_ratio=prune_ratio,
                             prune_at_inference=prune_at_inference, proprio_input_dim=proprio_input_dim,
-                            token_norm=token_norm)
+                            token_norm=token_norm, pool=pool)
         self.token_dim, self.n_views, self.n_obs_steps = token_dim, n_views, n_obs_steps
         self.n_patch_tokens, self.prune_ratio = n_patch_tokens, prune_ratio
         self.prune_at_inference = prune_at_inference
@@ -169,6 +172,10 @@ class VGGTDPEncoder(ObservationEncoder):
         # Pre-norm layers leave the residual stream unnormalised: the final LayerNorm closes it.
         self.transformer = nn.TransformerEncoder(layer, layers, norm=nn.LayerNorm(width),
                                                  enable_nested_tensor=False)
+        self.pool = pool
+        if pool == "attention":  # one learned query per head scores every token; its softmax weights pool them
+            self.pool_key = nn.Linear(width, width)
+            self.pool_query = nn.Parameter(torch.randn(heads, width // heads) * 0.02)
         self.condition_mlp = mlp(width, width, condition_dim)
         self.proprio_mlp = mlp(proprio_input_dim, proprio_dim, proprio_dim)
         self.proprio_decoder = mlp(condition_dim, proprio_dim, proprio_input_dim)
@@ -229,8 +236,19 @@ class VGGTDPEncoder(ObservationEncoder):
         token_type[0] = 0
         x = x + self.view_embed[:, None, :] + self.type_embed[token_type]
         x = x.flatten(2, 3).flatten(0, 1)  # one sequence of V * N_in tokens per frame
-        pooled = self.transformer(x).mean(dim=1)  # camera tokens included in the average (paper)
+        x = self.transformer(x)
+        pooled = x.mean(dim=1) if self.pool == "mean" else self.attention_pool(x)  # mean: camera tokens included (paper)
         return self.condition_mlp(pooled).reshape(batch, self.n_obs_steps, -1)
+
+    def attention_pool(self, x: Tensor) -> Tensor:
+        """[B, N, W] -> [B, W]: per head, a softmax over the N tokens of their keys' match with the head's query
+        weights the head's slice of the tokens. A mean gives each of ~200 tokens 1/200; this can give a few
+        tokens (a goal marker of a few pixels sits in one patch) most of the weight."""
+        heads, head_dim = self.pool_query.shape
+        keys = self.pool_key(x).unflatten(-1, (heads, head_dim))  # [B, N, H, d]
+        scores = (keys * self.pool_query.to(keys.dtype)).sum(-1).float() / head_dim ** 0.5  # [B, N, H]
+        weights = scores.softmax(dim=1).to(x.dtype)
+        return (weights.unsqueeze(-1) * x.unflatten(-1, (heads, head_dim))).sum(1).flatten(1)
 
     def encode(self, obs, with_aux=True):
         visual = self.visual_condition(_window(obs, "tokens", self.n_obs_steps))
