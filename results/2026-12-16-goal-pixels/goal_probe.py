@@ -8,6 +8,7 @@ Run:  python goal_probe.py --tasks reach-v3 pick-out-of-hole-v3   (one thread; a
 """
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -18,8 +19,8 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 import vggtdp.envs  # noqa: F401,E402  (headless GL before mujoco)
 from vggtdp.config import load_params  # noqa: E402
-from vggtdp.encoders.tokens import build_frozen_encoder  # noqa: E402
 from vggtdp.evaluation import diagnostics as D  # noqa: E402
+from vggtdp.evaluation.evaluate import closed_loop_encoder  # noqa: E402
 
 
 def main():
@@ -31,10 +32,8 @@ def main():
     args = parser.parse_args()
     torch.set_num_threads(1)
     params = load_params(ROOT / "params.yaml")
-    e = params.encoder
-    encoder = build_frozen_encoder(e.arch, str(ROOT / e.checkpoint), e.seed, layer=e.layer,
-                                   keep_register_tokens=e.keep_register_tokens, view_mode=e.view_mode,
-                                   image_size=e.image_size, dtype=e.dtype)
+    os.chdir(ROOT)  # params.yaml's paths are relative to the project root
+    encoder = closed_loop_encoder(params, None)
     n_train = int(0.75 * args.episodes)
     for task in args.tasks:
         frames = D.first_frames(task, params.env, list(range(300000, 300000 + args.episodes)), progress=False)

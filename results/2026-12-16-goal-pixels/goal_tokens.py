@@ -5,6 +5,7 @@ tokens change by more than a tenth of the largest.  Run:  python goal_tokens.py 
 """
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -15,8 +16,9 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 import vggtdp.envs  # noqa: F401,E402  (headless GL before mujoco)
 from vggtdp.config import load_params  # noqa: E402
-from vggtdp.encoders.tokens import build_frozen_encoder  # noqa: E402
 from vggtdp.envs.metaworld_env import MetaWorldEnv  # noqa: E402
+from vggtdp.evaluation.diagnostics import changed_pixels  # noqa: E402
+from vggtdp.evaluation.evaluate import closed_loop_encoder  # noqa: E402
 
 
 def views(env, cameras):
@@ -32,9 +34,8 @@ def main():
     args = parser.parse_args()
     params = load_params(ROOT / "params.yaml")
     e, cameras = params.encoder, params.encoder_cameras
-    encoder = build_frozen_encoder(e.arch, str(ROOT / e.checkpoint), e.seed, layer=e.layer,
-                                   keep_register_tokens=e.keep_register_tokens, view_mode=e.view_mode,
-                                   image_size=e.image_size, dtype=e.dtype)
+    os.chdir(ROOT)  # params.yaml's paths are relative to the project root
+    encoder = closed_loop_encoder(params, None)
     env = MetaWorldEnv(args.task, params.env, depth=False)
     markers = {"goal": env.model.site("goal").rgba, "puck": env.model.geom("objGeom").rgba}
     rows = {name: [] for name in markers}
@@ -54,7 +55,7 @@ def main():
                     rows[name].append({"seed": seed, "camera": camera,
                                        "max_change": float(change[v].max() / scale),
                                        "tokens_changed": int((change[v] > 0.1 * change[v].max()).sum()),
-                                       "pixels": int((np.abs(shown[v].astype(np.int16) - hidden[v]).max(-1) > 8).sum())})
+                                       "pixels": changed_pixels(shown[v], hidden[v])})
     finally:
         env.close()
     summary = {name: {camera: {k: float(np.median([r[k] for r in rs if r["camera"] == camera]))

@@ -16,6 +16,7 @@ sys.path.insert(0, str(ROOT))
 import vggtdp.envs  # noqa: F401,E402  (headless GL before mujoco)
 from vggtdp.config import load_params  # noqa: E402
 from vggtdp.envs.metaworld_env import MetaWorldEnv  # noqa: E402
+from vggtdp.evaluation.diagnostics import changed_pixels  # noqa: E402
 import mujoco  # noqa: E402
 
 params = load_params(ROOT / "params.yaml")
@@ -30,7 +31,7 @@ for task in ["reach-v3", "stick-pull-v3", "pick-out-of-hole-v3"]:
         after = env.rig.render(env.data, depth=False)
         rows.append({"task": task, "seed": seed, "goal": np.round(obs.state[36:39], 4).tolist(),
                      "drawn": np.round(drawn, 4).tolist(), "offset_cm": round(100 * float(np.linalg.norm(drawn - obs.state[36:39])), 1),
-                     "pixels_changed": {c: int((np.abs(before[c].rgb.astype(int) - after[c].rgb).max(-1) > 8).sum()) for c in before}})
+                     "pixels_changed": {c: changed_pixels(before[c].rgb, after[c].rgb) for c in before}})
         print(json.dumps(rows[-1]), flush=True)
     env.close()
 Path(__file__).with_name("stale_goal.json").write_text(json.dumps(rows, indent=1) + "\n")

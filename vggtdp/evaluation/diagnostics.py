@@ -68,7 +68,12 @@ def marker_pixels(env, site: str = "goal", threshold: int = 8) -> dict[str, int]
         hidden = env.rig.render(env.data, depth=False)
     finally:
         rgba[3] = alpha
-    return {c: int((np.abs(shown[c].rgb.astype(np.int16) - hidden[c].rgb).max(-1) > threshold).sum()) for c in shown}
+    return {c: changed_pixels(shown[c].rgb, hidden[c].rgb, threshold) for c in shown}
+
+
+def changed_pixels(rgb: np.ndarray, other: np.ndarray, threshold: int = 8) -> int:
+    """Pixels of two uint8 [H, W, 3] images whose colour differs by more than `threshold` (of 255) in a channel."""
+    return int((np.abs(rgb.astype(np.int16) - other).max(-1) > threshold).sum())
 
 
 @torch.no_grad()
