@@ -5,6 +5,8 @@ First frames of `--episodes` new episodes (seeds 300000.., the probe stage's), t
 encoder (params.yaml), the projector-shaped probe of `vggtdp.evaluation.diagnostics.projector_r2` fitted
 on the first 75 % and scored (R^2 of object and goal positions) on the rest.
 Run:  python goal_probe.py --tasks reach-v3 pick-out-of-hole-v3   (one thread; a few minutes per task)
+goal_probe_f9f6614.jsonl ran before MetaWorldEnv.reset drew the first frame's goal in the right place
+(its goal R^2 are void); goal_probe.jsonl after.
 """
 import argparse
 import json
@@ -21,6 +23,7 @@ import vggtdp.envs  # noqa: F401,E402  (headless GL before mujoco)
 from vggtdp.config import load_params  # noqa: E402
 from vggtdp.evaluation import diagnostics as D  # noqa: E402
 from vggtdp.evaluation.evaluate import closed_loop_encoder  # noqa: E402
+from vggtdp.tracking import git_commit  # noqa: E402
 
 
 def main():
@@ -34,6 +37,7 @@ def main():
     params = load_params(ROOT / "params.yaml")
     os.chdir(ROOT)  # params.yaml's paths are relative to the project root
     encoder = closed_loop_encoder(params, None)
+    commit = git_commit(ROOT)
     n_train = int(0.75 * args.episodes)
     for task in args.tasks:
         frames = D.first_frames(task, params.env, list(range(300000, 300000 + args.episodes)), progress=False)
@@ -46,7 +50,7 @@ def main():
                 r2 = D.projector_r2(tokens, targets, n_train, steps=args.steps, pool=pool, token_norm=token_norm)
                 row = {"task": task, "pool": pool, "token_norm": token_norm, "steps": args.steps,
                        "episodes": f"300000..{300000 + args.episodes - 1}", "n_train": n_train, "r2": r2,
-                       "seconds": round(time.time() - t0)}
+                       "seconds": round(time.time() - t0), "commit": commit}
                 print(json.dumps(row), flush=True)
                 with open(args.out, "a") as f:
                     f.write(json.dumps(row) + "\n")

@@ -3,7 +3,9 @@
 MetaWorld's reset_model sets the goal site's position (model.site_pos) after its last forward pass, so
 data.site_xpos, which the renderer draws, keeps an older position until the first env step. For each seed:
 the goal in the state (state[36:39]), the drawn site position, and the pixels that change per view when
-the kinematics are forwarded (mujoco.mj_forward) before rendering.  Run:  python stale_goal.py
+the kinematics are forwarded (mujoco.mj_forward) once more before rendering.  Run:  python stale_goal.py
+stale_goal_32143eb.json is the run before the fix (32143eb: 5.7-24.5 cm off on reach); stale_goal.json the
+run after it (MetaWorldEnv.reset forwards the kinematics itself), which must show 0 cm and 0 pixels.
 """
 import json
 import sys

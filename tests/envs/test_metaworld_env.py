@@ -6,6 +6,7 @@ from vggtdp.config import EnvConfig, PointCloudConfig
 from vggtdp.envs.cameras import UPSIDE_DOWN_CAMERAS
 from vggtdp.envs.metaworld_env import MetaWorldEnv
 from vggtdp.envs.pointcloud import backproject, farthest_point_sample, project
+from vggtdp.evaluation.diagnostics import marker_pixels
 
 ALL_CAMERAS = ["topview", "corner", "corner2", "corner3", "corner4", "behindGripper", "gripperPOV"]
 SIZE = 64
@@ -125,3 +126,16 @@ def test_any_metaworld_v3_task_by_name():
         assert obs.state.shape == (39,) and isinstance(success, bool)
     finally:
         env.close()
+
+
+def test_first_frame_draws_the_goal_of_its_own_episode():
+    # MetaWorld places the goal site after its last forward pass: without a fresh one the first
+    # frame shows the goal where the previous episode had it.
+    reach = MetaWorldEnv("reach-v3", EnvConfig(cameras=["corner"], image_size=112), depth=False)
+    try:
+        for seed in (400000, 400001):
+            obs = reach.reset(seed)
+            np.testing.assert_allclose(reach.data.site("goal").xpos, obs.state[36:39], atol=1e-6)
+            assert marker_pixels(reach, "goal")["corner"] > 0
+    finally:
+        reach.close()

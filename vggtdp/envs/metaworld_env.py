@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import gymnasium as gym
 import metaworld  # noqa: F401  (registers the Meta-World/* gymnasium ids)
+import mujoco
 import numpy as np
 from metaworld.policies import ENV_POLICY_MAP
 
@@ -71,6 +72,9 @@ class MetaWorldEnv:
         env._freeze_rand_vec = False  # draw a fresh configuration from env.np_random ...
         env.seeded_rand_vec = True  # ... seeded above, instead of the global numpy generator
         state, _ = env.reset()
+        # MetaWorld moves the goal site after its last forward pass; without this the first frame
+        # draws the goal where the previous episode (or the model file) had it.
+        mujoco.mj_forward(self.model, self.data)
         self._pc_rng = np.random.default_rng(seed)
         return self._observe(state, render)
 
