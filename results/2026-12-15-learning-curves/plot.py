@@ -1,4 +1,5 @@
-"""curves.jsonl -> curves.png (the report's learning-curve figure), curves.json and curves.md."""
+"""curves.jsonl -> curves.png (the report's learning-curve figure), curves.json and curves.md, in this folder
+or the one given (python plot.py [FOLDER], e.g. results/2026-12-16-goal-drawn, whose curves.py ran with --log there)."""
 import json
 import sys
 from pathlib import Path
@@ -24,7 +25,8 @@ def series_label(row):
 
 
 def main():
-    rows = [json.loads(line) for line in (HERE / "curves.jsonl").read_text().splitlines() if line.strip()]
+    folder = Path(sys.argv[1]) if len(sys.argv) > 1 else HERE
+    rows = [json.loads(line) for line in (folder / "curves.jsonl").read_text().splitlines() if line.strip()]
     for r in rows:  # the bf16 quality guard's runs and the variants are curves of their own
         r["series"] = series_label(r)
     diagnosed = [r for r in rows if "diagnostics" in r]
@@ -35,8 +37,8 @@ def main():
     methods = [m for m in defaults if m in series] + [s for s in series if s not in defaults]
     curve = sorted(({**r, "method": r["series"], "success": r["rate"]} for r in rows),
                    key=lambda r: (tasks.index(r["task"]), methods.index(r["method"]), r["step"]))
-    learning_curve_figure(curve, tasks, methods, HERE / "curves.png")
-    (HERE / "curves.json").write_text(json.dumps(curve, indent=1) + "\n")
+    learning_curve_figure(curve, tasks, methods, folder / "curves.png")
+    (folder / "curves.json").write_text(json.dumps(curve, indent=1) + "\n")
     lines = ["| task | method | step | success on the 20 curve seeds [95 %] | demo seeds (final) | samples/s (1 thread) |",
              "|---|---|---|---|---|---|"]
     for r in curve:
@@ -58,7 +60,7 @@ def main():
             lines.append(f"| {r['task']} | {_name(r['series'])} | {r['step']} | {r2} | {loop['chunk_mae']:.3f} | "
                          f"{loop['first_action_spread']:.3f} ({loop['demo_first_action_spread']:.3f}) |")
     commits = sorted({r["commit"] for r in rows + diagnosed})
-    (HERE / "curves.md").write_text(f"Learning curves (curves.py, commit {', '.join(commits)}, params.yaml of that commit; "
+    (folder / "curves.md").write_text(f"Learning curves (curves.py, commit {', '.join(commits)}, params.yaml of that commit; "
                                     "see README.md)\n\n" + "\n".join(lines) + "\n")
 
 
