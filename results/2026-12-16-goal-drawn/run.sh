@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# The learning curves of this folder: run from a checkout whose data/demos and data/tokens the default
+# `dvc repro` made (so the demos' first frames draw the goal where it is), two jobs at a time, one thread
+# each; rows go to this folder's curves.jsonl, then plot.py draws curves.png / curves.md.
+#   results/2026-12-16-goal-drawn/run.sh CHECKOUT   (CHECKOUT: that checkout; default: this one)
+set -euo pipefail
+HERE="$(cd "$(dirname "$0")" && pwd)"
+CHECKOUT="$(cd "${1:-$HERE/../..}" && pwd)"
+PY="$CHECKOUT/.venv/bin/python"
+CURVES="$CHECKOUT/results/2026-12-15-learning-curves/curves.py"
+common=(--worker 0 --workers 1 --log "$HERE/curves.jsonl" --out /tmp/vggtdp-curves-goal-drawn)
+pair() {  # two curve jobs side by side
+  "$PY" "$CURVES" "${common[@]}" $1 > /tmp/goal-drawn-a.log 2>&1 &
+  "$PY" "$CURVES" "${common[@]}" $2 > /tmp/goal-drawn-b.log 2>&1
+  wait
+}
+pair "--precision bf16 --tasks reach-v3 --methods vggt_dp" "--precision bf16 --tasks reach-v3 --methods vggt_dp --set token_norm=\"center\""
+pair "--precision bf16 --tasks stick-pull-v3 --methods vggt_dp" "--precision bf16 --tasks stick-pull-v3 --methods vggt_dp --set token_norm=\"center\""
+pair "--precision bf16 --tasks pick-out-of-hole-v3 --methods vggt_dp --set token_norm=\"center\"" "--precision fp32 --tasks reach-v3 --methods dp"
+"$PY" "$HERE/../2026-12-15-learning-curves/plot.py" "$HERE"
