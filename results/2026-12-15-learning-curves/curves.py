@@ -68,12 +68,13 @@ def ensure_data(params, task, data_dir):
 
 
 VARIANT = {}  # --set: settings changed from the default (rows and output names carry them)
+TRAIN_SEED = 0  # --seed: the training seed (noise, diffusion steps, pruning, batch order); 0 for the earlier rows
 DATA_VARIANT = {}  # those of them (env.*, encoder.*, demos.*) that change the demos or their tokens
 
 
 def series_name(params, method):
     name = method if params.train.precision == "fp32" else f"{method}-{params.train.precision}"
-    return name + "".join(f"-{k}={v}" for k, v in VARIANT.items())
+    return name + "".join(f"-{k}={v}" for k, v in VARIANT.items()) + (f"-seed{TRAIN_SEED}" if TRAIN_SEED else "")
 
 
 def job_data(params, task, method, data_dir):
@@ -114,11 +115,11 @@ def run_job(params, task, method, steps, out_root, data_dir, log):
     steps_per_epoch = math.ceil(len(data) / params.train.batch_size)
     every = max(1, math.ceil(steps / steps_per_epoch / 4))
     train = dataclasses.replace(params.train, epochs=4 * every, threads=1)
-    torch.manual_seed(0)
+    torch.manual_seed(TRAIN_SEED)
     policy = build_policy(method, params, data)
     out = out_root / task / series_name(params, method)
     started = time.time()
-    result = train_policy(policy, data, train, out, data_identity={"demos": str(demos_path)}, seed=0,
+    result = train_policy(policy, data, train, out, data_identity={"demos": str(demos_path)}, seed=TRAIN_SEED,
                           snapshot_every=every, progress=False)
     train_s = time.time() - started
     evaluator = Evaluator(params, method, task, tokens_path=tokens_path if "tokens" in m.obs_keys else None)
@@ -129,7 +130,7 @@ def run_job(params, task, method, steps, out_root, data_dir, log):
             epoch = int(snapshot.stem.split("_")[1])
             t0 = time.time()
             summary = evaluator.evaluate(snapshot, check)
-            row = {"task": task, "method": method, "precision": params.train.precision, "variant": VARIANT, "epoch": epoch, "step": epoch * steps_per_epoch,
+            row = {"task": task, "method": method, "precision": params.train.precision, "variant": VARIANT, "train_seed": TRAIN_SEED, "epoch": epoch, "step": epoch * steps_per_epoch,
                    "seeds": f"{CURVE_SEED}+", **rate_summary(sum(e.success for e in summary.episodes), len(check)),
                    "eval_s": round(time.time() - t0, 1)}
             if i == len(snapshots) - 1:
@@ -153,6 +154,7 @@ def main():
     parser.add_argument("--log", default=str(HERE / "curves.jsonl"))
     parser.add_argument("--tasks", nargs="*", default=TASKS)
     parser.add_argument("--methods", nargs="*", default=METHOD_ORDER)
+    parser.add_argument("--seed", type=int, default=0, help="training seed (a second seed for the same settings)")
     parser.add_argument("--precision", default="fp32", help="train.precision (the bf16 quality guard)")
     parser.add_argument("--diagnose-existing", action="store_true",
                         help="only the diagnostics of jobs that ran before (their last snapshot under --out)")
@@ -160,6 +162,8 @@ def main():
                         help="settings, e.g. token_norm='\"center\"' (a method's) or env.image_size=168 (demos and tokens remade)")
     args = parser.parse_args()
     torch.set_num_threads(1)
+    global TRAIN_SEED
+    TRAIN_SEED = args.seed
     params = load_params(ROOT / "params.yaml")
     params.eval = dataclasses.replace(params.eval, n_envs=1, threads=1)
     params.train = dataclasses.replace(params.train, precision=args.precision)

@@ -20,6 +20,8 @@ def series_label(row):
         parts.append(f"{variant.pop('demos.n_episodes')} demos")
         variant.pop("demos.max_attempts", None)
     parts += [f"{k} {v}" for k, v in variant.items()]
+    if row.get("train_seed"):
+        parts.append(f"seed {row['train_seed']}")
     precision = row.get("precision", "fp32")
     return ", ".join([_name(row["method"])] + parts) + ("" if precision == "fp32" else f" ({precision})")
 

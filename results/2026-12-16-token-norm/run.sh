@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# Does `methods.vggt_dp.token_norm: center` beat the paper's `none` outside the intervals? A second
+# training seed for the reach and stick-pull pairs of ../2026-12-16-goal-drawn (whose seed-0 rows this
+# folder's summary pools with these), the default on pick-out-of-hole (only centred ran there after the
+# fix) and a second centred seed there. Two jobs at a time, one thread each, same protocol (curves.py).
+#   results/2026-12-16-token-norm/run.sh [CHECKOUT]   (a checkout at or after b45b17e; default: this one)
+set -euo pipefail
+HERE="$(cd "$(dirname "$0")" && pwd)"
+CHECKOUT="$(cd "${1:-$HERE/../..}" && pwd)"
+PY="$CHECKOUT/.venv/bin/python"
+CURVES="$CHECKOUT/results/2026-12-15-learning-curves/curves.py"
+common=(--worker 0 --workers 1 --log "$HERE/curves.jsonl" --out /tmp/vggtdp-curves-token-norm --precision bf16 --methods vggt_dp)
+C='--set token_norm="center"'  # word-split from $1/$2: the quotes stay, as JSON wants
+pair() {  # two curve jobs side by side
+  "$PY" "$CURVES" "${common[@]}" $1 > /tmp/token-norm-a.log 2>&1 &
+  "$PY" "$CURVES" "${common[@]}" $2 > /tmp/token-norm-b.log 2>&1
+  wait
+}
+pair "--tasks reach-v3 --seed 1" "--tasks reach-v3 --seed 1 $C"
+pair "--tasks pick-out-of-hole-v3" "--tasks stick-pull-v3 --seed 1"
+pair "--tasks pick-out-of-hole-v3 --seed 1 $C" "--tasks stick-pull-v3 --seed 1 $C"
+"$PY" "$CHECKOUT/results/2026-12-15-learning-curves/plot.py" "$HERE"
+"$PY" "$HERE/summary.py"
