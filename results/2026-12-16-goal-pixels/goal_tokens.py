@@ -17,7 +17,7 @@ sys.path.insert(0, str(ROOT))
 import vggtdp.envs  # noqa: F401,E402  (headless GL before mujoco)
 from vggtdp.config import load_params  # noqa: E402
 from vggtdp.envs.metaworld_env import MetaWorldEnv  # noqa: E402
-from vggtdp.evaluation.diagnostics import changed_pixels  # noqa: E402
+from vggtdp.evaluation.diagnostics import changed_pixels, hidden  # noqa: E402
 from vggtdp.evaluation.evaluate import closed_loop_encoder  # noqa: E402
 
 
@@ -44,18 +44,17 @@ def main():
             env.reset(seed)
             shown = views(env, cameras)
             for name, rgba in markers.items():
-                alpha, rgba[3] = float(rgba[3]), 0.0
-                hidden = views(env, cameras)
-                rgba[3] = alpha
+                with hidden(rgba):
+                    without = views(env, cameras)
                 with torch.no_grad():
-                    t = encoder(torch.from_numpy(np.stack([shown, hidden]))).float()  # [2, V, T, D]
+                    t = encoder(torch.from_numpy(np.stack([shown, without]))).float()  # [2, V, T, D]
                 change = (t[0] - t[1]).norm(dim=-1)  # [V, T]
                 scale = t[0].norm(dim=-1).median()
                 for v, camera in enumerate(cameras):
                     rows[name].append({"seed": seed, "camera": camera,
                                        "max_change": float(change[v].max() / scale),
                                        "tokens_changed": int((change[v] > 0.1 * change[v].max()).sum()),
-                                       "pixels": changed_pixels(shown[v], hidden[v])})
+                                       "pixels": changed_pixels(shown[v], without[v])})
     finally:
         env.close()
     summary = {name: {camera: {k: float(np.median([r[k] for r in rs if r["camera"] == camera]))

@@ -9,6 +9,7 @@ from tests.training.test_trainer import _setup
 from vggtdp.evaluation.diagnostics import (
     condition_vectors,
     episode_targets,
+    hidden,
     marker_pixels,
     open_loop,
     projector_r2,
@@ -83,3 +84,12 @@ def test_reachs_goal_marker_shows_in_a_few_pixels_and_is_drawn_again_afterwards(
             marker_pixels(env, "target")
     finally:
         env.close()
+
+
+def test_a_hidden_marker_gets_its_alpha_back_even_when_the_block_fails():
+    rgba = np.array([1.0, 0.0, 0.0, 0.8])
+    with pytest.raises(RuntimeError):
+        with hidden(rgba):
+            assert rgba[3] == 0.0
+            raise RuntimeError("render failed")
+    assert rgba[3] == 0.8

@@ -18,6 +18,8 @@ Three checks, cheap enough to run on every change (the `diagnose@<task>` stage r
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import torch
 from torch import nn
@@ -61,14 +63,21 @@ def marker_pixels(env, site: str = "goal", threshold: int = 8) -> dict[str, int]
     names = [env.model.site(i).name for i in range(env.model.nsite)]
     if site not in names:
         raise KeyError(f"{env.task} has no site {site!r}; its sites: {names}")
-    rgba = env.model.site(site).rgba
     shown = env.rig.render(env.data, depth=False)
+    with hidden(env.model.site(site).rgba):
+        without = env.rig.render(env.data, depth=False)
+    return {c: changed_pixels(shown[c].rgb, without[c].rgb, threshold) for c in shown}
+
+
+@contextlib.contextmanager
+def hidden(rgba: np.ndarray):
+    """A site or geom drawn invisible inside the block (alpha 0), given its model rgba array, e.g.
+    `env.model.site("goal").rgba`; the alpha comes back however the block ends."""
     alpha, rgba[3] = float(rgba[3]), 0.0
     try:
-        hidden = env.rig.render(env.data, depth=False)
+        yield
     finally:
         rgba[3] = alpha
-    return {c: changed_pixels(shown[c].rgb, hidden[c].rgb, threshold) for c in shown}
 
 
 def changed_pixels(rgb: np.ndarray, other: np.ndarray, threshold: int = 8) -> int:
