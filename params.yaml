@@ -73,8 +73,9 @@ methods:                     # a method = an observation encoder and its setting
     prune_ratio: 0.5         # r_prune: patch tokens dropped per view in training (camera token kept)
     prune_at_inference: false
     proprio_loss_weight: 1.0 # lambda of the proprioception reconstruction loss
-    token_norm: none         # none: tokens as the aggregator gives them (paper); center: minus each slot's training mean
-                             # (center learns reach faster: docs/diagnostics.md "The goal, drawn where it is")
+    token_norm: center       # center: minus each slot's training mean; none: tokens as the aggregator gives them (paper)
+                             # (center: reach 40 % against 12 %, demos 75 % against 15 %, outside the intervals:
+                             #  docs/diagnostics.md "Centred tokens, the default")
     pool: mean               # tokens -> one vector: mean (paper) or attention (a learned query per head)
   # The baselines, on the same train/eval/report stages. They train their encoders end to end, which a
   # 2-core CPU cannot afford at the paper's size (DP's three full-width ResNet-18s: about 11 s per batch

@@ -349,7 +349,7 @@ class VGGTDPMethodConfig:
     prune_ratio: float = 0.5  # fraction of patch tokens dropped per view in training; the camera token stays
     prune_at_inference: bool = False
     proprio_loss_weight: float = 1.0  # lambda of L_proprio
-    token_norm: Literal["none", "center"] = "none"  # center: subtract each token slot's training mean
+    token_norm: Literal["none", "center"] = "center"  # subtract each token slot's training mean; none: the paper's raw tokens
     pool: Literal["mean", "attention"] = "mean"  # tokens -> one vector: the mean (paper) or learned attention
 
     def __post_init__(self):
