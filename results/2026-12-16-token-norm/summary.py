@@ -1,7 +1,7 @@
 """Centred against raw tokens for VGGT-DP, pooled over training seeds: the last snapshot of every curve run
 (this folder's curves.jsonl and the seed-0 runs of ../2026-12-16-goal-drawn), on the 20 curve seeds
 400000.. and the 10 demo seeds, with 95 % Wilson intervals, and whether the pooled intervals part.
-Writes summary.md and summary.json here.  Run:  python summary.py
+Writes summary.md, summary.json and summary.png here.  Run:  python summary.py
 """
 import json
 import sys
@@ -22,6 +22,33 @@ def last_snapshots():
         if source.exists():
             rows += [json.loads(line) for line in source.read_text().splitlines() if line.strip()]
     return [r for r in rows if r["method"] == "vggt_dp" and r.get("precision") == "bf16" and "demo_seeds" in r]
+
+
+def figure(table, out):
+    """Pooled success per task, raw against centred tokens, on the curve seeds and on the demo seeds."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    tasks = sorted({t["task"] for t in table})
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)
+    for ax, (key, title) in zip(axes, (("curve", "20 curve seeds 400000.. per run"), ("demo", "10 demo seeds per run"))):
+        for k, norm in enumerate(("none", "center")):
+            rows = {t["task"]: t[key] for t in table if t["token_norm"] == norm}
+            xs = [i + (k - 0.5) * 0.38 for i, task in enumerate(tasks) if task in rows]
+            stats = [rows[task] for task in tasks if task in rows]
+            rate = [100 * s["rate"] for s in stats]
+            err = [[r - 100 * s["ci95"][0] for r, s in zip(rate, stats)], [100 * s["ci95"][1] - r for r, s in zip(rate, stats)]]
+            ax.bar(xs, rate, 0.36, yerr=err, capsize=3, label=f"token_norm {norm}")
+            for x, s in zip(xs, stats):
+                ax.text(x, 2, f"{s['successes']}/{s['episodes']}", ha="center", fontsize=7)
+        ax.set_xticks(range(len(tasks)), tasks)
+        ax.set_title(f"VGGT-DP, last snapshot, {title}", fontsize=9)
+        ax.set_ylim(0, 100)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].set_ylabel("success (%), 95 % interval")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
 
 
 def main():
@@ -57,6 +84,7 @@ def main():
     (HERE / "summary.md").write_text("VGGT-DP (bf16), last snapshot of each curve run, pooled over training seeds "
                                      "(summary.py; commits " + ", ".join(sorted({c for t in table for c in t["commits"]}))
                                      + ")\n\n" + "\n".join(lines) + "\n\n" + "\n".join(f"- {v['text']}" for v in verdicts) + "\n")
+    figure(table, HERE / "summary.png")
     print((HERE / "summary.md").read_text())
 
 
