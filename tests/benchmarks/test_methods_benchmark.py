@@ -58,7 +58,8 @@ def test_method_speed_at_the_default_params(benchmark, method, encoder, monkeypa
     views = len(METHODS[method].cameras(PARAMS))
     policy = build_policy(method, PARAMS, _Shapes(method, encoder))
     policy.fit_normalizer({"action": torch.rand(100, 4) * 2 - 1, "proprio": torch.randn(100, 10),
-                           "gripper": torch.rand(100, 1), "state": torch.randn(100, 39)})
+                           "gripper": torch.rand(100, 1), "state": torch.randn(100, 39),
+                           "tokens": torch.randn(100, views, encoder.num_tokens, encoder.token_dim).half()})
     batch = PARAMS.train.batch_size
     train_obs = _obs(method, encoder, batch, views)
     if "tokens" in train_obs:

@@ -34,7 +34,8 @@ def policy(encoder):
                              n_action_steps=p.n_action_steps, down_dims=tuple(p.down_dims),
                              num_inference_steps=p.num_inference_steps, prediction_type=p.prediction_type)
     policy.fit_normalizer({"action": torch.rand(100, 4) * 2 - 1, "proprio": torch.randn(100, 10),
-                           "gripper": torch.rand(100, 1)})
+                           "gripper": torch.rand(100, 1),  # tokens: for token_norm "center"
+                           "tokens": torch.randn(100, VIEWS, encoder.num_tokens, encoder.token_dim).half()})
     return policy
 
 

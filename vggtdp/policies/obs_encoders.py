@@ -187,6 +187,9 @@ class VGGTDPEncoder(ObservationEncoder):
         static part shared by every frame; subtracting it lets those differences reach the transformer."""
         if self.token_norm != "center":
             return
+        if "tokens" not in arrays:
+            raise KeyError("token_norm 'center' fits each token slot's mean on the training tokens: pass "
+                           "'tokens' [N, V, T, D] to fit_normalizer, or set methods.vggt_dp.token_norm: none")
         tokens = arrays["tokens"]  # [N, V, T, D], fp16
         total = torch.zeros(self.token_mean.shape, dtype=torch.float64)
         for start in range(0, len(tokens), 256):
