@@ -14,7 +14,8 @@ pair() {  # two curve jobs side by side
   "$PY" "$CURVES" "${common[@]}" $2 > /tmp/goal-drawn-b.log 2>&1
   wait
 }
-pair "--precision bf16 --tasks reach-v3 --methods vggt_dp" "--precision bf16 --tasks reach-v3 --methods vggt_dp --set token_norm=\"center\""
-pair "--precision bf16 --tasks stick-pull-v3 --methods vggt_dp" "--precision bf16 --tasks stick-pull-v3 --methods vggt_dp --set token_norm=\"center\""
+# token_norm none: the default when these ran (b45b17e); explicit since e038768 made center the default
+pair "--precision bf16 --tasks reach-v3 --methods vggt_dp --set token_norm=\"none\"" "--precision bf16 --tasks reach-v3 --methods vggt_dp --set token_norm=\"center\""
+pair "--precision bf16 --tasks stick-pull-v3 --methods vggt_dp --set token_norm=\"none\"" "--precision bf16 --tasks stick-pull-v3 --methods vggt_dp --set token_norm=\"center\""
 pair "--precision bf16 --tasks pick-out-of-hole-v3 --methods vggt_dp --set token_norm=\"center\"" "--precision fp32 --tasks reach-v3 --methods dp"
 "$PY" "$HERE/../2026-12-15-learning-curves/plot.py" "$HERE"
