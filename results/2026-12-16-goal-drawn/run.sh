@@ -9,11 +9,8 @@ CHECKOUT="$(cd "${1:-$HERE/../..}" && pwd)"
 PY="$CHECKOUT/.venv/bin/python"
 CURVES="$CHECKOUT/results/2026-12-15-learning-curves/curves.py"
 common=(--worker 0 --workers 1 --log "$HERE/curves.jsonl" --out /tmp/vggtdp-curves-goal-drawn)
-pair() {  # two curve jobs side by side
-  "$PY" "$CURVES" "${common[@]}" $1 > /tmp/goal-drawn-a.log 2>&1 &
-  "$PY" "$CURVES" "${common[@]}" $2 > /tmp/goal-drawn-b.log 2>&1
-  wait
-}
+LOGS=/tmp/goal-drawn
+source "$HERE/../2026-12-15-learning-curves/pair.sh"
 # token_norm none: the default when these ran (b45b17e); explicit since e038768 made center the default
 pair "--precision bf16 --tasks reach-v3 --methods vggt_dp --set token_norm=\"none\"" "--precision bf16 --tasks reach-v3 --methods vggt_dp --set token_norm=\"center\""
 pair "--precision bf16 --tasks stick-pull-v3 --methods vggt_dp --set token_norm=\"none\"" "--precision bf16 --tasks stick-pull-v3 --methods vggt_dp --set token_norm=\"center\""

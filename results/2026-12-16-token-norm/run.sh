@@ -12,11 +12,8 @@ CURVES="$CHECKOUT/results/2026-12-15-learning-curves/curves.py"
 common=(--worker 0 --workers 1 --log "$HERE/curves.jsonl" --out /tmp/vggtdp-curves-token-norm --precision bf16 --methods vggt_dp)
 C='--set token_norm="center"'  # word-split from $1/$2: the quotes stay, as JSON wants
 N='--set token_norm="none"'    # explicit since e038768 made center the default (the first three pairs ran before it)
-pair() {  # two curve jobs side by side
-  "$PY" "$CURVES" "${common[@]}" $1 > /tmp/token-norm-a.log 2>&1 &
-  "$PY" "$CURVES" "${common[@]}" $2 > /tmp/token-norm-b.log 2>&1
-  wait
-}
+LOGS=/tmp/token-norm
+source "$HERE/../2026-12-15-learning-curves/pair.sh"
 pair "--tasks reach-v3 --seed 1 $N" "--tasks reach-v3 --seed 1 $C"
 pair "--tasks pick-out-of-hole-v3 $N" "--tasks stick-pull-v3 --seed 1 $N"
 pair "--tasks pick-out-of-hole-v3 --seed 1 $C" "--tasks stick-pull-v3 --seed 1 $C"
