@@ -97,12 +97,17 @@ class TestLoss:
             tiny_vggt_dp_policy().fit_normalizer(arrays)
 
     def test_centred_tokens_need_the_training_tokens_to_fit(self):
-        _, arrays = demo()
+        windows, arrays = demo()
         policy = DiffusionPolicy(VGGTDPEncoder(token_dim=D, n_views=V, n_obs_steps=TO, n_patch_tokens=NP, width=32,
                                                layers=1, heads=2, token_norm="center"),
                                  horizon=H, n_obs_steps=TO, n_action_steps=TA, down_dims=(32, 64))
-        with pytest.raises(KeyError, match="token_norm 'center'.*methods.vggt_dp.token_norm: none"):
+        with pytest.raises(KeyError, match=r"missing \['tokens'\].*token_norm 'center'.*methods.vggt_dp.token_norm: none"):
             policy.fit_normalizer(arrays)
+        assert len(policy.normalizer) == 0  # checked before anything was fitted
+
+        policy.fit_normalizer(arrays | {"tokens": windows["obs"]["tokens"][:, 0]})
+        assert set(policy.normalizer) == {"action", "proprio", "gripper"}
+        assert policy.obs_encoder.token_mean.abs().sum() > 0
 
     def test_a_few_steps_lower_both_losses_of_vggt_dp(self):
         windows, arrays = demo()

@@ -82,9 +82,12 @@ class DiffusionPolicy(nn.Module):
     def fit_normalizer(self, dataset_arrays: Mapping[str, Tensor]) -> None:
         """Fit min-max stats on the training set: {"action": [N, action_dim], "proprio": [N, 10], ...}, and
         whatever statistics the observation encoder keeps (e.g. VGGT-DP's token centring on "tokens")."""
-        missing = [k for k in self.normalized_fields if k not in dataset_arrays]
-        if missing:
-            raise KeyError(f"fit_normalizer needs {list(self.normalized_fields)}; missing {missing}")
+        encoder = self.obs_encoder
+        needed = list(dict.fromkeys(self.normalized_fields + tuple(encoder.fit_keys)))
+        missing = [k for k in needed if k not in dataset_arrays]
+        if missing:  # checked before anything is fitted, so a failed call leaves the policy as it was
+            reason = encoder.fit_keys_reason if set(missing) & set(encoder.fit_keys) else ""
+            raise KeyError(f"fit_normalizer needs {needed}; missing {missing}" + (f" ({reason})" if reason else ""))
         if torch.as_tensor(dataset_arrays["action"]).shape[-1] != self.action_dim:
             raise ValueError(f"actions have {torch.as_tensor(dataset_arrays['action']).shape[-1]} dims, "
                              f"policy action_dim is {self.action_dim}")

@@ -44,6 +44,8 @@ class ObservationEncoder(nn.Module):
 
     name: ClassVar[str] = ""  # set by @register_obs_encoder
     normalized_keys: tuple[str, ...] = ()  # obs fields the policy normalises before encoding
+    fit_keys: tuple[str, ...] = ()  # training arrays `fit` reads; DiffusionPolicy.fit_normalizer checks them
+    fit_keys_reason: str = ""  # why, and the way out, for that check's error
     output_dim: int
     n_obs_steps: int
     hparams: dict[str, Any]
@@ -132,6 +134,8 @@ class VGGTDPEncoder(ObservationEncoder):
     """
 
     normalized_keys = ("proprio", "gripper")
+    fit_keys_reason = ("token_norm 'center' fits each token slot's mean on the training tokens [N, V, T, D]; "
+                       "or set methods.vggt_dp.token_norm: none")
 
     def __init__(self, token_dim: int, n_views: int, n_obs_steps: int, n_patch_tokens: int,
                  width: int = 128, layers: int = 2, heads: int = 4, condition_dim: int = 64,
@@ -160,6 +164,7 @@ class VGGTDPEncoder(ObservationEncoder):
         self.n_kept_patches = max(1, int(round((1.0 - prune_ratio) * n_patch_tokens)))
 
         self.token_norm = token_norm
+        self.fit_keys = ("tokens",) if token_norm == "center" else ()
         if token_norm == "center":  # fitted on the training tokens (fit), saved with the policy
             self.register_buffer("token_mean", torch.zeros(n_views, n_patch_tokens + 1, token_dim))
             self.register_buffer("token_scale", torch.ones(()))
@@ -187,9 +192,6 @@ class VGGTDPEncoder(ObservationEncoder):
         static part shared by every frame; subtracting it lets those differences reach the transformer."""
         if self.token_norm != "center":
             return
-        if "tokens" not in arrays:
-            raise KeyError("token_norm 'center' fits each token slot's mean on the training tokens: pass "
-                           "'tokens' [N, V, T, D] to fit_normalizer, or set methods.vggt_dp.token_norm: none")
         tokens = arrays["tokens"]  # [N, V, T, D], fp16
         total = torch.zeros(self.token_mean.shape, dtype=torch.float64)
         for start in range(0, len(tokens), 256):
