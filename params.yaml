@@ -110,7 +110,8 @@ train:                       # paper: 3000 epochs, batch 128, lr 1e-4, 500 warm-
   seeds: [0]                 # one training run per seed (paper: [0, 1, 2])
   threads: 2                 # torch threads (DVC runs one stage at a time; use 1 per process under torchrun)
   device: auto
-  precision: fp32            # bf16: autocast forward (1.2-1.5x the samples/s of fp32 on this CPU, docs/diagnostics.md)
+  precision: fp32            # bf16: autocast forward, 1.0-1.7x the samples/s of fp32 on an AMX CPU, but 12-35x
+                             # slower where it is emulated (AVX2-only CPUs; it warns): docs/diagnostics.md
   log_every: 10
 
 eval:                        # the paper's protocol (every 200 epochs, 20 episodes, top-5 mean)
@@ -192,7 +193,8 @@ pretrain:                    # geometry pretraining of encoder.arch on multi-vie
                              # rotation is fitted to the rays: 8.5-9.5 vs 11.1-11.6 degrees after 600 steps
   ray_weight: 64.0           # loss += ray_weight * L1 of the unit ray directions
   dtype: bf16                # bf16 matmuls and depth-head convolutions, float32 attention, camera head and
-                             # losses: 1.3-1.5x faster than fp32 here (issue 7 notes); auto = bf16 on AMX CPUs only
+                             # losses: 1.3-1.5x faster than fp32 on an AMX CPU (issue 7 notes), far slower on
+                             # AVX2-only CPUs (it warns; use auto there); auto = bf16 on AMX CPUs only
   threads: 2
   checkpoint_every: 200      # steps; a killed stage resumes from data/pretrain/*_state.pt
   log_every: 20

@@ -431,7 +431,8 @@ class TrainConfig:
     threads: int = 1  # torch threads per process, set explicitly
     device: str = "auto"
     # bf16: the forward pass autocasts matmuls and convolutions to bfloat16 (weights, optimizer, losses and
-    # normalisations stay float32); fast on AMX CPUs and GPUs. fp32: full precision throughout.
+    # normalisations stay float32); fast on AMX CPUs and GPUs, emulated and 12-35x slower on AVX2-only CPUs
+    # (vggtdp.runtime.resolve_dtype warns). fp32: full precision throughout.
     precision: Literal["fp32", "bf16"] = "fp32"
     log_every: int = 10  # steps between MLflow loss logs
 

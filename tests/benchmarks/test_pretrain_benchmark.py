@@ -14,7 +14,7 @@ import torch
 from tests.benchmarks.timing import median_seconds
 from tests.conftest import PROJECT_ROOT
 from vggtdp.config import load_params
-from vggtdp.encoders.tokens import resolve_dtype
+from vggtdp.runtime import resolve_dtype
 from vggtdp.pretraining.run import _fresh_model
 from vggtdp.pretraining.trainer import geometry_losses
 

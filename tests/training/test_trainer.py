@@ -101,6 +101,14 @@ def test_other_settings_start_over_instead_of_resuming(synthetic_task, tmp_path)
     assert list(tmp_path.glob("checkpoint.stale-*.pt"))
 
 
+def test_bf16_training_on_a_cpu_that_emulates_it_warns_and_names_the_key(synthetic_task, tmp_path, monkeypatch):
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False, raising=False)
+    params, data = _setup(synthetic_task)
+    cfg = dataclasses.replace(params.train, epochs=1, precision="bf16")
+    with pytest.warns(RuntimeWarning, match="set train.precision: fp32"):
+        _train(params, data, tmp_path, cfg=cfg)
+
+
 def test_training_lowers_the_loss(synthetic_task, tmp_path):
     params, data = _setup(synthetic_task)
     losses = []

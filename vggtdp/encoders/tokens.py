@@ -40,24 +40,12 @@ from vggtdp.encoders.vggt import (
     resolve_checkpoint,
     validate_config,
 )
+from vggtdp.runtime import DTYPES, resolve_dtype
 
 logger = logging.getLogger(__name__)
 
 VIEW_MODES = ("joint", "separate")
-DTYPES = ("auto", "bf16", "fp32")
 FINGERPRINT_VERSION = 1
-
-
-def resolve_dtype(dtype: str, device: torch.device) -> str:
-    """"auto" -> "bf16" where bfloat16 matmuls are fast (AMX CPUs, CUDA with bf16), else "fp32"."""
-    if dtype not in DTYPES:
-        raise ValueError(f"encoder dtype is {dtype!r}; allowed: {list(DTYPES)}")
-    if dtype != "auto":
-        return dtype
-    if device.type == "cuda":
-        return "bf16" if torch.cuda.is_bf16_supported() else "fp32"
-    amx = getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)
-    return "bf16" if torch.backends.mkldnn.is_available() and amx() else "fp32"
 
 
 def _as_frames(images, device) -> torch.Tensor:
@@ -133,7 +121,7 @@ class FrozenVGGTEncoder(nn.Module):
         return 1 + (config["num_register_tokens"] if self.keep_register_tokens else 0) + patches
 
     def resolved_dtype(self) -> str:
-        return resolve_dtype(self.dtype, self.device)
+        return resolve_dtype(self.dtype, self.device, key="encoder.dtype")
 
     @torch.no_grad()
     def forward(self, images) -> torch.Tensor:

@@ -35,7 +35,7 @@ from tqdm import tqdm
 from vggtdp.config import TrainConfig
 from vggtdp.data.sequence import WindowDataset
 from vggtdp.policies.diffusion import DiffusionPolicy, save_policy
-from vggtdp.runtime import resolve_device, save_atomic
+from vggtdp.runtime import resolve_device, resolve_dtype, save_atomic
 
 logger = logging.getLogger(__name__)
 CHECKPOINT = "checkpoint.pt"
@@ -103,7 +103,8 @@ def train_policy(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig,
     # fused: one kernel for every parameter instead of a loop of small ones (same update)
     optimizer = torch.optim.AdamW(policy.parameters(), lr=cfg.lr, betas=tuple(cfg.betas), eps=cfg.eps,
                                   weight_decay=cfg.weight_decay, fused=True)
-    autocast = lambda: torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.precision == "bf16")  # noqa: E731
+    bf16 = resolve_dtype(cfg.precision, device, key="train.precision") == "bf16"
+    autocast = lambda: torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16)  # noqa: E731
     steps_per_epoch = math.ceil(len(data) / cfg.batch_size)
     scheduler = get_cosine_schedule_with_warmup(optimizer, cfg.warmup_steps, cfg.epochs * steps_per_epoch)
     ema = EMAModel(policy.parameters(), decay=cfg.ema_max_decay, min_decay=0.0, use_ema_warmup=True,
