@@ -164,7 +164,6 @@ class VGGTDPEncoder(ObservationEncoder):
         self.n_kept_patches = max(1, int(round((1.0 - prune_ratio) * n_patch_tokens)))
 
         self.token_norm = token_norm
-        self.fit_keys = ("tokens",) if token_norm == "center" else ()
         if token_norm == "center":  # fitted on the training tokens (fit), saved with the policy
             self.register_buffer("token_mean", torch.zeros(n_views, n_patch_tokens + 1, token_dim))
             self.register_buffer("token_scale", torch.ones(()))
@@ -184,6 +183,10 @@ class VGGTDPEncoder(ObservationEncoder):
         self.condition_mlp = mlp(width, width, condition_dim)
         self.proprio_mlp = mlp(proprio_input_dim, proprio_dim, proprio_dim)
         self.proprio_decoder = mlp(condition_dim, proprio_dim, proprio_input_dim)
+
+    @property
+    def fit_keys(self) -> tuple[str, ...]:
+        return ("tokens",) if self.token_norm == "center" else ()
 
     @torch.no_grad()
     def fit(self, arrays):
