@@ -97,7 +97,9 @@ stages:
       - policy
       - train
       - methods.${item.method}
+      - tasks.${item.task}     # its train_steps
       - eval.every_epochs      # when EMA snapshots are saved for evaluation
+      - eval.snapshots
     outs:
       - models/${item.method}/${item.task}:
           persist: true      # keeps checkpoint.pt across reruns: a killed stage resumes from it

@@ -1,5 +1,6 @@
 # Every knob of the pipeline. Parsed and validated by vggtdp/config.py (its dataclasses document each key).
-# Per-task overrides of `demos` go under the task's name; changing one reruns only that task's stages.
+# Per-task overrides of `demos` go under the task's name, and `train_steps`, the task's training budget in
+# optimizer steps (null: train.epochs); changing one reruns only that task's stages.
 # The CPU default runs two of the paper's ten tasks for the three methods (about 45 minutes on 2 cores:
 # reach, and stick-pull, the viewpoint task); the others as experiments, e.g. all ten (see README):
 #   dvc exp run -S '+tasks.pick-out-of-hole-v3={}' -S '+tasks.disassemble-v3={}' -S '+tasks.peg-unplug-side-v3={}' \
@@ -118,12 +119,14 @@ eval:                        # the paper's protocol (every 200 epochs, 20 episod
   n_episodes: 20
   max_steps: 200
   every_epochs: 20           # an EMA snapshot is evaluated every this many epochs (CPU default: the final one)
+  snapshots: null            # N: N evenly spaced snapshots instead (a task's train_steps sets its epochs)
   top_k: 5
   n_envs: 2                  # parallel env processes
   seed: 100000               # evaluation episode seeds, disjoint from the demo seeds
   demo_episodes: 10          # the best snapshot also replays this many of its demo seeds (0: off) ...
   check_episodes: 10         # ... and this many check seeds from check_seed, on which nothing was chosen
   check_seed: 200000
+  diagnostics: true          # the best snapshot's condition probed and run open loop (needs probe@<task>)
   device: auto
   threads: 1
 

@@ -19,7 +19,7 @@ from vggtdp.evaluation.evaluate import Evaluator, snapshot_epochs
 from vggtdp.evaluation.protocol import aggregate_seeds, rate_summary, seed_score
 from vggtdp.policies.diffusion import load_policy
 from vggtdp.policies.methods import METHODS
-from vggtdp.tracking import stage_run
+from vggtdp.tracking import git_commit, stage_run
 
 
 def main() -> int:
@@ -48,7 +48,8 @@ def main() -> int:
     p, method = params.policy, METHODS[args.method]
     data = WindowDataset(demos, method.obs_keys, horizon=p.horizon, n_obs_steps=p.n_obs_steps,
                          n_action_steps=p.n_action_steps, tokens_path=tokens, cameras=method.cameras(params))
-    frames = dict(np.load(Path(args.probe_dir) / f"{args.task}.npz"))  # the probe stage's first frames
+    # the probe stage's first frames, for the diagnostics
+    frames = dict(np.load(Path(args.probe_dir) / f"{args.task}.npz")) if cfg.diagnostics else None
 
     import mlflow
 
@@ -75,18 +76,24 @@ def main() -> int:
                         print(f"{name} seed {seed} epoch {per_seed[seed]['best_epochs'][0]} from its {kind}: "
                               f"success {per_seed[seed][kind]['rate']:.2f} of {len(seeds)}")
                 # where the episode's information goes: open loop on its demos, its condition probed
-                per_seed[seed]["diagnostics"] = policy_diagnostics(
-                    load_policy(best), method.obs_keys, data, demos.episode_ends, frames, params.diagnose.n_train,
-                    env_cameras=params.env.cameras, cameras=method.cameras(params), encoder=evaluator.encoder)
+                if cfg.diagnostics:
+                    per_seed[seed]["diagnostics"] = policy_diagnostics(
+                        load_policy(best), method.obs_keys, data, demos.episode_ends, frames,
+                        params.diagnose.n_train, env_cameras=params.env.cameras, cameras=method.cameras(params),
+                        encoder=evaluator.encoder)
         finally:
             evaluator.close()
         pooled = {kind: rate_summary(sum(s[kind]["successes"] for s in per_seed.values()),
                                      sum(s[kind]["episodes"] for s in per_seed.values()))
                   for kind, seeds in other_seeds.items() if seeds}
-        result = {**aggregate_seeds(per_seed), **pooled, "diagnostics": per_seed[params.train.seeds[0]]["diagnostics"],
+        result = {**aggregate_seeds(per_seed), **pooled,
+                  "diagnostics": per_seed[params.train.seeds[0]].get("diagnostics"),
                   "per_seed": {str(k): v for k, v in per_seed.items()},
                   "env_steps_per_s": steps / max(wall, 1e-9), "episodes_per_evaluation": cfg.n_episodes,
-                  "encoder_weights": evaluator.encoder.weights if evaluator.encoder else None}
+                  "encoder_weights": evaluator.encoder.weights if evaluator.encoder else None,
+                  "seed_ranges": {"protocol": [cfg.seed, cfg.seed + cfg.n_episodes - 1], **{
+                      kind: [min(seeds), max(seeds)] for kind, seeds in other_seeds.items() if seeds}},
+                  "rollout_wall_s": wall, "commit": git_commit(Path.cwd())}
         mlflow.log_metrics({"success_mean": result["success_mean"], "success_std": result["success_std"],
                             "last_mean": result["last_mean"], "env_steps_per_s": result["env_steps_per_s"],
                             **{f"success_{kind}": v["rate"] for kind, v in pooled.items()}})

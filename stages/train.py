@@ -36,10 +36,9 @@ def main() -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
 
     params = load_params(args.params)
-    cfg = params.train
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world > 1:
-        dist.init_process_group("nccl" if torch.cuda.is_available() and cfg.device != "cpu" else "gloo")
+        dist.init_process_group("nccl" if torch.cuda.is_available() and params.train.device != "cpu" else "gloo")
     rank = dist.get_rank() if world > 1 else 0
 
     demos = open_demo_store(Path(args.demos_dir) / f"{args.task}.zarr")
@@ -48,13 +47,14 @@ def main() -> int:
                          n_obs_steps=params.policy.n_obs_steps, n_action_steps=params.policy.n_action_steps,
                          tokens_path=Path(args.tokens_dir) / f"{args.task}.zarr" if "tokens" in method.obs_keys else None,
                          cameras=method.cameras(params))
+    cfg, snapshot_epochs = params.schedule_for(args.task, len(data))
     identity = {"demos": demos.attrs.get("summary"), "episode_seeds": demos["meta/episode_seeds"][:].tolist(),
                 "tokens": getattr(data, "token_attrs", {}).get("fingerprint_hash")}
     out = Path(args.out_dir) / args.method / args.task
     name = f"train@{args.method}-{args.task}"
     logged = {"method": args.method, "task": args.task, "policy": asdict(params.policy), "train": asdict(cfg),
               "method_config": asdict(params.methods[args.method]), "world_size": world, "windows": len(data),
-              "snapshot_every": params.eval.every_epochs}
+              "snapshot_epochs": snapshot_epochs}
 
     import mlflow
 
@@ -70,7 +70,7 @@ def main() -> int:
             log = (lambda metrics, step, s=seed: mlflow.log_metrics({f"seed{s}/{k}": v for k, v in metrics.items()},
                                                                     step=step)) if rank == 0 else None
             result = train_policy(policy, data, cfg, out / f"seed_{seed}", data_identity=identity, seed=seed,
-                                  snapshot_every=params.eval.every_epochs, log_metrics=log)
+                                  snapshot_epochs=snapshot_epochs, log_metrics=log)
             summary["seeds"][seed] = asdict(result)
             summary["parameters"] = policy.parameter_counts()
             if rank == 0:

@@ -8,6 +8,7 @@ keys and types, and each dataclass checks its own values in `__post_init__`. Eve
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -132,13 +133,20 @@ class DemosConfig:
 
 @dataclass
 class TaskConfig:
-    """Per-task overrides of `demos` (null: use the `demos` value)."""
+    """Per-task settings: overrides of `demos` (null: use the `demos` value) and the training budget."""
 
     n_episodes: int | None = None
     max_attempts: int | None = None
     min_success_steps: int | None = None
     max_steps: int | None = None
     stop_after_success: int | None = None
+    # Optimizer steps every method trains for on this task, rounded to whole epochs (null: train.epochs);
+    # the ten-task profile sets one per task from the state policy's curve (results/ten-task/).
+    train_steps: int | None = None
+
+    @property
+    def demos_overrides(self) -> dict:
+        return {k: v for k, v in dataclasses.asdict(self).items() if v is not None and k != "train_steps"}
 
 
 @dataclass
@@ -478,6 +486,9 @@ class EvalConfig:
     n_episodes: int = 20
     max_steps: int = 200  # the public MetaWorld protocol
     every_epochs: int = 10  # paper: 200
+    # null: a snapshot every `every_epochs`; N: N evenly spaced snapshots, the last at the end of training
+    # (a task's train_steps sets its epochs, so a count keeps the protocol alike across tasks)
+    snapshots: int | None = None
     top_k: int = 5
     n_envs: int = 2  # parallel env processes (one GL context each)
     seed: int = 100_000  # episode seeds seed .. seed + n_episodes - 1, disjoint from the demo seeds
@@ -487,10 +498,15 @@ class EvalConfig:
     demo_episodes: int = 10  # at most the task's demos
     check_episodes: int = 20
     check_seed: int = 200_000
+    # the best snapshot's condition probed and its open loop on the demos (needs the probe stage's frames);
+    # false: success only, as a campaign that reads nothing else wants
+    diagnostics: bool = True
     device: str = "auto"
     threads: int = 1
 
     def __post_init__(self):
+        if self.snapshots is not None:
+            _at_least("eval.snapshots", self.snapshots, 1)
         for name in ("n_episodes", "max_steps", "every_epochs", "top_k", "n_envs", "threads"):
             _at_least(f"eval.{name}", getattr(self, name), 1)
         for name in ("demo_episodes", "check_episodes"):
@@ -602,6 +618,8 @@ class Params:
         for cam in self.viewpoint.cameras or []:
             _check(cam in self.encoder_cameras, "viewpoint.cameras", cam, f"must be one of {self.encoder_cameras}")
         for task in self.tasks:
+            budget = self.tasks[task].train_steps
+            _check(budget is None or budget >= 1, f"tasks.{task}.train_steps", budget, "must be >= 1 or null")
             demos = self.demos_for(task)
             demo_seeds = range(demos.seed, demos.seed + demos.max_attempts)
             overlap = set(demo_seeds) & set(range(self.eval.seed, self.eval.seed + max(self.eval.n_episodes,
@@ -617,11 +635,23 @@ class Params:
     def encoder_cameras(self) -> list[str]:
         return list(self.encoder.cameras or self.env.cameras)
 
+    def schedule_for(self, task: str, n_windows: int) -> tuple[TrainConfig, list[int]]:
+        """`train` with the task's step budget as epochs, and the epochs after which EMA snapshots are saved."""
+        steps_per_epoch = math.ceil(n_windows / self.train.batch_size)
+        budget = self.tasks[task].train_steps
+        train = self.train if budget is None else dataclasses.replace(
+            self.train, epochs=max(1, round(budget / steps_per_epoch)))
+        epochs, count = train.epochs, self.eval.snapshots
+        if count is None:
+            snapshots = [e for e in range(1, epochs + 1) if e % self.eval.every_epochs == 0 or e == epochs]
+        else:
+            snapshots = sorted({max(1, round(epochs * i / count)) for i in range(1, count + 1)})
+        return train, snapshots
+
     def demos_for(self, task: str) -> DemosConfig:
         """`demos` with the task's overrides applied (validated again)."""
-        overrides = {k: v for k, v in dataclasses.asdict(self.tasks[task]).items() if v is not None}
         try:
-            return dataclasses.replace(self.demos, **overrides)
+            return dataclasses.replace(self.demos, **self.tasks[task].demos_overrides)
         except ConfigError as err:  # name the override, not the global key
             raise ConfigError(err.key.replace("demos.", f"tasks.{task}.", 1), err.value, err.allowed) from None
 

@@ -120,7 +120,7 @@ def run_job(params, task, method, steps, out_root, data_dir, log):
     out = out_root / task / series_name(params, method)
     started = time.time()
     result = train_policy(policy, data, train, out, data_identity={"demos": str(demos_path)}, seed=TRAIN_SEED,
-                          snapshot_every=every, progress=False)
+                          snapshot_epochs=[every * i for i in range(1, 5)], progress=False)
     train_s = time.time() - started
     evaluator = Evaluator(params, method, task, tokens_path=tokens_path if "tokens" in m.obs_keys else None)
     check = list(range(CURVE_SEED, CURVE_SEED + params.eval.n_episodes))

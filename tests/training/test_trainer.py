@@ -87,7 +87,7 @@ def test_a_killed_run_resumes_and_ends_like_an_uninterrupted_one(synthetic_task,
 
 def test_ema_snapshots_are_saved_for_evaluation(synthetic_task, tmp_path):
     params, data = _setup(synthetic_task)
-    _train(params, data, tmp_path, snapshot_every=3)
+    _train(params, data, tmp_path, snapshot_epochs=[3, 4])
     assert sorted(p.name for p in (tmp_path / "snapshots").iterdir()) == ["epoch_00003.pt", "epoch_00004.pt"]
     assert load_policy(tmp_path / "snapshots" / "epoch_00004.pt").hparams == load_policy(tmp_path / FINAL_POLICY).hparams
 

@@ -40,7 +40,7 @@ from vggtdp.runtime import resolve_device, resolve_dtype, save_atomic
 logger = logging.getLogger(__name__)
 CHECKPOINT = "checkpoint.pt"
 FINAL_POLICY = "policy.pt"  # the EMA weights, what evaluation loads
-SNAPSHOTS = "snapshots"  # EMA policies every `snapshot_every` epochs: epoch_00010.pt, ...
+SNAPSHOTS = "snapshots"  # EMA policies after each of `snapshot_epochs`: epoch_00010.pt, ...
 
 
 @dataclass
@@ -64,11 +64,14 @@ class _Loss(nn.Module):
         return self.policy.compute_loss(batch)
 
 
-def settings_fingerprint(cfg: TrainConfig, seed: int, policy: DiffusionPolicy, data_identity: dict) -> str:
-    """What makes two runs the same run; knobs that only change logging or placement are left out."""
+def settings_fingerprint(cfg: TrainConfig, seed: int, policy: DiffusionPolicy, data_identity: dict,
+                         snapshot_epochs: list[int] = ()) -> str:
+    """What makes two runs the same run (the snapshots it writes included: a run resumed under another
+    schedule would lack some); knobs that only change logging or placement are left out."""
     ignored = ("log_every", "checkpoint_every", "threads", "device", "seeds")
     train = {k: v for k, v in asdict(cfg).items() if k not in ignored}
-    blob = json.dumps({"train": train, "seed": seed, "policy": policy.hparams, "data": data_identity},
+    blob = json.dumps({"train": train, "seed": seed, "policy": policy.hparams, "data": data_identity,
+                       **({"snapshots": list(snapshot_epochs)} if snapshot_epochs else {})},
                       sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
@@ -86,7 +89,7 @@ def _ema_policy(policy: DiffusionPolicy, ema: EMAModel) -> DiffusionPolicy:
 
 
 def train_policy(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig, out_dir: str | Path, *,
-                 data_identity: dict, seed: int = 0, snapshot_every: int | None = None,
+                 data_identity: dict, seed: int = 0, snapshot_epochs: list[int] = (),
                  log_metrics: Callable[[dict, int], None] | None = None,
                  on_epoch_end: Callable[[int], None] | None = None, progress: bool = True) -> TrainResult:
     out_dir = Path(out_dir)
@@ -109,9 +112,11 @@ def train_policy(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig,
     scheduler = get_cosine_schedule_with_warmup(optimizer, cfg.warmup_steps, cfg.epochs * steps_per_epoch)
     ema = EMAModel(policy.parameters(), decay=cfg.ema_max_decay, min_decay=0.0, use_ema_warmup=True,
                    inv_gamma=1.0, power=cfg.ema_power)
-    fingerprint = settings_fingerprint(cfg, seed, policy, data_identity)
+    fingerprint = settings_fingerprint(cfg, seed, policy, data_identity, snapshot_epochs)
 
     start_epoch, step = 0, 0
+    # what the run measured so far, kept in the checkpoint so a resumed (or already finished) run reports it
+    trained = {"samples": 0, "train_s": 0.0, "losses": {}}
     checkpoint_path = out_dir / CHECKPOINT
     torch.manual_seed(seed + rank)  # noise, diffusion steps and token pruning
     if checkpoint_path.exists():
@@ -123,6 +128,7 @@ def train_policy(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig,
             scheduler.load_state_dict(state["scheduler"])
             torch.set_rng_state(state["rng"][min(rank, len(state["rng"]) - 1)])
             start_epoch, step = state["epoch"], state["step"]
+            trained = state.get("trained", trained)
             logger.info("resuming from %s after epoch %d (step %d)", checkpoint_path, start_epoch, step)
         elif rank == 0:
             stale = checkpoint_path.with_name(f"checkpoint.stale-{state.get('fingerprint')}.pt")
@@ -143,7 +149,7 @@ def train_policy(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig,
             states = gathered
         return states
 
-    samples, train_time, losses = 0, 0.0, {}
+    samples, train_time, losses = trained["samples"], trained["train_s"], dict(trained["losses"])
     started = time.perf_counter()
     bar = tqdm(total=(cfg.epochs - start_epoch) * steps_per_epoch, desc="train", unit="step",
                disable=not progress or rank != 0)
@@ -174,12 +180,13 @@ def train_policy(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig,
         elapsed = time.perf_counter() - epoch_start
         train_time += elapsed
         epoch_means = {k: v / count for k, v in sums.items()}
+        losses = epoch_means
         if log_metrics and rank == 0:
             log_metrics({f"epoch/{k}": v for k, v in epoch_means.items()}
                         | {"epoch/lr": scheduler.get_last_lr()[0], "epoch/samples_per_s": count * cfg.batch_size / elapsed,
                            "epoch": epoch + 1}, step)
         done = epoch + 1
-        if rank == 0 and snapshot_every and (done % snapshot_every == 0 or done == cfg.epochs):
+        if rank == 0 and done in snapshot_epochs:
             (out_dir / SNAPSHOTS).mkdir(parents=True, exist_ok=True)
             save_policy(_ema_policy(policy, ema), out_dir / SNAPSHOTS / f"epoch_{done:05d}.pt")
         if done % cfg.checkpoint_every == 0 or done == cfg.epochs:
@@ -188,8 +195,9 @@ def train_policy(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig,
                 out_dir.mkdir(parents=True, exist_ok=True)
                 save_atomic({"fingerprint": fingerprint, "epoch": done, "step": step, "model": policy.state_dict(),
                               "ema": ema.state_dict(), "optimizer": optimizer.state_dict(),
-                              "scheduler": scheduler.state_dict(), "rng": states}, checkpoint_path)
-        losses = epoch_means
+                              "scheduler": scheduler.state_dict(), "rng": states,
+                              "trained": {"samples": samples, "train_s": train_time, "losses": losses}},
+                             checkpoint_path)
         if on_epoch_end:
             on_epoch_end(done)
     bar.close()

@@ -1,0 +1,123 @@
+"""Run a campaign profile cell by cell through the pipeline's own stage scripts, keeping each finished cell.
+
+A profile is a complete params file (e.g. results/ten-task/params.yaml); a cell is one (method, task) of
+it. For each cell whose result is not yet under --out, the stages run in order with `--params PROFILE`
+and their outputs under --work: demos and (for methods that read them) tokens once per task, then train
+and eval. A finished cell's eval and train metrics are copied to --out/<method>/<task>.json and, with
+--commit, committed at once, so a stop loses at most the cell in progress; a killed train stage resumes
+from its checkpoint when the same --work is used again. Cells already under --out are never recomputed.
+
+    .venv/bin/python scripts/campaign.py --params results/ten-task/budget-params.yaml \\
+        --out results/ten-task/budget --work data/ten-task/budget --commit --hours 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from vggtdp.config import load_params  # noqa: E402
+from vggtdp.policies.methods import METHODS  # noqa: E402
+
+
+def cells(params, only: list[str] | None) -> list[tuple[str, str]]:
+    """(method, task) in the profile's order: task by task, so a batch finishes whole tasks."""
+    every = [(m, t) for t in params.tasks for m in params.methods]
+    if not only:
+        return every
+    wanted = {tuple(c.split(":")) for c in only}
+    unknown = wanted - set(every)
+    if unknown:
+        sys.exit(f"campaign: cells {sorted(':'.join(c) for c in unknown)} are not in the profile "
+                 f"(method:task; methods {sorted(params.methods)}, tasks {sorted(params.tasks)})")
+    return [c for c in every if c in wanted]
+
+
+def run_stage(argv: list[str], log) -> None:
+    print(f"campaign: {' '.join(argv)}", file=log, flush=True)
+    started = time.time()
+    done = subprocess.run([sys.executable, *argv], cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+    if done.returncode:
+        raise SystemExit(f"campaign: {argv[0]} failed (exit {done.returncode}); see the log")
+    print(f"campaign: {argv[0]} done in {time.time() - started:.0f} s", file=log, flush=True)
+
+
+def run_cell(method: str, task: str, profile: str, work: Path, log) -> dict:
+    """The stages of one cell; returns its eval result with the training summary beside it."""
+    demos, tokens, models, metrics = work / "demos", work / "tokens", work / "models", work / "metrics"
+    common = ["--params", profile, "--task", task]
+    if not (demos / f"{task}.zarr" / "zarr.json").exists() or not (metrics / "demos" / f"{task}.json").exists():
+        run_stage(["stages/demos.py", *common, "--out-dir", str(demos), "--metrics-dir", str(metrics / "demos")], log)
+    if "tokens" in METHODS[method].obs_keys and not (metrics / "tokens" / f"{task}.json").exists():
+        run_stage(["stages/tokens.py", *common, "--demos-dir", str(demos), "--out-dir", str(tokens),
+                   "--metrics-dir", str(metrics / "tokens")], log)
+    started = time.time()
+    run_stage(["stages/train.py", *common, "--method", method, "--demos-dir", str(demos), "--tokens-dir", str(tokens),
+               "--out-dir", str(models), "--metrics-dir", str(metrics / "train")], log)
+    train_s = time.time() - started
+    run_stage(["stages/eval.py", *common, "--method", method, "--demos-dir", str(demos), "--tokens-dir", str(tokens),
+               "--models-dir", str(models), "--metrics-dir", str(metrics / "eval")], log)
+    result = json.loads((metrics / "eval" / method / f"{task}.json").read_text())
+    result["train"] = json.loads((metrics / "train" / method / f"{task}.json").read_text())
+    result["train_stage_wall_s"] = train_s
+    result["cell_wall_s"] = time.time() - started
+    return result
+
+
+def commit(paths: list[Path], message: str) -> None:
+    for attempt in range(30):  # another git command may hold the index lock for a moment
+        added = subprocess.run(["git", "add", "--", *map(str, paths)], cwd=ROOT, capture_output=True, text=True)
+        done = added.returncode == 0 and subprocess.run(
+            ["git", "commit", "-q", "-m", message, "--", *map(str, paths)], cwd=ROOT,
+            capture_output=True, text=True).returncode == 0
+        if done:
+            return
+        time.sleep(2)
+    print(f"campaign: could not commit {paths}; they stay in the work tree", file=sys.stderr)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--params", required=True, help="the campaign profile (a complete params file)")
+    parser.add_argument("--out", required=True, type=Path, help="where finished cells are kept (committed)")
+    parser.add_argument("--work", required=True, type=Path, help="stores, models and stage metrics (not committed)")
+    parser.add_argument("--cells", nargs="*", help="method:task cells to run (default: every cell of the profile)")
+    parser.add_argument("--hours", type=float, default=None, help="start no new cell after this many hours")
+    parser.add_argument("--commit", action="store_true", help="commit each finished cell")
+    parser.add_argument("--log", type=Path, default=None, help="stage output (default: <work>/campaign.log)")
+    args = parser.parse_args()
+
+    params = load_params(ROOT / args.params)
+    args.work.mkdir(parents=True, exist_ok=True)
+    started = time.time()
+    with open(args.log or args.work / "campaign.log", "a") as log:
+        for method, task in cells(params, args.cells):
+            out = args.out / method / f"{task}.json"
+            if out.exists():
+                continue
+            if args.hours is not None and time.time() - started > args.hours * 3600:
+                print(f"campaign: {args.hours} h spent; stopping before {method}:{task}")
+                break
+            print(f"campaign: {method}:{task} ...", flush=True)
+            result = run_cell(method, task, str(args.params), args.work, log)
+            result["profile"] = str(args.params)
+            out.parent.mkdir(parents=True, exist_ok=True)
+            tmp = out.with_name(f"{out.name}.{os.getpid()}.tmp")
+            tmp.write_text(json.dumps(result, indent=2) + "\n")
+            os.replace(tmp, out)
+            print(f"campaign: {method}:{task} done in {result['cell_wall_s'] / 60:.1f} min: "
+                  f"{result['successes']}/{result['episodes']} (protocol mean {result['success_mean']:.2f})", flush=True)
+            if args.commit:
+                commit([out], f"{args.out.as_posix()}: {method} on {task} ({result['cell_wall_s'] / 60:.0f} min)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
