@@ -43,7 +43,8 @@ def cells(params, only: list[str] | None) -> list[tuple[str, str]]:
 def run_stage(argv: list[str], log) -> None:
     print(f"campaign: {' '.join(argv)}", file=log, flush=True)
     started = time.time()
-    done = subprocess.run([sys.executable, *argv], cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}  # this checkout's library, whatever is installed
+    done = subprocess.run([sys.executable, *argv], cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
     if done.returncode:
         raise SystemExit(f"campaign: {argv[0]} failed (exit {done.returncode}); see the log")
     print(f"campaign: {argv[0]} done in {time.time() - started:.0f} s", file=log, flush=True)
