@@ -3,11 +3,22 @@ stages:
     cmd: scripts/stage.sh python stages/pretrain.py   # fresh `dvc repro` skips this stage (`dvc repro -f pretrain` reruns it)
     deps:
       - stages/pretrain.py
-      - vggtdp/pretraining
-      - vggtdp/encoders/vggt.py
+      - vggtdp/__init__.py
+      - vggtdp/checks.py
+      - vggtdp/config.py
+      - vggtdp/data/__init__.py
+      - vggtdp/data/zarr_io.py
+      - vggtdp/encoders
+      - vggtdp/envs/__init__.py
       - vggtdp/envs/cameras.py
       - vggtdp/envs/metaworld_env.py
-      - vggtdp/data/zarr_io.py
+      - vggtdp/envs/pointcloud.py
+      - vggtdp/methods/__init__.py
+      - vggtdp/outputs.py
+      - vggtdp/pipeline.py
+      - vggtdp/pretraining
+      - vggtdp/runtime.py
+      - vggtdp/tracking.py
     params:
       - pretrain
     outs:
@@ -25,10 +36,24 @@ stages:
       cmd: scripts/stage.sh python stages/demos.py --task ${key}
       deps:
         - stages/demos.py
-        - vggtdp/envs
-        - vggtdp/data/demos.py
+        - vggtdp/__init__.py
+        - vggtdp/checks.py
+        - vggtdp/config.py
+        - vggtdp/data/__init__.py
         - vggtdp/data/demo_store.py
+        - vggtdp/data/demos.py
         - vggtdp/data/zarr_io.py
+        - vggtdp/envs/__init__.py
+        - vggtdp/envs/cameras.py
+        - vggtdp/envs/metaworld_env.py
+        - vggtdp/envs/pointcloud.py
+        - vggtdp/methods/__init__.py
+        - vggtdp/outputs.py
+        - vggtdp/pipeline.py
+        - vggtdp/report/__init__.py
+        - vggtdp/report/figures.py
+        - vggtdp/runtime.py
+        - vggtdp/tracking.py
       params:
         - env
         - point_cloud
@@ -46,9 +71,19 @@ stages:
       cmd: scripts/stage.sh python stages/tokens.py --task ${key}
       deps:
         - stages/tokens.py
-        - vggtdp/encoders
+        - vggtdp/__init__.py
+        - vggtdp/checks.py
+        - vggtdp/config.py
+        - vggtdp/data/__init__.py
+        - vggtdp/data/demo_store.py
         - vggtdp/data/token_store.py
         - vggtdp/data/zarr_io.py
+        - vggtdp/encoders
+        - vggtdp/methods/__init__.py
+        - vggtdp/outputs.py
+        - vggtdp/pipeline.py
+        - vggtdp/runtime.py
+        - vggtdp/tracking.py
         - data/demos/${key}.zarr
         - models/pretrained/cpu-small-geometry.safetensors   # the default encoder.checkpoint
       params:
@@ -65,9 +100,28 @@ stages:
       cmd: scripts/stage.sh python stages/probe.py --task ${key}
       deps:
         - stages/probe.py
-        - vggtdp/evaluation/diagnostics.py
-        - vggtdp/envs
+        - vggtdp/__init__.py
+        - vggtdp/checks.py
+        - vggtdp/config.py
         - vggtdp/encoders
+        - vggtdp/envs/__init__.py
+        - vggtdp/envs/cameras.py
+        - vggtdp/envs/metaworld_env.py
+        - vggtdp/envs/pointcloud.py
+        - vggtdp/evaluation/__init__.py
+        - vggtdp/evaluation/diagnostics.py
+        - vggtdp/methods/__init__.py
+        - vggtdp/outputs.py
+        - vggtdp/pipeline.py
+        - vggtdp/policies/__init__.py
+        - vggtdp/policies/diffusion.py
+        - vggtdp/policies/normalizer.py
+        - vggtdp/policies/obs_encoders.py
+        - vggtdp/policies/unet.py
+        - vggtdp/pretraining/__init__.py
+        - vggtdp/pretraining/probe.py
+        - vggtdp/runtime.py
+        - vggtdp/tracking.py
         - models/pretrained/cpu-small-geometry.safetensors   # the default encoder.checkpoint
       params:
         - diagnose
@@ -81,18 +135,35 @@ stages:
         - metrics/probe/${key}.json:
             cache: false
 
-  train:
+  train:                     # methods that read the demo store only (pipeline.demo_methods)
     matrix:
-      method: ${methods}
+      method: ${pipeline.demo_methods}
       task: ${tasks}
     cmd: scripts/stage.sh python stages/train.py --method ${item.method} --task ${item.task}
     deps:
       - stages/train.py
-      - vggtdp/policies
-      - vggtdp/training
+      - vggtdp/__init__.py
+      - vggtdp/checks.py
+      - vggtdp/config.py
+      - vggtdp/data/__init__.py
+      - vggtdp/data/demo_store.py
       - vggtdp/data/sequence.py
+      - vggtdp/data/token_store.py
+      - vggtdp/data/zarr_io.py
+      - vggtdp/encoders
+      - vggtdp/methods/__init__.py
+      - vggtdp/outputs.py
+      - vggtdp/pipeline.py
+      - vggtdp/policies/__init__.py
+      - vggtdp/policies/diffusion.py
+      - vggtdp/policies/methods.py
+      - vggtdp/policies/normalizer.py
+      - vggtdp/policies/obs_encoders.py
+      - vggtdp/policies/unet.py
+      - vggtdp/runtime.py
+      - vggtdp/tracking.py
+      - vggtdp/training
       - data/demos/${item.task}.zarr
-      - data/tokens/${item.task}.zarr
     params:
       - policy
       - train
@@ -107,23 +178,143 @@ stages:
       - metrics/train/${item.method}/${item.task}.json:
           cache: false
 
-  eval:
+  train_on_tokens:           # methods that read the token store (pipeline.token_methods): the same stage script
     matrix:
-      method: ${methods}
+      method: ${pipeline.token_methods}
+      task: ${tasks}
+    cmd: scripts/stage.sh python stages/train.py --method ${item.method} --task ${item.task}
+    deps:
+      - stages/train.py
+      - vggtdp/__init__.py
+      - vggtdp/checks.py
+      - vggtdp/config.py
+      - vggtdp/data/__init__.py
+      - vggtdp/data/demo_store.py
+      - vggtdp/data/sequence.py
+      - vggtdp/data/token_store.py
+      - vggtdp/data/zarr_io.py
+      - vggtdp/encoders
+      - vggtdp/methods/__init__.py
+      - vggtdp/outputs.py
+      - vggtdp/pipeline.py
+      - vggtdp/policies/__init__.py
+      - vggtdp/policies/diffusion.py
+      - vggtdp/policies/methods.py
+      - vggtdp/policies/normalizer.py
+      - vggtdp/policies/obs_encoders.py
+      - vggtdp/policies/unet.py
+      - vggtdp/runtime.py
+      - vggtdp/tracking.py
+      - vggtdp/training
+      - data/demos/${item.task}.zarr
+      - data/tokens/${item.task}.zarr
+      - models/pretrained/cpu-small-geometry.safetensors   # the default encoder.checkpoint (its tokens are checked)
+    params:
+      - policy
+      - train
+      - methods.${item.method}
+      - tasks.${item.task}
+      - eval.every_epochs
+      - eval.snapshots
+      - encoder
+    outs:
+      - models/${item.method}/${item.task}:
+          persist: true
+    metrics:
+      - metrics/train/${item.method}/${item.task}.json:
+          cache: false
+
+  eval:                      # pipeline.demo_methods
+    matrix:
+      method: ${pipeline.demo_methods}
       task: ${tasks}
     cmd: scripts/stage.sh python stages/eval.py --method ${item.method} --task ${item.task}
     deps:
       - stages/eval.py
-      - vggtdp/evaluation
+      - vggtdp/__init__.py
+      - vggtdp/checks.py
+      - vggtdp/config.py
+      - vggtdp/data/__init__.py
+      - vggtdp/data/demo_store.py
+      - vggtdp/data/sequence.py
+      - vggtdp/data/token_store.py
+      - vggtdp/data/zarr_io.py
+      - vggtdp/encoders
       - vggtdp/envs
+      - vggtdp/evaluation
+      - vggtdp/methods/__init__.py
+      - vggtdp/outputs.py
+      - vggtdp/pipeline.py
+      - vggtdp/policies/__init__.py
+      - vggtdp/policies/diffusion.py
+      - vggtdp/policies/methods.py
+      - vggtdp/policies/normalizer.py
+      - vggtdp/policies/obs_encoders.py
+      - vggtdp/policies/unet.py
+      - vggtdp/pretraining/__init__.py
+      - vggtdp/pretraining/probe.py
+      - vggtdp/runtime.py
+      - vggtdp/tracking.py
+      - vggtdp/training
       - models/${item.method}/${item.task}
       - data/demos/${item.task}.zarr                       # its demo seeds, replayed, and the open loop
-      - data/tokens/${item.task}.zarr
       - data/probe/${item.task}.npz                        # first frames its condition is probed on
+    params:
+      - eval
+      - env
+      - point_cloud
+      - methods.${item.method}  # the views it sees
+      - train.seeds
+      - diagnose
+      - policy.horizon
+      - policy.n_obs_steps
+      - policy.n_action_steps
+    metrics:
+      - metrics/eval/${item.method}/${item.task}.json:
+          cache: false
+
+  eval_on_tokens:            # pipeline.token_methods: the closed loop runs the frozen encoder (FTR)
+    matrix:
+      method: ${pipeline.token_methods}
+      task: ${tasks}
+    cmd: scripts/stage.sh python stages/eval.py --method ${item.method} --task ${item.task}
+    deps:
+      - stages/eval.py
+      - vggtdp/__init__.py
+      - vggtdp/checks.py
+      - vggtdp/config.py
+      - vggtdp/data/__init__.py
+      - vggtdp/data/demo_store.py
+      - vggtdp/data/sequence.py
+      - vggtdp/data/token_store.py
+      - vggtdp/data/zarr_io.py
+      - vggtdp/encoders
+      - vggtdp/envs
+      - vggtdp/evaluation
+      - vggtdp/methods/__init__.py
+      - vggtdp/outputs.py
+      - vggtdp/pipeline.py
+      - vggtdp/policies/__init__.py
+      - vggtdp/policies/diffusion.py
+      - vggtdp/policies/methods.py
+      - vggtdp/policies/normalizer.py
+      - vggtdp/policies/obs_encoders.py
+      - vggtdp/policies/unet.py
+      - vggtdp/pretraining/__init__.py
+      - vggtdp/pretraining/probe.py
+      - vggtdp/runtime.py
+      - vggtdp/tracking.py
+      - vggtdp/training
+      - models/${item.method}/${item.task}
+      - data/demos/${item.task}.zarr
+      - data/tokens/${item.task}.zarr
+      - data/probe/${item.task}.npz
       - models/pretrained/cpu-small-geometry.safetensors   # the default encoder.checkpoint
     params:
       - eval
       - env
+      - point_cloud
+      - methods.${item.method}
       - encoder
       - train.seeds
       - diagnose
@@ -138,8 +329,31 @@ stages:
     cmd: scripts/stage.sh python stages/viewpoint.py
     deps:
       - stages/viewpoint.py
-      - vggtdp/evaluation
+      - vggtdp/__init__.py
+      - vggtdp/checks.py
+      - vggtdp/config.py
+      - vggtdp/data/__init__.py
+      - vggtdp/data/demo_store.py
+      - vggtdp/data/sequence.py
+      - vggtdp/data/token_store.py
+      - vggtdp/data/zarr_io.py
+      - vggtdp/encoders
       - vggtdp/envs
+      - vggtdp/evaluation/__init__.py
+      - vggtdp/evaluation/evaluate.py
+      - vggtdp/evaluation/rollout.py
+      - vggtdp/methods/__init__.py
+      - vggtdp/outputs.py
+      - vggtdp/pipeline.py
+      - vggtdp/policies/__init__.py
+      - vggtdp/policies/diffusion.py
+      - vggtdp/policies/methods.py
+      - vggtdp/policies/normalizer.py
+      - vggtdp/policies/obs_encoders.py
+      - vggtdp/policies/unet.py
+      - vggtdp/runtime.py
+      - vggtdp/tracking.py
+      - vggtdp/training
       - metrics/eval/${viewpoint.method}/${viewpoint.task}.json
       - models/${viewpoint.method}/${viewpoint.task}
       - models/pretrained/cpu-small-geometry.safetensors   # the default encoder.checkpoint
@@ -162,8 +376,16 @@ stages:
     cmd: scripts/stage.sh python stages/bench.py
     deps:
       - stages/bench.py
+      - vggtdp/__init__.py
       - vggtdp/benchmarks
+      - vggtdp/checks.py
+      - vggtdp/config.py
       - vggtdp/encoders
+      - vggtdp/methods/__init__.py
+      - vggtdp/outputs.py
+      - vggtdp/pipeline.py
+      - vggtdp/runtime.py
+      - vggtdp/tracking.py
       - models/pretrained/cpu-small-geometry.safetensors   # the default encoder.checkpoint
     params:
       - bench
@@ -191,8 +413,26 @@ stages:
     cmd: scripts/stage.sh python stages/report.py
     deps:
       - stages/report.py
-      - vggtdp/report
-      - vggtdp/pretraining/run.py   # rotation_summary for the encoder table
+      - vggtdp/__init__.py
+      - vggtdp/checks.py
+      - vggtdp/config.py
+      - vggtdp/data/__init__.py
+      - vggtdp/data/zarr_io.py
+      - vggtdp/encoders
+      - vggtdp/envs/__init__.py
+      - vggtdp/envs/cameras.py
+      - vggtdp/envs/metaworld_env.py
+      - vggtdp/envs/pointcloud.py
+      - vggtdp/evaluation/__init__.py
+      - vggtdp/evaluation/protocol.py
+      - vggtdp/methods/__init__.py
+      - vggtdp/outputs.py
+      - vggtdp/pipeline.py
+      - vggtdp/pretraining
+      - vggtdp/report/__init__.py
+      - vggtdp/report/results.py
+      - vggtdp/runtime.py
+      - vggtdp/tracking.py
       - metrics/eval
       - metrics/probe
       - metrics/train             # training steps of each snapshot, for the learning curves

@@ -97,6 +97,10 @@ methods:                     # a method = an observation encoder and its setting
   state:                     # the ceiling: MetaWorld's full 39-d state (object and goal positions included),
     feature_dim: 64          # same U-Net, trainer and evaluator; a visual method should approach it
 
+pipeline:                    # the stage family of each method, by what it reads (every method in exactly one):
+  token_methods: [vggt_dp]   # train_on_tokens@ / eval_on_tokens@: depend on data/tokens and the encoder
+  demo_methods: [dp, dp3, state]  # train@ / eval@: the demo store only (an encoder change leaves them up to date)
+
 train:                       # paper: 3000 epochs, batch 128, lr 1e-4, 500 warm-up steps
   epochs: 20
   batch_size: 64

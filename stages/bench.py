@@ -11,7 +11,7 @@ import torch
 
 from vggtdp.benchmarks.latency import latency_figure, latency_grid
 from vggtdp.config import load_params
-from vggtdp.encoders.tokens import build_frozen_encoder
+from vggtdp.encoders.tokens import encoder_from_config
 from vggtdp.runtime import resolve_device
 from vggtdp.tracking import stage_run
 
@@ -27,9 +27,7 @@ def main() -> int:
     cfg, enc = params.bench, params.encoder
     torch.set_num_threads(cfg.threads)
     device = resolve_device(enc.device)
-    encoder = build_frozen_encoder(enc.arch, enc.checkpoint, enc.seed, layer=enc.layer,
-                                   keep_register_tokens=enc.keep_register_tokens, view_mode=enc.view_mode,
-                                   image_size=enc.image_size, dtype=enc.dtype).to(device)
+    encoder = encoder_from_config(enc).to(device)
     views = len(params.encoder_cameras)
     setting = {"arch": enc.arch, "weights": encoder.weights, "views": views, "image_size": enc.image_size,
                "dtype": encoder.resolved_dtype(), "device": str(device), "threads": cfg.threads,
@@ -40,7 +38,7 @@ def main() -> int:
     import mlflow
 
     with stage_run("bench", params.tracking, params={"bench": asdict(cfg), "encoder": asdict(enc)},
-                   inputs=[args.params, "stages/bench.py", "vggtdp/benchmarks", "vggtdp/encoders"],
+                   inputs=[args.params],
                    tags={"encoder_weights": encoder.weights}):
         records = latency_grid(encoder, n_obs_steps=cfg.n_obs_steps, batch_sizes=cfg.batch_sizes, views=views,
                                image_size=enc.image_size, warmup=cfg.warmup, repeats=cfg.repeats)

@@ -30,7 +30,7 @@ def main() -> int:
     out = Path(args.out_dir) / f"{args.task}.zarr"
     logged = {"task": args.task, "demos": asdict(demos), "env": asdict(params.env),
               "point_cloud": asdict(params.point_cloud)}
-    inputs = [args.params, "stages/demos.py", "vggtdp/envs", "vggtdp/data/demos.py", "vggtdp/data/demo_store.py"]
+    inputs = [args.params]
 
     import mlflow
 

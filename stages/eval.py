@@ -54,7 +54,7 @@ def main() -> int:
     import mlflow
 
     with stage_run(name, params.tracking, params={"method": args.method, "task": args.task, "eval": asdict(cfg)},
-                   inputs=[args.params, str(models), "stages/eval.py", "vggtdp/evaluation"]):
+                   inputs=[args.params, str(models)]):
         evaluator = Evaluator(params, args.method, args.task, tokens_path=tokens)
         per_seed, steps, wall = {}, 0, 0.0
         try:

@@ -33,7 +33,7 @@ def main() -> int:
     import mlflow
 
     with stage_run("pretrain", params.tracking, params={"pretrain": asdict(cfg)},
-                   inputs=[args.params, "stages/pretrain.py", "vggtdp/pretraining", "vggtdp/encoders/vggt.py"]):
+                   inputs=[args.params]):
         report = run_pretraining(cfg, scenes_path=work / "scenes.zarr", state_dir=work,
                                  checkpoint_path=Path(args.checkpoint), figure_path=Path(args.figure),
                                  log_metrics=lambda metrics, step: mlflow.log_metrics(metrics, step=step))

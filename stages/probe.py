@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from vggtdp.config import load_params
-from vggtdp.encoders.tokens import build_frozen_encoder
+from vggtdp.encoders.tokens import encoder_from_config
 from vggtdp.evaluation import diagnostics
 from vggtdp.tracking import stage_run
 
@@ -33,7 +33,7 @@ def main() -> int:
     import mlflow
 
     with stage_run(name, params.tracking, params={"task": args.task, "diagnose": asdict(cfg)},
-                   inputs=[args.params, "stages/probe.py", "vggtdp/evaluation/diagnostics.py"]):
+                   inputs=[args.params]):
         start = time.perf_counter()
         frames = diagnostics.first_frames(args.task, params.env, cfg.seeds, params.point_cloud)
         out = Path(args.out_dir) / f"{args.task}.npz"
@@ -43,10 +43,8 @@ def main() -> int:
         views = [params.env.cameras.index(c) for c in params.encoder_cameras]
         result = {"task": args.task, "episodes": cfg.n_episodes, "train_episodes": cfg.n_train,
                   "targets": {k: v.shape[1] for k, v in targets.items()}, "ridge": {}, "projector": {}}
-        for label, checkpoint in (("tokens", e.checkpoint), ("random_tokens", None)):
-            encoder = build_frozen_encoder(e.arch, checkpoint, e.seed, layer=e.layer, view_mode=e.view_mode,
-                                           keep_register_tokens=e.keep_register_tokens, image_size=e.image_size,
-                                           dtype=e.dtype)
+        for label, random_weights in (("tokens", False), ("random_tokens", True)):
+            encoder = encoder_from_config(e, random_weights=random_weights)
             tokens = diagnostics.encode_frames(encoder, frames["rgb"][:, views])
             result["ridge"][label] = diagnostics.ridge_r2(diagnostics.token_ridge_features(tokens), targets, cfg.n_train)
             if label == "tokens" and cfg.projector_steps:

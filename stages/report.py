@@ -62,7 +62,7 @@ def main() -> int:
     import mlflow
 
     with stage_run("report", params.tracking, params={"tasks": tasks, "methods": methods},
-                   inputs=[args.params, args.eval_dir, "stages/report.py", "vggtdp/report"]):
+                   inputs=[args.params, args.eval_dir]):
         for name in ("results.md", "results.json", "success.png", "learning_curves.png", "viewpoint.png"):
             mlflow.log_artifact(str(out / name))
         for row in curves:

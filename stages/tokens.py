@@ -12,7 +12,7 @@ import torch
 from vggtdp.config import load_params
 from vggtdp.data.demo_store import open_demo_store
 from vggtdp.data.token_store import precompute_tokens
-from vggtdp.encoders.tokens import build_frozen_encoder
+from vggtdp.encoders.tokens import encoder_from_config
 from vggtdp.runtime import resolve_device
 from vggtdp.tracking import stage_run
 
@@ -30,11 +30,9 @@ def main() -> int:
     cfg = params.encoder
     torch.set_num_threads(cfg.threads)
     demos = open_demo_store(Path(args.demos_dir) / f"{args.task}.zarr")
-    encoder = build_frozen_encoder(cfg.arch, cfg.checkpoint, cfg.seed, layer=cfg.layer,
-                                   keep_register_tokens=cfg.keep_register_tokens, view_mode=cfg.view_mode,
-                                   image_size=cfg.image_size, dtype=cfg.dtype).to(resolve_device(cfg.device))
+    encoder = encoder_from_config(cfg).to(resolve_device(cfg.device))
     out = Path(args.out_dir) / f"{args.task}.zarr"
-    inputs = [args.params, str(demos.path), "stages/tokens.py", "vggtdp/encoders", "vggtdp/data/token_store.py"]
+    inputs = [args.params, str(demos.path)]
 
     import mlflow
 

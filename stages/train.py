@@ -18,6 +18,7 @@ import torch.distributed as dist
 from vggtdp.config import load_params
 from vggtdp.data.demo_store import open_demo_store
 from vggtdp.data.sequence import WindowDataset
+from vggtdp.encoders.tokens import encoder_from_config
 from vggtdp.policies.methods import METHODS, build_policy
 from vggtdp.training.trainer import train_policy
 from vggtdp.tracking import stage_run
@@ -43,24 +44,28 @@ def main() -> int:
 
     demos = open_demo_store(Path(args.demos_dir) / f"{args.task}.zarr")
     method = METHODS[args.method]
+    tokens = Path(args.tokens_dir) / f"{args.task}.zarr"
     data = WindowDataset(demos, method.obs_keys, horizon=params.policy.horizon,
                          n_obs_steps=params.policy.n_obs_steps, n_action_steps=params.policy.n_action_steps,
-                         tokens_path=Path(args.tokens_dir) / f"{args.task}.zarr" if "tokens" in method.obs_keys else None,
-                         cameras=method.cameras(params))
+                         tokens_path=tokens if "tokens" in method.obs_keys else None, cameras=method.cameras(params))
+    token_hash = getattr(data, "token_attrs", {}).get("fingerprint_hash")
+    if token_hash is not None and token_hash != (configured := encoder_from_config(params.encoder).fingerprint_hash()):
+        raise SystemExit(f"{tokens} holds tokens of encoder {token_hash}, but {args.params}'s encoder is {configured}: "
+                         f"rerun its tokens stage (`dvc repro tokens@{args.task}`), then train")
     cfg, snapshot_epochs = params.schedule_for(args.task, len(data))
     identity = {"demos": demos.attrs.get("summary"), "episode_seeds": demos["meta/episode_seeds"][:].tolist(),
-                "tokens": getattr(data, "token_attrs", {}).get("fingerprint_hash")}
+                "tokens": token_hash}
     out = Path(args.out_dir) / args.method / args.task
     name = f"train@{args.method}-{args.task}"
     logged = {"method": args.method, "task": args.task, "policy": asdict(params.policy), "train": asdict(cfg),
-              "method_config": asdict(params.methods[args.method]), "world_size": world, "windows": len(data),
+              "method_config": asdict(params.method(args.method)), "world_size": world, "windows": len(data),
               "snapshot_epochs": snapshot_epochs}
 
     import mlflow
 
     tags = {"encoder_weights": data.token_attrs["weights"]} if hasattr(data, "token_attrs") else {}
     run = (stage_run(name, params.tracking, params=logged, tags=tags,
-                     inputs=[args.params, str(demos.path), "stages/train.py", "vggtdp/policies", "vggtdp/training"])
+                     inputs=[args.params, str(demos.path)])
            if rank == 0 else contextlib.nullcontext())
     summary = {"world_size": world, "seeds": {}}
     with run:

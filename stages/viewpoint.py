@@ -37,7 +37,7 @@ def main() -> int:
 
     curve = []
     with stage_run("viewpoint", params.tracking, params={"viewpoint": asdict(cfg), "checkpoint": str(checkpoint)},
-                   inputs=[args.params, str(checkpoint), "stages/viewpoint.py", "vggtdp/evaluation"]):
+                   inputs=[args.params, str(checkpoint)]):
         for degrees in cfg.degrees:
             if degrees == 0 and cfg.n_episodes == params.eval.n_episodes:
                 # the eval stage already rolled this snapshot out, unperturbed, on the same seeds

@@ -101,7 +101,8 @@ def test_dvc_repro_runs_the_pipeline_and_reruns_only_what_changed(project):
     copy, env = project
     out = _run(["dvc", "repro"], copy, env)
     stages = {f"{stage}@{t}" for t in TASKS for stage in ("demos", "tokens", "probe")}
-    stages |= {f"{stage}@{m}-{t}" for t in TASKS for stage in ("train", "eval") for m in METHODS}
+    stages |= {f"{stage}@{m}-{t}" for t in TASKS for stage in ("train", "eval") for m in METHODS if m != "vggt_dp"}
+    stages |= {f"{stage}_on_tokens@vggt_dp-{t}" for t in TASKS for stage in ("train", "eval")}
     stages |= {"pretrain", "bench", "viewpoint", "report"}
     assert _ran(out) == stages
     for task in TASKS:
@@ -160,7 +161,8 @@ def test_dvc_repro_runs_the_pipeline_and_reruns_only_what_changed(project):
     params["methods"]["vggt_dp"]["prune_ratio"] = 0.25
     (copy / "params.yaml").write_text(yaml.safe_dump(params))
     ran = _ran(_run(["dvc", "repro"], copy, env))
-    assert {f"train@vggt_dp-{t}" for t in TASKS} <= ran and not any(s.startswith(("tokens@", "demos@")) for s in ran)
+    assert {f"train_on_tokens@vggt_dp-{t}" for t in TASKS} <= ran
+    assert not any(s.startswith(("tokens@", "demos@", "train@")) for s in ran)  # nor the other methods
     # nor are the horizons
     params["policy"]["horizon"] = 16
     (copy / "params.yaml").write_text(yaml.safe_dump(params))
@@ -177,14 +179,16 @@ def test_dvc_repro_runs_the_pipeline_and_reruns_only_what_changed(project):
     (copy / "params.yaml").write_text(yaml.safe_dump(params))
     assert "tasks.reach-v3" in _run(["dvc", "params", "diff"], copy, env)
     ran = _ran(_run(["dvc", "repro"], copy, env))
-    assert {"demos@reach-v3", "tokens@reach-v3", "train@vggt_dp-reach-v3", "eval@vggt_dp-reach-v3"} <= ran
+    assert {"demos@reach-v3", "tokens@reach-v3", "train_on_tokens@vggt_dp-reach-v3", "eval_on_tokens@vggt_dp-reach-v3",
+            "train@dp-reach-v3", "eval@state-reach-v3"} <= ran
     assert not any("button-press" in s for s in ran)
 
-    # a different encoder setting always recomputes the tokens
+    # a different encoder setting always recomputes the tokens, and retrains only the methods that read them
     params["encoder"]["layer"] = 0
     (copy / "params.yaml").write_text(yaml.safe_dump(params))
     status = _run(["dvc", "status"], copy, env)
-    assert "tokens@reach-v3" in status and "demos@" not in status
+    assert "tokens@reach-v3" in status and "train_on_tokens@vggt_dp-reach-v3" in status and "demos@" not in status
+    assert not re.search(r"^(train|eval)@", status, re.M), status  # DP, DP3 and state stay up to date
 
 
 def test_the_shipped_encoder_weights_are_what_the_pretrain_stage_would_make():

@@ -1,8 +1,9 @@
 """params.yaml -> typed, validated config objects. The only reader of params.
 
 Every section is a dataclass; `load_params` builds them recursively from the YAML, checking unknown
-keys and types, and each dataclass checks its own values in `__post_init__`. Every error is a
-`ConfigError` that names the key path, the bad value and what is allowed.
+keys, missing sections and types, and each dataclass checks its own values in `__post_init__` (each
+key's own range first, then the rules between keys, naming the key whose value breaks them). Every
+error is a `ConfigError` that names the key path, the bad value and what is allowed.
 """
 
 from __future__ import annotations
@@ -17,6 +18,14 @@ from typing import Any, Literal
 
 import yaml
 
+from vggtdp.checks import CAMERAS, MISSING, ConfigError  # noqa: F401  (re-exported: callers import them from here)
+from vggtdp.checks import at_least as _at_least
+from vggtdp.checks import check as _check
+from vggtdp.checks import check_cameras as _check_cameras
+from vggtdp.checks import check_device as _check_device
+from vggtdp.checks import positive as _positive
+from vggtdp.methods import METHODS
+
 PAPER_TASKS = (
     "disassemble-v3",
     "peg-unplug-side-v3",
@@ -29,27 +38,10 @@ PAPER_TASKS = (
     "pick-place-v3",
     "stick-pull-v3",
 )
-CAMERAS = ("topview", "corner", "corner2", "corner3", "corner4", "behindGripper", "gripperPOV")
 # MetaWorld's SawyerXYZEnv refuses to step past its max_path_length.
 METAWORLD_MAX_PATH_LENGTH = 500
 VGGT_PATCH_SIZE = 14
-
-
-class ConfigError(ValueError):
-    """A bad params value: the message names the key, the value and what is allowed."""
-
-    def __init__(self, key: str, value: Any, allowed: str):
-        self.key, self.value, self.allowed = key, value, allowed
-        super().__init__(f"params: `{key}` = {value!r} is invalid: {allowed}")
-
-
-def _check(ok: bool, key: str, value: Any, allowed: str) -> None:
-    if not ok:
-        raise ConfigError(key, value, allowed)
-
-
-def _at_least(key: str, value: int | float, minimum: int | float) -> None:
-    _check(value >= minimum, key, value, f"must be >= {minimum}")
+PROJECT_PARAMS = Path(__file__).resolve().parent.parent / "params.yaml"
 
 
 def metaworld_task_names() -> list[str]:
@@ -68,10 +60,7 @@ class EnvConfig:
     max_depth: float = 3.0  # metres; farther pixels (the background) are stored as 0 = no surface
 
     def __post_init__(self):
-        _check(len(self.cameras) > 0, "env.cameras", self.cameras, "list at least one camera")
-        for cam in self.cameras:
-            _check(cam in CAMERAS, "env.cameras", cam, f"unknown camera; choose from {list(CAMERAS)}")
-        _check(len(set(self.cameras)) == len(self.cameras), "env.cameras", self.cameras, "no duplicates")
+        _check_cameras("env.cameras", self.cameras)
         _check(8 <= self.image_size <= 640, "env.image_size", self.image_size, "must be in [8, 640]")
         _check(self.max_depth > 0, "env.max_depth", self.max_depth, "must be > 0")
 
@@ -88,9 +77,7 @@ class PointCloudConfig:
     presample: int = 8192  # random subset before farthest-point sampling, to bound its cost
 
     def __post_init__(self):
-        _check(len(self.cameras) > 0, "point_cloud.cameras", self.cameras, "list at least one camera")
-        for cam in self.cameras:
-            _check(cam in CAMERAS, "point_cloud.cameras", cam, f"unknown camera; choose from {list(CAMERAS)}")
+        _check_cameras("point_cloud.cameras", self.cameras)
         _at_least("point_cloud.num_points", self.num_points, 1)
         _check(self.presample >= self.num_points, "point_cloud.presample", self.presample,
                f"must be >= point_cloud.num_points ({self.num_points})")
@@ -167,10 +154,14 @@ class EncoderConfig:
     threads: int = 2  # torch threads of the tokens stage on CPU, set explicitly
 
     def __post_init__(self):
+        # encoder.arch and encoder.layer are checked against the preset's depth where the aggregator is
+        # built (vggtdp.encoders): the presets live beside torch, which params loading does not import
+        if self.cameras is not None:
+            _check_cameras("encoder.cameras", self.cameras)
+        _at_least("encoder.seed", self.seed, 0)
         _at_least("encoder.batch_size", self.batch_size, 1)
         _at_least("encoder.threads", self.threads, 1)
-        _check(self.device in ("auto", "cpu", "cuda") or self.device.startswith("cuda:"), "encoder.device",
-               self.device, "must be auto, cpu, cuda or cuda:N")
+        _check_device("encoder.device", self.device)
         _check(self.image_size % VGGT_PATCH_SIZE == 0 and self.image_size > 0, "encoder.image_size",
                self.image_size, f"must be a positive multiple of {VGGT_PATCH_SIZE} (VGGT's patch size)")
 
@@ -191,10 +182,10 @@ class ProbeConfig:
 
     def __post_init__(self):
         _check(self.task.endswith("-v3"), "pretrain.probe.task", self.task, "must be a MetaWorld v3 task")
-        for cam in self.cameras:
-            _check(cam in CAMERAS, "pretrain.probe.cameras", cam, f"unknown camera; choose from {list(CAMERAS)}")
+        _check_cameras("pretrain.probe.cameras", self.cameras)
         for name in ("train_episodes", "test_episodes", "frame_stride", "max_steps"):
             _at_least(f"pretrain.probe.{name}", getattr(self, name), 1)
+        _at_least("pretrain.probe.seed", self.seed, 0)
         for name in ("token_grids", "pixel_sizes"):
             values = getattr(self, name)
             _check(len(values) > 0 and all(v >= 1 for v in values), f"pretrain.probe.{name}", values,
@@ -271,13 +262,12 @@ class PretrainConfig:
         _check(len(self.tasks) > 0, "pretrain.tasks", self.tasks, "list at least one MetaWorld v3 task")
         for task in self.tasks:
             _check(task.endswith("-v3"), "pretrain.tasks", task, "must be a MetaWorld v3 task")
-        for cam in self.cameras:
-            _check(cam in CAMERAS, "pretrain.cameras", cam, f"unknown camera; choose from {list(CAMERAS)}")
-        _check(len(set(self.cameras)) == len(self.cameras), "pretrain.cameras", self.cameras, "no duplicates")
+        _check_cameras("pretrain.cameras", self.cameras)
+        # views_per_scene's own range first, so a bad value is not reported as min_views
+        _check(2 <= self.views_per_scene <= len(self.cameras), "pretrain.views_per_scene", self.views_per_scene,
+               f"must be in [2, the number of pretrain.cameras ({len(self.cameras)})]")
         _check(2 <= self.min_views <= self.views_per_scene, "pretrain.min_views", self.min_views,
                f"must be in [2, pretrain.views_per_scene ({self.views_per_scene})]")
-        _check(self.views_per_scene <= len(self.cameras), "pretrain.views_per_scene", self.views_per_scene,
-               f"must be <= the number of pretrain.cameras ({len(self.cameras)})")
         _check(self.image_size % VGGT_PATCH_SIZE == 0 and self.image_size > 0, "pretrain.image_size",
                self.image_size, f"must be a positive multiple of {VGGT_PATCH_SIZE}")
         for name in ("max_depth", "lr"):
@@ -300,13 +290,16 @@ class PretrainConfig:
         _at_least("pretrain.warmup_steps", self.warmup_steps, 0)
         _check(1 <= self.heldout_episodes < self.episodes_per_task, "pretrain.heldout_episodes",
                self.heldout_episodes, f"must be in [1, pretrain.episodes_per_task - 1 ({self.episodes_per_task - 1})]")
-        _check(self.frames_per_episode <= self.max_episode_steps, "pretrain.frames_per_episode",
-               self.frames_per_episode, f"must be <= pretrain.max_episode_steps ({self.max_episode_steps})")
         _check(1 <= self.max_episode_steps <= METAWORLD_MAX_PATH_LENGTH, "pretrain.max_episode_steps",
                self.max_episode_steps, f"must be in [1, {METAWORLD_MAX_PATH_LENGTH}]")
+        _check(self.frames_per_episode <= self.max_episode_steps, "pretrain.frames_per_episode",
+               self.frames_per_episode, f"must be <= pretrain.max_episode_steps ({self.max_episode_steps})")
         _check(self.head_features % 4 == 0, "pretrain.head_features", self.head_features, "must be a multiple of 4")
-        _check(len(self.depth_layers) > 0, "pretrain.depth_layers", self.depth_layers, "list at least one layer")
+        # each index's range against the aggregator's depth is checked where the model is built (pretraining)
+        _check(len(self.depth_layers) > 0 and len(set(self.depth_layers)) == len(self.depth_layers),
+               "pretrain.depth_layers", self.depth_layers, "list at least one layer, no duplicates")
         _at_least("pretrain.seed", self.seed, 0)
+        _at_least("pretrain.init_seed", self.init_seed, 0)
 
 
 @dataclass
@@ -327,98 +320,43 @@ class PolicyConfig:
     prediction_type: Literal["epsilon", "sample"] = "sample"
 
     def __post_init__(self):
-        _at_least("policy.horizon", self.horizon, 1)
-        _at_least("policy.n_obs_steps", self.n_obs_steps, 1)
-        _at_least("policy.n_action_steps", self.n_action_steps, 1)
-        limit = self.horizon - self.n_obs_steps + 1
-        _check(self.n_action_steps <= limit, "policy.n_action_steps", self.n_action_steps,
-               f"must be <= horizon - n_obs_steps + 1 = {limit}")
+        # Each key's own range, then the rules between keys, in an order that names the key at fault:
+        # horizon before the steps inside it, num_train_timesteps before num_inference_steps.
         _check(len(self.down_dims) > 0 and all(d >= 1 for d in self.down_dims), "policy.down_dims",
                self.down_dims, "must be a non-empty list of channel counts >= 1")
+        _at_least("policy.horizon", self.horizon, 1)
         factor = 2 ** (len(self.down_dims) - 1)
         _check(self.horizon % factor == 0, "policy.horizon", self.horizon,
                f"must be a multiple of 2 ** (len(down_dims) - 1) = {factor} (the U-Net halves it per level)")
+        _check(1 <= self.n_obs_steps <= self.horizon, "policy.n_obs_steps", self.n_obs_steps,
+               f"must be in [1, horizon = {self.horizon}]")
+        limit = self.horizon - self.n_obs_steps + 1
+        _check(1 <= self.n_action_steps <= limit, "policy.n_action_steps", self.n_action_steps,
+               f"must be in [1, horizon - n_obs_steps + 1 = {limit}]")
+        # the U-Net pads each convolution by kernel_size // 2, which keeps the length only for odd kernels
+        _check(self.kernel_size >= 1 and self.kernel_size % 2 == 1, "policy.kernel_size", self.kernel_size,
+               "must be odd and >= 1")
+        _at_least("policy.n_groups", self.n_groups, 1)
         for dim in self.down_dims:
             _check(dim % self.n_groups == 0, "policy.n_groups", self.n_groups,
                    f"must divide every down_dims channel count ({self.down_dims})")
+        # sin and cos halves, each with at least two frequencies (unet.SinusoidalStepEmbedding)
+        _check(self.diffusion_step_embed_dim >= 4 and self.diffusion_step_embed_dim % 2 == 0,
+               "policy.diffusion_step_embed_dim", self.diffusion_step_embed_dim, "must be even and >= 4")
+        _at_least("policy.num_train_timesteps", self.num_train_timesteps, 1)
         _check(1 <= self.num_inference_steps <= self.num_train_timesteps, "policy.num_inference_steps",
                self.num_inference_steps, f"must be in [1, num_train_timesteps = {self.num_train_timesteps}]")
 
 
 @dataclass
-class VGGTDPMethodConfig:
-    """VGGT-DP's projector over frozen tokens, token pruning and proprioception loss."""
+class PipelineConfig:
+    """Which DVC stage family trains and evaluates each method, by what it reads: `train_on_tokens@` and
+    `eval_on_tokens@` depend on the token store and the encoder; `train@`/`eval@` on the demo store only,
+    so an encoder change leaves those methods' results up to date. (DVC cannot compute these lists; they
+    are checked against each method's declaration in vggtdp.methods.)"""
 
-    width: int = 128  # Transformer encoder width (an input projection maps the 2C-wide tokens to it)
-    layers: int = 2
-    heads: int = 4
-    condition_dim: int = 64  # C_t (paper: 64)
-    proprio_dim: int = 64  # feature of p_t concatenated with C_t
-    prune_ratio: float = 0.5  # fraction of patch tokens dropped per view in training; the camera token stays
-    prune_at_inference: bool = False
-    proprio_loss_weight: float = 1.0  # lambda of L_proprio
-    token_norm: Literal["none", "center"] = "center"  # subtract each token slot's training mean; none: the paper's raw tokens
-    pool: Literal["mean", "attention"] = "mean"  # tokens -> one vector: the mean (paper) or learned attention
-
-    def __post_init__(self):
-        for name in ("width", "layers", "heads", "condition_dim", "proprio_dim"):
-            _at_least(f"methods.vggt_dp.{name}", getattr(self, name), 1)
-        _check(self.width % self.heads == 0, "methods.vggt_dp.heads", self.heads,
-               f"must divide methods.vggt_dp.width ({self.width})")
-        _check(0.0 <= self.prune_ratio < 1.0, "methods.vggt_dp.prune_ratio", self.prune_ratio, "must be in [0, 1)")
-        _check(self.proprio_loss_weight >= 0, "methods.vggt_dp.proprio_loss_weight", self.proprio_loss_weight,
-               "must be >= 0")
-
-
-@dataclass
-class DPMethodConfig:
-    """Diffusion Policy's image encoder, trained end to end: a ResNet-18 (GroupNorm) per camera."""
-
-    cameras: list[str] | None = None  # null: env.cameras
-    feature_dim: int = 64
-    pool: Literal["spatial_softmax", "avg"] = "spatial_softmax"
-    num_keypoints: int = 32
-    crop_ratio: float = 0.9  # random crops of this fraction of the image in training, centre crop in eval
-    widths: list[int] = field(default_factory=lambda: [64, 128, 256, 512])  # ResNet-18's
-    share_backbone: bool = False
-
-    def __post_init__(self):
-        for cam in self.cameras or []:
-            _check(cam in CAMERAS, "methods.dp.cameras", cam, f"unknown camera; choose from {list(CAMERAS)}")
-        _check(0.5 <= self.crop_ratio <= 1.0, "methods.dp.crop_ratio", self.crop_ratio, "must be in [0.5, 1]")
-        _check(len(self.widths) > 0 and all(w >= 1 for w in self.widths), "methods.dp.widths", self.widths,
-               "must be a non-empty list of channel counts")
-        _at_least("methods.dp.feature_dim", self.feature_dim, 1)
-        _at_least("methods.dp.num_keypoints", self.num_keypoints, 1)
-
-
-@dataclass
-class DP3MethodConfig:
-    """3D Diffusion Policy's point-cloud encoder on the demos' point clouds (see `point_cloud`)."""
-
-    out_dim: int = 64
-    state_feature_dim: int = 64
-    use_rgb: bool = False
-
-    def __post_init__(self):
-        _at_least("methods.dp3.out_dim", self.out_dim, 1)
-        _at_least("methods.dp3.state_feature_dim", self.state_feature_dim, 1)
-
-
-@dataclass
-class StateMethodConfig:
-    """The ceiling the visual methods are measured against: MetaWorld's full 39-d state (object and goal
-    positions included) through an MLP per frame, on the same U-Net, trainer and evaluator."""
-
-    feature_dim: int = 64
-
-    def __post_init__(self):
-        _at_least("methods.state.feature_dim", self.feature_dim, 1)
-
-
-# method name -> its config dataclass; a method is an observation encoder plus this config
-METHOD_CONFIGS: dict[str, type] = {"vggt_dp": VGGTDPMethodConfig, "dp": DPMethodConfig, "dp3": DP3MethodConfig,
-                                   "state": StateMethodConfig}
+    token_methods: list[str] = field(default_factory=lambda: ["vggt_dp"])
+    demo_methods: list[str] = field(default_factory=lambda: ["dp", "dp3", "state"])
 
 
 @dataclass
@@ -447,15 +385,17 @@ class TrainConfig:
     def __post_init__(self):
         for name in ("epochs", "batch_size", "checkpoint_every", "threads", "log_every"):
             _at_least(f"train.{name}", getattr(self, name), 1)
-        _check(self.lr > 0, "train.lr", self.lr, "must be > 0")
+        _positive("train.lr", self.lr)
         _check(len(self.betas) == 2 and all(0 <= b < 1 for b in self.betas), "train.betas", self.betas,
                "must be two numbers in [0, 1)")
+        _positive("train.eps", self.eps)  # AdamW divides by sqrt(v) + eps
+        _at_least("train.weight_decay", self.weight_decay, 0)
         _at_least("train.warmup_steps", self.warmup_steps, 0)
-        _check(len(self.seeds) > 0 and len(set(self.seeds)) == len(self.seeds), "train.seeds", self.seeds,
-               "must be a non-empty list of distinct integers")
+        _check(len(self.seeds) > 0 and len(set(self.seeds)) == len(self.seeds) and min(self.seeds) >= 0,
+               "train.seeds", self.seeds, "must be a non-empty list of distinct integers >= 0")
+        _positive("train.ema_power", self.ema_power)  # EMA warm-up: decay = 1 - (1 + step) ** -power
         _check(0 < self.ema_max_decay < 1, "train.ema_max_decay", self.ema_max_decay, "must be in (0, 1)")
-        _check(self.device in ("auto", "cpu", "cuda") or self.device.startswith("cuda:"), "train.device",
-               self.device, "must be auto, cpu, cuda or cuda:N")
+        _check_device("train.device", self.device)
 
 
 @dataclass
@@ -509,8 +449,9 @@ class EvalConfig:
             _at_least("eval.snapshots", self.snapshots, 1)
         for name in ("n_episodes", "max_steps", "every_epochs", "top_k", "n_envs", "threads"):
             _at_least(f"eval.{name}", getattr(self, name), 1)
-        for name in ("demo_episodes", "check_episodes"):
+        for name in ("demo_episodes", "check_episodes", "seed", "check_seed"):
             _at_least(f"eval.{name}", getattr(self, name), 0)
+        _check_device("eval.device", self.device)
         _check(not set(range(self.seed, self.seed + self.n_episodes))
                & set(range(self.check_seed, self.check_seed + self.check_episodes)),
                "eval.check_seed", self.check_seed, "check seeds must differ from the evaluation seeds")
@@ -534,6 +475,7 @@ class DiagnoseConfig:
         _at_least("diagnose.n_episodes", self.n_episodes, 8)
         _check(0.2 <= self.train_fraction <= 0.9, "diagnose.train_fraction", self.train_fraction, "must be in [0.2, 0.9]")
         _at_least("diagnose.projector_steps", self.projector_steps, 0)
+        _at_least("diagnose.seed", self.seed, 0)
         _at_least("diagnose.threads", self.threads, 1)
 
     @property
@@ -556,8 +498,10 @@ class ViewpointConfig:
     n_episodes: int = 20
 
     def __post_init__(self):
-        _check(len(self.degrees) > 0 and all(d >= 0 for d in self.degrees), "viewpoint.degrees", self.degrees,
-               "must be a non-empty list of angles >= 0")
+        _check(len(self.degrees) > 0 and all(0 <= d <= 180 for d in self.degrees), "viewpoint.degrees",
+               self.degrees, "must be a non-empty list of angles in [0, 180]")
+        if self.cameras is not None:
+            _check_cameras("viewpoint.cameras", self.cameras)
         _at_least("viewpoint.n_episodes", self.n_episodes, 1)
 
 
@@ -588,17 +532,27 @@ class Params:
     bench: BenchConfig = field(default_factory=BenchConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
     pretrain: PretrainConfig = field(default_factory=PretrainConfig)
+    pipeline: PipelineConfig = field(default_factory=PipelineConfig)
 
     def __post_init__(self):
         _check(len(self.tasks) > 0, "tasks", self.tasks, "list at least one MetaWorld v3 task")
-        _check(len(self.methods) > 0, "methods", self.methods, f"list at least one of {sorted(METHOD_CONFIGS)}")
+        _check(len(self.methods) > 0, "methods", self.methods, f"list at least one of {sorted(METHODS)}")
         for name, raw in list(self.methods.items()):
-            _check(name in METHOD_CONFIGS, f"methods.{name}", name, f"unknown method; choose from {sorted(METHOD_CONFIGS)}")
+            _check(name in METHODS, f"methods.{name}", name, f"unknown method; choose from {sorted(METHODS)}")
             if not dataclasses.is_dataclass(raw):
-                self.methods[name] = _convert(METHOD_CONFIGS[name], raw, f"methods.{name}")
-        for cam in self.encoder.cameras or []:
-            _check(cam in self.env.cameras, "encoder.cameras", cam,
-                   f"must be one of env.cameras {self.env.cameras} (the recorded views)")
+                self.methods[name] = _convert(METHODS[name].config, raw, f"methods.{name}")
+        for name in self.methods:
+            reads_tokens = METHODS[name].reads_tokens
+            group, other = ("token_methods", "demo_methods") if reads_tokens else ("demo_methods", "token_methods")
+            _check(name in getattr(self.pipeline, group) and name not in getattr(self.pipeline, other),
+                   f"pipeline.{group}", getattr(self.pipeline, group),
+                   f"must list {name} (it {'reads' if reads_tokens else 'does not read'} the token store), "
+                   f"and pipeline.{other} must not")
+        for group in ("token_methods", "demo_methods"):
+            for name in getattr(self.pipeline, group):
+                _check(name in self.methods, f"pipeline.{group}", name, f"is not under `methods` {sorted(self.methods)}")
+        if self.encoder.cameras is not None:
+            _check_cameras("encoder.cameras", self.encoder.cameras, self.env.cameras, "the recorded env.cameras")
         known = set(metaworld_task_names())
         for task in self.tasks:
             _check(task in known, f"tasks.{task}", task,
@@ -610,17 +564,21 @@ class Params:
                f"must be one of the pipeline's tasks {sorted(self.tasks)}")
         _check(self.viewpoint.method in self.methods, "viewpoint.method", self.viewpoint.method,
                f"must be one of the pipeline's methods {sorted(self.methods)}")
-        if "dp" in self.methods:
-            for cam in self.methods["dp"].cameras or []:
-                _check(cam in self.env.cameras, "methods.dp.cameras", cam, f"must be one of env.cameras {self.env.cameras}")
-        if "dp3" in self.methods and self.methods["dp3"].use_rgb:
+        if "dp" in self.methods and self.method("dp").cameras is not None:
+            _check_cameras("methods.dp.cameras", self.method("dp").cameras, self.env.cameras,
+                           "the recorded env.cameras")
+        if "dp3" in self.methods and self.method("dp3").use_rgb:
             _check(self.point_cloud.use_rgb, "methods.dp3.use_rgb", True, "needs point_cloud.use_rgb: true")
-        for cam in self.viewpoint.cameras or []:
-            _check(cam in self.encoder_cameras, "viewpoint.cameras", cam, f"must be one of {self.encoder_cameras}")
+        if self.viewpoint.cameras is not None:
+            _check_cameras("viewpoint.cameras", self.viewpoint.cameras, self.encoder_cameras,
+                           "the encoder's views")
         for task in self.tasks:
             budget = self.tasks[task].train_steps
             _check(budget is None or budget >= 1, f"tasks.{task}.train_steps", budget, "must be >= 1 or null")
             demos = self.demos_for(task)
+            # the evaluator replays the first demo_episodes demos: more would silently replay fewer
+            _check(self.eval.demo_episodes <= demos.n_episodes, "eval.demo_episodes", self.eval.demo_episodes,
+                   f"must be <= {task}'s demos ({demos.n_episodes})")
             demo_seeds = range(demos.seed, demos.seed + demos.max_attempts)
             overlap = set(demo_seeds) & set(range(self.eval.seed, self.eval.seed + max(self.eval.n_episodes,
                                                                                       self.viewpoint.n_episodes)))
@@ -634,6 +592,14 @@ class Params:
     @property
     def encoder_cameras(self) -> list[str]:
         return list(self.encoder.cameras or self.env.cameras)
+
+    def method(self, name: str) -> Any:
+        """The config of method `name` (`methods.<name>`); a ConfigError, not a KeyError, when it is absent."""
+        _check(name in METHODS, f"methods.{name}", name, f"unknown method; choose from {sorted(METHODS)}")
+        if name not in self.methods:
+            raise ConfigError(f"methods.{name}", MISSING, f"the params file configures only the methods "
+                              f"{sorted(self.methods)}; add a methods.{name} section (see the project's params.yaml)")
+        return self.methods[name]
 
     def schedule_for(self, task: str, n_windows: int) -> tuple[TrainConfig, list[int]]:
         """`train` with the task's step budget as epochs, and the epochs after which EMA snapshots are saved."""
@@ -701,32 +667,72 @@ def _convert(tp: Any, value: Any, key: str) -> Any:
     return value
 
 
-def build(cls: type, data: dict, prefix: str = "") -> Any:
-    """Build dataclass `cls` from a mapping, refusing unknown keys; missing keys take defaults."""
+def build(cls: type, data: dict, prefix: str = "", required: bool = False) -> Any:
+    """Build dataclass `cls` from a mapping, refusing unknown keys; missing keys take defaults, or with
+    `required` are an error."""
     hints = typing.get_type_hints(cls)
     names = [f.name for f in dataclasses.fields(cls)]
     for key in data:
         _check(key in names, f"{prefix}.{key}".lstrip("."), data[key],
                f"unknown key; `{prefix or 'params'}` takes {names}")
+    missing = [name for name in names if name not in data]
+    if required and missing:
+        raise ConfigError(f"{prefix}.{missing[0]}".lstrip("."), MISSING,
+                          f"the params file lacks {', '.join(missing)}; copy {'them' if len(missing) > 1 else 'it'} "
+                          f"from the project's params.yaml ({PROJECT_PARAMS})")
     kwargs = {k: _convert(hints[k], v, f"{prefix}.{k}".lstrip(".")) for k, v in data.items()}
     return cls(**kwargs)
 
 
-def parse_params(data: dict | None) -> Params:
+# Sections that name what runs: a partial mapping's `tasks` or `methods` replaces the default's list of
+# names (each named entry still merges over the default's entry of that name).
+_SELECTIONS = ("tasks", "methods")
+
+
+def _merge(data: Any, defaults: Any, select: bool = False) -> Any:
+    """`data` over `defaults`: mappings merge key by key, any other value in `data` replaces the default."""
+    if not (isinstance(defaults, dict) and isinstance(data, (dict, type(None)))):
+        return data
+    merged = {} if select else dict(defaults)
+    merged.update({k: _merge(v, defaults.get(k)) for k, v in (data or {}).items()})
+    return merged
+
+
+def parse_params(data: dict | None, defaults: dict | str | Path | None = None) -> Params:
+    """Validate a params mapping (a params file's content) into `Params`.
+
+    Every top-level section must be there: one left out would otherwise take the dataclasses' own
+    defaults, which are not params.yaml's (e.g. train.epochs 30, train.lr 1e-4, all ten tasks), silently.
+    A caller that gives only what it changes (a test's small profile) passes `defaults`, a mapping or a
+    params file, usually `PROJECT_PARAMS` (the project's params.yaml): `data` is merged over it, mapping
+    by mapping; under `tasks` and `methods`, `data` names which tasks and methods there are (and
+    `pipeline` then lists those methods only, unless `data` gives it).
+    """
     _check(isinstance(data, dict) or data is None, "params", data, "params.yaml must hold a mapping")
-    return build(Params, data or {})
+    data = data or {}
+    if defaults is not None:
+        base = defaults if isinstance(defaults, dict) else _read_yaml(Path(defaults))
+        merged = {**base, **{k: _merge(v, base.get(k), select=k in _SELECTIONS) for k, v in data.items()}}
+        if "methods" in data and "pipeline" not in data:  # the stage families of the methods it names
+            merged["pipeline"] = {group: [m for m in names if m in data["methods"]]
+                                  for group, names in (base.get("pipeline") or {}).items()}
+        data = merged
+    return build(Params, data, required=True)
 
 
-def load_params(path: str | Path = "params.yaml") -> Params:
-    path = Path(path)
+def _read_yaml(path: Path) -> Any:
     if not path.is_file():
         raise FileNotFoundError(f"params file {path} not found: run from the project root or pass --params")
     with path.open() as f:
         try:
-            data = yaml.safe_load(f)
+            return yaml.safe_load(f)
         except yaml.YAMLError as err:
             raise ConfigError("params", str(path), f"is not valid YAML: {err}") from None
-    return parse_params(data)
+
+
+def load_params(path: str | Path = "params.yaml") -> Params:
+    """Read and validate a params file; it must hold every section (see `parse_params`)."""
+    return parse_params(_read_yaml(Path(path)))
 
 
 def to_dict(section: Any) -> dict:

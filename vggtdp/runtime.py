@@ -1,13 +1,20 @@
-"""Where a stage runs and how it saves: device and precision choice and atomic checkpoint writes, shared
-by every stage."""
+"""Where a stage runs: device and precision choice, shared by every stage. (`save_atomic` lives in
+vggtdp.outputs with the writer locks; it is imported here for the modules that still look for it.)"""
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import os
+import signal
+import sys
 import warnings
-from pathlib import Path
 
 import torch
+
+from vggtdp.outputs import save_atomic  # noqa: F401  (vggtdp.pretraining imports it from here)
+
+PR_SET_PDEATHSIG = 1  # prctl option, <linux/prctl.h>
 
 
 def resolve_device(name: str, rank: int = 0) -> torch.device:
@@ -45,10 +52,11 @@ def resolve_dtype(dtype: str, device: torch.device, key: str = "dtype") -> str:
     return dtype
 
 
-def save_atomic(obj, path: Path) -> None:
-    """torch.save to a temporary name, then rename: a kill mid-save leaves the previous file intact."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
+def die_with_parent() -> None:
+    """In a worker process: have the kernel kill it when its parent dies (Linux), so a killed stage
+    leaves no render or env worker behind, hung on a pipe nobody reads."""
+    if sys.platform.startswith("linux"):
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+        if os.getppid() == 1:  # the parent died before the call: nobody would kill us
+            os._exit(1)

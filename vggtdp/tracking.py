@@ -12,11 +12,16 @@ import contextlib
 import hashlib
 import json
 import os
+import signal
+import socket
 import subprocess
+import sys
 from pathlib import Path
 from typing import Any, Iterator
 
 from vggtdp.config import TrackingConfig
+from vggtdp.outputs import output_lock
+from vggtdp.pipeline import code_deps
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
 
@@ -46,11 +51,16 @@ def ensure_experiment(cfg: TrackingConfig, root: Path | None = None) -> str:
     """
     import mlflow
 
-    mlflow.set_tracking_uri(tracking_uri(cfg, root))
-    experiment = mlflow.get_experiment_by_name(cfg.experiment)
-    if experiment is not None:
-        return experiment.experiment_id
-    return mlflow.create_experiment(cfg.experiment)
+    uri = tracking_uri(cfg, root)
+    mlflow.set_tracking_uri(uri)
+    # Two stages starting at once on a new sqlite store (a fresh clone, `dvc queue start -j 2`) would both
+    # run MLflow's schema migration, and the second dies in it: the first to come creates it, the other waits.
+    database = Path(uri.removeprefix("sqlite:///")) if uri.startswith("sqlite:///") else None
+    with output_lock(database, "MLflow store", wait=True) if database else contextlib.nullcontext():
+        experiment = mlflow.get_experiment_by_name(cfg.experiment)
+        if experiment is not None:
+            return experiment.experiment_id
+        return mlflow.create_experiment(cfg.experiment)
 
 
 def git_commit(root: Path) -> str:
@@ -92,11 +102,16 @@ def flatten(data: Any, prefix: str = "") -> dict[str, Any]:
 
 @contextlib.contextmanager
 def stage_run(stage: str, cfg: TrackingConfig, *, params: dict, inputs: list[str | Path],
-              root: Path | None = None, tags: dict | None = None) -> Iterator[Any]:
-    """One MLflow run for one stage execution. A stage that raises ends its run as FAILED."""
+              root: Path | None = None, tags: dict | None = None, script: str | Path | None = None) -> Iterator[Any]:
+    """One MLflow run for one stage execution, tagged with the hash of each of `inputs` (data, params) and
+    of the stage's code (`script`, default: the running one, and the project modules it imports: the
+    code deps dvc.yaml lists). A stage that raises ends its run FAILED; one stopped by a signal, KILLED."""
     import mlflow
 
     root = root or Path.cwd()
+    script = Path(script or sys.argv[0]).resolve()
+    if script.suffix == ".py" and script.is_relative_to(PROJECT_ROOT / "stages"):
+        inputs = [*inputs, *code_deps(script)]
     experiment_id = ensure_experiment(cfg, root)
     run_tags = {"stage": stage, "git_commit": git_commit(root), **(tags or {})}
     if os.environ.get("DVC_EXP_NAME"):  # set by `dvc exp run` (queued or not): which experiment ran this
@@ -104,9 +119,52 @@ def stage_run(stage: str, cfg: TrackingConfig, *, params: dict, inputs: list[str
     for path in inputs:
         path = Path(path)
         run_tags[f"input_hash.{path.as_posix()}"] = hash_path(root / path) if (root / path).exists() else "missing"
-    with mlflow.start_run(experiment_id=experiment_id, run_name=stage, tags=run_tags) as run:
-        mlflow.log_params(flatten(params))
-        yield run
+    run_tags |= {"pid": str(os.getpid()), "host": socket.gethostname()}
+    _end_dead_runs(mlflow.tracking.MlflowClient(), experiment_id, stage)
+    with _terminate_as_interrupt(), mlflow.start_run(experiment_id=experiment_id, run_name=stage,
+                                                      tags=run_tags) as run:
+        try:
+            mlflow.log_params(flatten(params))
+            yield run
+        except KeyboardInterrupt:  # Ctrl-C, or SIGTERM (a killed `dvc repro`, a container stop)
+            mlflow.end_run("KILLED")
+            raise
+
+
+@contextlib.contextmanager
+def _terminate_as_interrupt() -> Iterator[None]:
+    """SIGTERM raises KeyboardInterrupt inside the block, so the run is ended (not left RUNNING)."""
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    try:
+        previous = signal.signal(signal.SIGTERM, interrupt)
+    except ValueError:  # not the main thread: leave signals alone
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _end_dead_runs(client, experiment_id: str, stage: str) -> None:
+    """Runs of `stage` still RUNNING whose process on this host is gone (kill -9, a power cut) become KILLED."""
+    host = socket.gethostname()
+    for run in client.search_runs([experiment_id], f"tags.stage = '{stage}' and attributes.status = 'RUNNING'"):
+        pid = run.data.tags.get("pid")
+        if run.data.tags.get("host") == host and pid and not _alive(int(pid)):
+            client.set_terminated(run.info.run_id, "KILLED")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 if __name__ == "__main__":  # `python -m vggtdp.tracking`: create the experiment up front

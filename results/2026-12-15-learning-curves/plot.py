@@ -6,7 +6,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[1]))
-from vggtdp.report.results import _name, learning_curve_figure  # noqa: E402
+from vggtdp.report.results import learning_curve_figure, method_label  # noqa: E402
 
 
 def series_label(row):
@@ -23,7 +23,7 @@ def series_label(row):
     if row.get("train_seed"):
         parts.append(f"seed {row['train_seed']}")
     precision = row.get("precision", "fp32")
-    return ", ".join([_name(row["method"])] + parts) + ("" if precision == "fp32" else f" ({precision})")
+    return ", ".join([method_label(row["method"])] + parts) + ("" if precision == "fp32" else f" ({precision})")
 
 
 def main():
@@ -35,7 +35,7 @@ def main():
     rows = [r for r in rows if "rate" in r]  # the rest are diagnostics of a run evaluated before (--diagnose-existing)
     tasks = list(dict.fromkeys(r["task"] for r in rows))
     series = list(dict.fromkeys(r["series"] for r in rows))
-    defaults = [_name(m) for m in ("vggt_dp", "dp", "dp3", "state")]
+    defaults = [method_label(m) for m in ("vggt_dp", "dp", "dp3", "state")]
     methods = [m for m in defaults if m in series] + [s for s in series if s not in defaults]
     curve = sorted(({**r, "method": r["series"], "success": r["rate"]} for r in rows),
                    key=lambda r: (tasks.index(r["task"]), methods.index(r["method"]), r["step"]))
@@ -45,7 +45,7 @@ def main():
              "|---|---|---|---|---|---|"]
     for r in curve:
         demo = r.get("demo_seeds")
-        lines.append(f"| {r['task']} | {_name(r['method'])} | {r['step']} | {r['successes']}/{r['episodes']} "
+        lines.append(f"| {r['task']} | {method_label(r['method'])} | {r['step']} | {r['successes']}/{r['episodes']} "
                      f"[{100 * r['ci95'][0]:.0f}-{100 * r['ci95'][1]:.0f}] | "
                      + (f"{demo['successes']}/{demo['episodes']}" if demo else "") + " | "
                      + (f"{r['samples_per_s']:.0f}" if "samples_per_s" in r else "") + " |")
@@ -59,7 +59,7 @@ def main():
             r.setdefault("step", step.get((r["task"], r["series"], r["epoch"]), ""))
             probe, loop = r["diagnostics"]["condition_probe"], r["diagnostics"]["open_loop"]
             r2 = " / ".join(f"{probe[k]:.2f}" if k in probe else "-" for k in ("object", "goal"))
-            lines.append(f"| {r['task']} | {_name(r['series'])} | {r['step']} | {r2} | {loop['chunk_mae']:.3f} | "
+            lines.append(f"| {r['task']} | {method_label(r['series'])} | {r['step']} | {r2} | {loop['chunk_mae']:.3f} | "
                          f"{loop['first_action_spread']:.3f} ({loop['demo_first_action_spread']:.3f}) |")
     commits = sorted({r["commit"] for r in rows + diagnosed})
     (folder / "curves.md").write_text(f"Learning curves (curves.py, commit {', '.join(commits)}, params.yaml of that commit; "

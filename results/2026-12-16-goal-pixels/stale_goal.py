@@ -21,19 +21,25 @@ from vggtdp.envs.metaworld_env import MetaWorldEnv  # noqa: E402
 from vggtdp.evaluation.diagnostics import changed_pixels  # noqa: E402
 import mujoco  # noqa: E402
 
-params = load_params(ROOT / "params.yaml")
-rows = []
-for task in ["reach-v3", "stick-pull-v3", "pick-out-of-hole-v3"]:
-    env = MetaWorldEnv(task, params.env, depth=False)
-    for seed in range(400000, 400010):
-        obs = env.reset(seed)
-        drawn = env.data.site("goal").xpos.copy()
-        before = env.rig.render(env.data, depth=False)
-        mujoco.mj_forward(env.model, env.data)
-        after = env.rig.render(env.data, depth=False)
-        rows.append({"task": task, "seed": seed, "goal": np.round(obs.state[36:39], 4).tolist(),
-                     "drawn": np.round(drawn, 4).tolist(), "offset_cm": round(100 * float(np.linalg.norm(drawn - obs.state[36:39])), 1),
-                     "pixels_changed": {c: changed_pixels(before[c].rgb, after[c].rgb) for c in before}})
-        print(json.dumps(rows[-1]), flush=True)
-    env.close()
-Path(__file__).with_name("stale_goal.json").write_text(json.dumps(rows, indent=1) + "\n")
+
+def main() -> None:
+    params = load_params(ROOT / "params.yaml")
+    rows = []
+    for task in ["reach-v3", "stick-pull-v3", "pick-out-of-hole-v3"]:
+        env = MetaWorldEnv(task, params.env, depth=False)
+        for seed in range(400000, 400010):
+            obs = env.reset(seed)
+            drawn = env.data.site("goal").xpos.copy()
+            before = env.rig.render(env.data, depth=False)
+            mujoco.mj_forward(env.model, env.data)
+            after = env.rig.render(env.data, depth=False)
+            rows.append({"task": task, "seed": seed, "goal": np.round(obs.state[36:39], 4).tolist(),
+                         "drawn": np.round(drawn, 4).tolist(), "offset_cm": round(100 * float(np.linalg.norm(drawn - obs.state[36:39])), 1),
+                         "pixels_changed": {c: changed_pixels(before[c].rgb, after[c].rgb) for c in before}})
+            print(json.dumps(rows[-1]), flush=True)
+        env.close()
+    Path(__file__).with_name("stale_goal.json").write_text(json.dumps(rows, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()

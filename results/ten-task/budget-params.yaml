@@ -74,6 +74,10 @@ methods:
   state:
     feature_dim: 64
 
+pipeline:
+  token_methods: []
+  demo_methods: [state]
+
 train:                       # paper: 3000 epochs, batch 128, lr 1e-4, 500 warm-up steps
   epochs: 20
   batch_size: 64

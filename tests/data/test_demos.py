@@ -5,7 +5,7 @@ import pytest
 
 import vggtdp.envs  # noqa: F401
 from vggtdp.config import DemosConfig, EnvConfig, PointCloudConfig
-from vggtdp.data.demo_store import open_demo_store, partial_path
+from vggtdp.data.demo_store import open_demo_store, partial_paths
 from vggtdp.data.demos import DemoGenerationError, generate_demos
 
 ENV = EnvConfig(cameras=["corner2", "topview"], image_size=28)
@@ -65,4 +65,4 @@ def test_running_out_of_attempts_is_a_clear_error_and_leaves_no_store(tmp_path):
     path = tmp_path / "reach-v3.zarr"
     with pytest.raises(DemoGenerationError, match=r"only 0 of 2 .* in 3 attempts .*max_attempts"):
         generate_demos("reach-v3", path, demos=impossible, env_cfg=ENV, point_cloud=CLOUD, progress=False)
-    assert not path.exists() and not partial_path(path).exists()
+    assert not path.exists() and not partial_paths(path)

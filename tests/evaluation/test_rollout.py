@@ -111,3 +111,30 @@ def test_wilson_interval_matches_the_textbook_values_and_stays_inside_0_1():
 def test_rates_are_told_apart_only_when_their_intervals_do_not_overlap():
     assert intervals_overlap(rate_summary(7, 20)["ci95"], rate_summary(2, 20)["ci95"])  # 35 % vs 10 %: noise
     assert not intervals_overlap(rate_summary(18, 20)["ci95"], rate_summary(3, 20)["ci95"])
+
+
+def test_a_policy_is_refused_tokens_of_another_encoder_than_it_was_trained_on(tmp_path):
+    from vggtdp.data.token_store import TokenStoreError
+    from vggtdp.evaluation.evaluate import require_same_encoder
+    from vggtdp.policies.diffusion import load_policy, save_policy
+
+    encoder = build_frozen_encoder(TINY_AGGREGATOR, None, seed=0, image_size=28, dtype="fp32")
+    other = build_frozen_encoder(TINY_AGGREGATOR, None, seed=0, image_size=28, dtype="fp32", layer=0)
+    policy = _policy(LowDimEncoder(n_obs_steps=2, state_dim=10, feature_dim=8, keys=("proprio",)))
+    policy.provenance = {"data": {"tokens": encoder.fingerprint_hash()}}
+    save_policy(policy, tmp_path / "policy.pt")
+    saved = load_policy(tmp_path / "policy.pt")
+    require_same_encoder(saved, encoder, tmp_path / "policy.pt")  # its own encoder: accepted
+    with pytest.raises(TokenStoreError, match=rf"trained on tokens of encoder {encoder.fingerprint_hash()}, but "
+                                              rf"the params' encoder is {other.fingerprint_hash()}"):
+        require_same_encoder(saved, other, tmp_path / "policy.pt")
+
+
+def test_a_damaged_policy_file_is_named_with_the_fix(tmp_path):
+    from vggtdp.policies.diffusion import load_policy, save_policy
+
+    path = tmp_path / "policy.pt"
+    save_policy(_policy(LowDimEncoder(n_obs_steps=2, state_dim=10, feature_dim=8, keys=("proprio",))), path)
+    path.write_bytes(path.read_bytes()[:500])
+    with pytest.raises(ValueError, match=rf"policy file {path} is damaged .*delete it and rerun its train stage"):
+        load_policy(path)

@@ -16,7 +16,8 @@ from vggtdp.policies.baseline_encoders import (
     SpatialSoftmax,
 )
 from vggtdp.policies.diffusion import DiffusionPolicy, policy_from_hparams
-from vggtdp.policies.obs_encoders import OBS_ENCODERS, build_obs_encoder
+from vggtdp.methods import METHODS
+from vggtdp.policies.obs_encoders import build_obs_encoder
 
 B, TO, V, SIZE, P = 2, 2, 2, 56, 128
 
@@ -211,7 +212,7 @@ class TestDP3PointEncoder:
 
 
 def test_both_are_registered_and_rebuilt_from_their_hparams():
-    assert OBS_ENCODERS["dp"] is DPImageEncoder and OBS_ENCODERS["dp3"] is DP3PointEncoder
+    assert METHODS["dp"].encoder_class() is DPImageEncoder and METHODS["dp3"].encoder_class() is DP3PointEncoder
     for enc in (dp_encoder(widths=(16, 32)), DP3PointEncoder(n_obs_steps=TO, use_rgb=True)):
         rebuilt = build_obs_encoder(enc.name, **enc.hparams)
         assert type(rebuilt) is type(enc) and rebuilt.hparams == enc.hparams

@@ -5,12 +5,10 @@ import pytest
 import torch
 
 from vggtdp.policies.obs_encoders import (
-    OBS_ENCODERS,
     LowDimEncoder,
     ObservationEncoder,
     VGGTDPEncoder,
     build_obs_encoder,
-    register_obs_encoder,
 )
 
 B, TO, V, NP, D = 6, 2, 3, 16, 8
@@ -161,7 +159,10 @@ class TestVGGTDPEncoder:
 
 class TestRegistry:
     def test_methods_are_registered_by_name_and_rebuilt_from_hparams(self):
-        assert OBS_ENCODERS["vggt_dp"] is VGGTDPEncoder and OBS_ENCODERS["state"] is LowDimEncoder
+        from vggtdp.methods import METHODS
+
+        assert METHODS["vggt_dp"].encoder_class() is VGGTDPEncoder and METHODS["state"].encoder_class() is LowDimEncoder
+        assert VGGTDPEncoder.name == "vggt_dp" and LowDimEncoder.name == "state"
         enc = encoder()
         rebuilt = build_obs_encoder(enc.name, **enc.hparams)
         assert isinstance(rebuilt, VGGTDPEncoder) and rebuilt.hparams == enc.hparams
@@ -170,9 +171,11 @@ class TestRegistry:
         with pytest.raises(ValueError, match=r"unknown observation encoder 'resnet'.*state.*vggt_dp"):
             build_obs_encoder("resnet")
 
-    def test_a_name_cannot_be_registered_twice(self):
-        with pytest.raises(ValueError, match="already registered"):
-            register_obs_encoder("state")(type("Other", (ObservationEncoder,), {}))
+    def test_a_name_cannot_be_declared_twice(self):
+        from vggtdp.methods import register
+
+        with pytest.raises(ValueError, match="method 'state' is declared twice"):
+            register("state", obs_keys=("state",), build_encoder=None, encoder_class=None, cameras=None)(type("C", (), {}))
 
     def test_low_dim_encoder_encodes_the_state_of_each_frame(self):
         enc = LowDimEncoder(n_obs_steps=TO, feature_dim=8)

@@ -5,7 +5,7 @@ import dataclasses
 import torch
 
 from tests.conftest import TINY_AGGREGATOR, write_synthetic_demos
-from vggtdp.config import parse_params
+from vggtdp.config import PROJECT_PARAMS, parse_params
 from vggtdp.data.demo_store import open_demo_store
 from vggtdp.data.sequence import WindowDataset
 from vggtdp.data.token_store import precompute_tokens
@@ -20,7 +20,8 @@ def test_one_demo_is_memorised(tmp_path):
     demos = open_demo_store(write_synthetic_demos(tmp_path / "demos" / "reach-v3.zarr", lengths=(24,)))
     encoder = build_frozen_encoder(TINY_AGGREGATOR, None, seed=0, image_size=28, dtype="fp32")
     precompute_tokens(encoder, demos, ["corner2"], tmp_path / "tokens.zarr", batch_size=8, progress=False)
-    params = parse_params({**SMALL, "methods": {"vggt_dp": {**SMALL["methods"]["vggt_dp"], "prune_ratio": 0.0}}})
+    params = parse_params({**SMALL, "methods": {"vggt_dp": {**SMALL["methods"]["vggt_dp"], "prune_ratio": 0.0}}},
+                          defaults=PROJECT_PARAMS)
     p = params.policy
     data = WindowDataset(demos, METHODS["vggt_dp"].obs_keys, horizon=p.horizon, n_obs_steps=p.n_obs_steps,
                          n_action_steps=p.n_action_steps, tokens_path=tmp_path / "tokens.zarr")

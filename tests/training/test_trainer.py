@@ -1,5 +1,6 @@
 import dataclasses
 import os
+import re
 import subprocess
 import sys
 
@@ -8,7 +9,7 @@ import torch
 import yaml
 
 from tests.conftest import PROJECT_ROOT
-from vggtdp.config import parse_params
+from vggtdp.config import PROJECT_PARAMS, parse_params, to_dict
 from vggtdp.data.demo_store import open_demo_store
 from vggtdp.data.sequence import WindowDataset, window_indices
 from vggtdp.policies.diffusion import load_policy
@@ -19,12 +20,17 @@ SMALL = {"tasks": {"reach-v3": {}}, "viewpoint": {"task": "reach-v3"},
          "policy": {"horizon": 8, "n_obs_steps": 2, "n_action_steps": 4, "down_dims": [16, 32], "n_groups": 8,
                     "diffusion_step_embed_dim": 16},
          "methods": {"vggt_dp": {"width": 32, "layers": 1, "heads": 2, "condition_dim": 16, "proprio_dim": 16}},
-         "train": {"epochs": 4, "batch_size": 8, "warmup_steps": 2, "checkpoint_every": 2, "lr": 1e-3}}
+         "train": {"epochs": 4, "batch_size": 8, "warmup_steps": 2, "checkpoint_every": 2, "lr": 1e-3, "threads": 1}}
+
+
+def _params(overrides: dict):
+    """params.yaml with the small run's values on top."""
+    return parse_params(overrides, defaults=PROJECT_PARAMS)
 
 
 def _setup(synthetic_task):
     demos_path, tokens_path = synthetic_task
-    params = parse_params(SMALL)
+    params = _params(SMALL)
     p = params.policy
     data = WindowDataset(open_demo_store(demos_path), METHODS["vggt_dp"].obs_keys, horizon=p.horizon,
                          n_obs_steps=p.n_obs_steps, n_action_steps=p.n_action_steps, tokens_path=tokens_path)
@@ -34,8 +40,8 @@ def _setup(synthetic_task):
 def _train(params, data, out, cfg=None, **kwargs):
     torch.manual_seed(0)
     policy = build_policy("vggt_dp", params, data)
-    return train_policy(policy, data, cfg or params.train, out, data_identity={"synthetic": 1}, progress=False,
-                        **kwargs)
+    kwargs.setdefault("data_identity", {"synthetic": 1})
+    return train_policy(policy, data, cfg or params.train, out, progress=False, **kwargs)
 
 
 def test_windows_are_padded_at_episode_edges():
@@ -118,18 +124,49 @@ def test_training_lowers_the_loss(synthetic_task, tmp_path):
     assert sum(losses[-3:]) / 3 < 0.7 * sum(losses[:3]) / 3  # by a third at least
 
 
-def test_two_process_torchrun_completes_on_cpu(synthetic_task, tmp_path):
-    demos_path, tokens_path = synthetic_task
-    params = {**SMALL, "train": {**SMALL["train"], "epochs": 2, "device": "cpu"}}
-    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+# The train stage's params: the encoder that made the stage's tokens (random weights at 28 px).
+STAGE = {**SMALL, "encoder": {"checkpoint": None, "image_size": 28, "dtype": "fp32"}}
+
+
+def _stage_tokens(demos_path, out, **encoder):
+    """A token store of the demos made by STAGE's encoder, with `encoder` settings changed."""
+    from vggtdp.data.token_store import precompute_tokens
+    from vggtdp.encoders.tokens import encoder_from_config
+
+    cfg = dataclasses.replace(_params(STAGE).encoder, **encoder)
+    precompute_tokens(encoder_from_config(cfg), open_demo_store(demos_path), ["corner2"], out / demos_path.name,
+                      batch_size=8, progress=False)
+    return out
+
+
+def _train_stage(tmp_path, demos_path, tokens_dir, params, nproc=1):
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(to_dict(_params(params))))
     env = {**os.environ, "MLFLOW_TRACKING_URI": f"sqlite:///{tmp_path / 'mlflow.db'}", "OMP_NUM_THREADS": "1"}
-    torchrun = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2"]
-    result = subprocess.run(
-        [*torchrun, str(PROJECT_ROOT / "stages" / "train.py"), "--method", "vggt_dp", "--task", "reach-v3",
+    launcher = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", str(nproc)]
+    return subprocess.run(
+        [*(launcher if nproc > 1 else [sys.executable]), str(PROJECT_ROOT / "stages" / "train.py"),
+         "--method", "vggt_dp", "--task", "reach-v3",
          "--params", str(tmp_path / "params.yaml"), "--demos-dir", str(demos_path.parent),
-         "--tokens-dir", str(tokens_path.parent), "--out-dir", str(tmp_path / "models"),
+         "--tokens-dir", str(tokens_dir), "--out-dir", str(tmp_path / "models"),
          "--metrics-dir", str(tmp_path / "metrics")],
         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+
+
+def test_training_refuses_tokens_of_another_encoder_naming_both(synthetic_task, tmp_path):
+    demos_path, _ = synthetic_task
+    tokens = _stage_tokens(demos_path, tmp_path / "tokens", layer=0)  # params say layer -1
+    result = _train_stage(tmp_path, demos_path, tokens, {**STAGE, "train": {**SMALL["train"], "epochs": 1}})
+    assert result.returncode != 0
+    assert re.search(r"holds tokens of encoder \w+, but .*params.yaml's encoder is \w+: rerun its tokens stage",
+                     result.stderr), result.stderr[-2000:]
+    assert not (tmp_path / "models").exists()
+
+
+def test_two_process_torchrun_completes_on_cpu(synthetic_task, tmp_path):
+    demos_path, _ = synthetic_task
+    tokens = _stage_tokens(demos_path, tmp_path / "tokens")
+    params = {**STAGE, "train": {**SMALL["train"], "epochs": 2, "device": "cpu"}}
+    result = _train_stage(tmp_path, demos_path, tokens, params, nproc=2)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     metrics = yaml.safe_load((tmp_path / "metrics" / "vggt_dp" / "reach-v3.json").read_text())
     assert metrics["world_size"] == 2 and metrics["seeds"]["0"]["epochs"] == 2
@@ -140,7 +177,7 @@ def test_two_process_torchrun_completes_on_cpu(synthetic_task, tmp_path):
 @pytest.mark.parametrize("method", sorted(METHODS))
 def test_every_method_trains_and_reloads_through_the_one_trainer(synthetic_task, tmp_path, method):
     demos_path, tokens_path = synthetic_task
-    params = parse_params({**SMALL, "env": {"cameras": ["corner2"], "image_size": 28},
+    params = _params({**SMALL, "env": {"cameras": ["corner2"], "image_size": 28},
                            "methods": {**SMALL["methods"], "dp": {"widths": [8, 16]}, "dp3": {}, "state": {}},
                            "train": {**SMALL["train"], "epochs": 1}})
     p, spec = params.policy, METHODS[method]
@@ -165,3 +202,57 @@ def test_centred_tokens_are_fitted_on_the_training_tokens_and_saved_with_the_pol
     assert torch.isclose(encoder.token_scale, (tokens - tokens.mean(0)).pow(2).mean().sqrt().float(), rtol=1e-4)
     centred = (tokens.float() - encoder.token_mean) / encoder.token_scale
     assert abs(float(centred.mean())) < 1e-3 and abs(float(centred.std()) - 1) < 1e-2
+
+
+def test_a_changed_snapshot_schedule_retrains_and_writes_every_snapshot(synthetic_task, tmp_path):
+    params, data = _setup(synthetic_task)
+    _train(params, data, tmp_path, snapshot_epochs=[4])
+    result = _train(params, data, tmp_path, snapshot_epochs=[2, 4])  # e.g. eval.every_epochs 4 -> 2
+    assert result.resumed_from_epoch == 0
+    assert sorted(p.name for p in (tmp_path / "snapshots").iterdir()) == ["epoch_00002.pt", "epoch_00004.pt"]
+
+
+def test_a_finished_run_rerun_reports_what_it_measured(synthetic_task, tmp_path):
+    params, data = _setup(synthetic_task)
+    first = _train(params, data, tmp_path)
+    again = _train(params, data, tmp_path)  # e.g. `dvc repro -f`: nothing left to train
+    assert again.resumed_from_epoch == params.train.epochs
+    assert again.samples_per_s == first.samples_per_s > 0
+    assert again.final_losses == first.final_losses != {}
+
+
+def test_the_policy_carries_the_tokens_it_was_trained_on(synthetic_task, tmp_path):
+    params, data = _setup(synthetic_task)
+    _train(params, data, tmp_path, snapshot_epochs=[4], data_identity={"tokens": "abc123"})
+    for path in (tmp_path / FINAL_POLICY, tmp_path / "snapshots" / "epoch_00004.pt"):
+        assert load_policy(path).provenance["data"] == {"tokens": "abc123"}
+
+
+def test_a_damaged_checkpoint_is_set_aside_and_training_starts_over(synthetic_task, tmp_path):
+    params, data = _setup(synthetic_task)
+    _train(params, data, tmp_path)
+    checkpoint = tmp_path / CHECKPOINT
+    checkpoint.write_bytes(checkpoint.read_bytes()[:1000])  # a torn write
+    result = _train(params, data, tmp_path)
+    assert result.resumed_from_epoch == 0 and result.epochs == params.train.epochs
+    assert len(list(tmp_path.glob("checkpoint.damaged-*.pt"))) == 1
+    load_policy(tmp_path / FINAL_POLICY)
+
+
+def test_a_second_training_into_the_same_folder_fails_at_once_naming_the_first(synthetic_task, tmp_path):
+    from vggtdp.outputs import OutputLockedError, output_lock
+
+    params, data = _setup(synthetic_task)
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from vggtdp.outputs import output_lock\n"
+                               "with output_lock(sys.argv[1]): print('held', flush=True); time.sleep(60)",
+                               str(tmp_path)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(OutputLockedError, match=rf"training output {tmp_path} is being written by another "
+                                                     rf"process \(pid {holder.pid}"):
+            _train(params, data, tmp_path)
+    finally:
+        holder.kill()
+        holder.wait()
+    with output_lock(tmp_path):  # a killed writer holds nothing
+        pass

@@ -13,7 +13,8 @@ Layout of `<task>.zarr` (N steps in all, E episodes, V cameras, H = W = image si
     meta/episode_ends        int64   [E]       exclusive end index of each episode
     meta/episode_seeds       int64   [E]       the seed that reproduces each episode
 Root attributes: format, format_version, complete, task, cameras (intrinsics per camera), image_size,
-point_cloud settings, the params used, package versions and a summary of the generation.
+point_cloud settings, the params used, package versions, a summary of the generation and the sha256 of
+every chunk file (chunk_sha256, checked by open_demo_store).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import zarr
 
-from vggtdp.data.zarr_io import AtomicZarrGroup, count_chunk_files, expected_chunks, partial_path
+from vggtdp.data.zarr_io import AtomicZarrGroup, count_chunk_files, expected_chunks, hash_problem, partial_paths
 
 FORMAT = "vggtdp-demos"
 FORMAT_VERSION = 1
@@ -60,8 +61,12 @@ class DemoStoreWriter:
         self.store = AtomicZarrGroup(path, {**attrs, "format": FORMAT, "format_version": FORMAT_VERSION,
                                             "cameras_order": list(cameras)})
         self.path, self.root = self.store.path, self.store.root
-        self.arrays = {name: self.store.create_timeseries(name, shape, dtype, chunk_steps)
-                       for name, (shape, dtype) in _per_step_arrays(cameras, image_size, cloud_shape).items()}
+        try:
+            self.arrays = {name: self.store.create_timeseries(name, shape, dtype, chunk_steps)
+                           for name, (shape, dtype) in _per_step_arrays(cameras, image_size, cloud_shape).items()}
+        except BaseException:
+            self.store.abort()  # releases the store's lock
+            raise
         self.episode_ends: list[int] = []
         self.episode_seeds: list[int] = []
         self.n_steps = 0
@@ -81,8 +86,8 @@ class DemoStoreWriter:
         self.episode_seeds.append(int(seed))
 
     def commit(self, summary: dict) -> Path:
-        self.root.create_array("meta/episode_ends", data=np.array(self.episode_ends, dtype=np.int64))
-        self.root.create_array("meta/episode_seeds", data=np.array(self.episode_seeds, dtype=np.int64))
+        self.store.create_small("meta/episode_ends", np.array(self.episode_ends, dtype=np.int64))
+        self.store.create_small("meta/episode_seeds", np.array(self.episode_seeds, dtype=np.int64))
         return self.store.commit({"summary": summary})
 
     def abort(self) -> None:
@@ -135,7 +140,9 @@ def open_demo_store(path: str | Path) -> DemoStore:
     path = Path(path)
     regenerate = f"delete it and rerun its stage (`dvc repro demos@{path.stem}`)"
     if not path.exists():
-        hint = " (a `.partial` copy exists: its writer was interrupted)" if partial_path(path).exists() else ""
+        leftovers = partial_paths(path)
+        hint = (f" ({leftovers[0].name} exists: its writer was interrupted, or is still running)"
+                if leftovers else "")
         raise DemoStoreError(f"demo store {path} does not exist{hint}; run `dvc repro demos@{path.stem}`")
     try:
         root = zarr.open_group(path, mode="r")
@@ -168,17 +175,22 @@ def open_demo_store(path: str | Path) -> DemoStore:
         n_chunks, found = expected_chunks(array), count_chunk_files(path, name)
         if found != n_chunks:
             raise DemoStoreError(f"{path}: array {name} has {found} chunk files, expected {n_chunks}; {regenerate}")
+    problem = hash_problem(path, attrs)
+    if problem:
+        raise DemoStoreError(f"demo store {path}: {problem}; {regenerate}")
     return DemoStore(path, root)
 
 
 def verify_chunks(store: DemoStore) -> None:
-    """Read every array once (slow for big stores): catches truncated or corrupt chunk files."""
+    """Decode every chunk once (slow for big stores; open_demo_store's hashes already catch changed bytes)."""
     for name in _per_step_arrays(store.cameras, store.attrs["image_size"],
                                  tuple(store.attrs["point_cloud"]["shape"])):
-        try:
-            array = store[name]
-            for start in range(0, array.shape[0], array.chunks[0]):
+        array = store[name]
+        for start in range(0, array.shape[0], array.chunks[0]):
+            try:
                 array[start:start + array.chunks[0]]
-        except Exception as err:
-            raise DemoStoreError(f"{store.path}: array {name} has a corrupt chunk ({err}); delete the store "
-                                 f"and rerun `dvc repro demos@{store.path.stem}`") from None
+            except Exception as err:
+                raise DemoStoreError(
+                    f"demo store {store.path}: array {name} has a corrupt chunk (chunk {start // array.chunks[0]}, "
+                    f"steps {start}..; {type(err).__name__}: {err}); delete the store and rerun "
+                    f"`dvc repro demos@{store.path.stem}`") from None

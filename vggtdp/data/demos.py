@@ -21,6 +21,7 @@ from tqdm import tqdm
 from vggtdp.config import DemosConfig, EnvConfig, PointCloudConfig
 from vggtdp.data.demo_store import DemoStoreWriter
 from vggtdp.envs.metaworld_env import MetaWorldEnv
+from vggtdp.runtime import die_with_parent
 
 
 class DemoGenerationError(RuntimeError):
@@ -97,6 +98,8 @@ _worker_env: MetaWorldEnv | None = None
 def _start_worker(task: str, env_cfg: EnvConfig, point_cloud: PointCloudConfig) -> None:
     global _worker_env
     import vggtdp.envs  # noqa: F401  (headless GL settings in the fresh process)
+
+    die_with_parent()
 
     _worker_env = MetaWorldEnv(task, env_cfg, point_cloud)
 

@@ -5,7 +5,8 @@ Layout of `data/tokens/<task>.zarr`:
     meta/episode_ends    int64   [E]                copied from the demo store, to check alignment
 Root attributes: format, complete, task, cameras (the V views, in order), fingerprint (everything
 that changes the tokens: architecture, weights identity, resolution, layer, token selection, view
-mode, dtype), fingerprint_hash, weights ("sha256:..." or "random-seed-N"), demo_store summary.
+mode, dtype), fingerprint_hash, weights ("sha256:..." or "random-seed-N"), demo_store summary, and the
+sha256 of every chunk file (chunk_sha256, checked by open_token_store).
 
 Only encoder settings are in the fingerprint and in the stage's params, so changing the pruning
 ratio or a horizon never recomputes tokens, and changing the encoder always does.
@@ -23,7 +24,7 @@ import zarr
 from tqdm import tqdm
 
 from vggtdp.data.demo_store import DemoStore
-from vggtdp.data.zarr_io import AtomicZarrGroup, count_chunk_files, expected_chunks
+from vggtdp.data.zarr_io import AtomicZarrGroup, count_chunk_files, expected_chunks, hash_problem
 
 FORMAT = "vggtdp-tokens"
 FORMAT_VERSION = 1
@@ -74,7 +75,7 @@ def precompute_tokens(encoder, demos: DemoStore, cameras: list[str], out: str | 
                 tokens.append(batch, axis=0)
                 bar.update(end - begin)
                 bar.set_postfix(fps=f"{end / max(encode_time, 1e-9):.1f}")
-        store.root.create_array("meta/episode_ends", data=demos.episode_ends)
+        store.create_small("meta/episode_ends", demos.episode_ends)
         path = store.commit()
     return TokenSummary(frames=n, frames_per_s=n / max(encode_time, 1e-9), wall_s=time.perf_counter() - start,
                         store_bytes=_directory_bytes(path), weights=encoder.weights,
@@ -102,6 +103,9 @@ def open_token_store(path: str | Path, *, demos: DemoStore | None = None,
     tokens = root["tokens"]
     if count_chunk_files(path, "tokens") != expected_chunks(tokens):
         raise TokenStoreError(f"{path}: tokens has missing chunk files; {rerun}")
+    problem = hash_problem(path, attrs)
+    if problem:
+        raise TokenStoreError(f"token store {path}: {problem}; delete it and {rerun}")
     if demos is not None:
         ends = root["meta/episode_ends"][:]
         if tokens.shape[0] != demos.n_steps or not np.array_equal(ends, demos.episode_ends):

@@ -208,6 +208,14 @@ def build_frozen_encoder(arch: dict | str, checkpoint: str | None = None, seed: 
     return FrozenVGGTEncoder(aggregator, weights=weights, **options)
 
 
+def encoder_from_config(cfg, *, random_weights: bool = False) -> FrozenVGGTEncoder:
+    """The frozen encoder params.yaml's `encoder` section describes (an EncoderConfig), on the CPU;
+    `random_weights`: the same architecture without its checkpoint (the probes' baseline)."""
+    return build_frozen_encoder(cfg.arch, None if random_weights else cfg.checkpoint, cfg.seed, layer=cfg.layer,
+                                keep_register_tokens=cfg.keep_register_tokens, view_mode=cfg.view_mode,
+                                image_size=cfg.image_size, dtype=cfg.dtype)
+
+
 # ----------------------------------------------------------------------------- frame-wise token reuse
 
 

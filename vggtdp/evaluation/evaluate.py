@@ -8,9 +8,9 @@ import torch
 
 from vggtdp.config import Params
 from vggtdp.data.token_store import TokenStoreError
-from vggtdp.encoders.tokens import FrozenVGGTEncoder, build_frozen_encoder
+from vggtdp.encoders.tokens import FrozenVGGTEncoder, encoder_from_config
 from vggtdp.evaluation.rollout import RolloutSummary, make_vector_env, run_episodes
-from vggtdp.policies.diffusion import load_policy
+from vggtdp.policies.diffusion import DiffusionPolicy, load_policy
 from vggtdp.policies.methods import METHODS
 from vggtdp.runtime import resolve_device
 from vggtdp.training.trainer import SNAPSHOTS
@@ -20,16 +20,21 @@ def closed_loop_encoder(params: Params, tokens_path: str | Path | None) -> Froze
     """The frozen encoder for rollouts; refuses one whose tokens differ from those the policy learned on."""
     import zarr
 
-    e = params.encoder
-    encoder = build_frozen_encoder(e.arch, e.checkpoint, e.seed, layer=e.layer,
-                                   keep_register_tokens=e.keep_register_tokens, view_mode=e.view_mode,
-                                   image_size=e.image_size, dtype=e.dtype)
+    encoder = encoder_from_config(params.encoder)
     if tokens_path is not None:
         trained_on = zarr.open_group(tokens_path, mode="r").attrs["fingerprint_hash"]
         if trained_on != encoder.fingerprint_hash():
             raise TokenStoreError(f"the policy was trained on tokens of encoder {trained_on} ({tokens_path}), "
                                   f"but params.yaml's encoder is {encoder.fingerprint_hash()}: rerun tokens and train")
     return encoder.to(resolve_device(params.eval.device))
+
+
+def require_same_encoder(policy: DiffusionPolicy, encoder: FrozenVGGTEncoder, checkpoint: Path) -> None:
+    """A policy reads tokens only of the encoder whose tokens it was trained on (its provenance says which)."""
+    trained_on = policy.provenance.get("data", {}).get("tokens")
+    if trained_on != encoder.fingerprint_hash():
+        raise TokenStoreError(f"{checkpoint} was trained on tokens of encoder {trained_on}, but the params' "
+                              f"encoder is {encoder.fingerprint_hash()}: rerun its tokens and train stages")
 
 
 def snapshot_epochs(seed_dir: Path) -> dict[int, Path]:
@@ -60,6 +65,8 @@ class Evaluator:
     def evaluate(self, checkpoint: Path, seeds: list[int]) -> RolloutSummary:
         """Roll out `checkpoint` once from each of `seeds`."""
         policy = load_policy(checkpoint, map_location=resolve_device(self.params.eval.device))
+        if self.encoder is not None:
+            require_same_encoder(policy, self.encoder, checkpoint)
         return run_episodes(policy, self.method.obs_keys, self.vec_env, seeds, encoder=self.encoder)
 
     def close(self) -> None:

@@ -27,6 +27,7 @@ from vggtdp.config import EnvConfig, PointCloudConfig
 from vggtdp.encoders.tokens import FrameTokenCache, FrozenVGGTEncoder
 from vggtdp.envs.gym_env import MetaWorldGymEnv
 from vggtdp.policies.diffusion import DiffusionPolicy
+from vggtdp.runtime import die_with_parent
 
 
 @dataclass
@@ -48,8 +49,12 @@ class RolloutSummary:
     frames_encoded: int
 
 
-def _make_env(*args):
-    return lambda: MetaWorldGymEnv(*args)
+def _make_env(*args, in_worker: bool):
+    def make():
+        if in_worker:  # a process of its own: it goes when the evaluation is killed
+            die_with_parent()
+        return MetaWorldGymEnv(*args)
+    return make
 
 
 def make_vector_env(task: str, env_cfg: EnvConfig, cameras: list[str], *, n_envs: int, max_steps: int,
@@ -58,7 +63,7 @@ def make_vector_env(task: str, env_cfg: EnvConfig, cameras: list[str], *, n_envs
     """n_envs MetaWorld envs, each in its own process; `noise_degrees` perturbs `noise_cameras` (default all)."""
     env_cfg = dataclasses.replace(env_cfg, cameras=list(cameras))  # render only what the policy sees
     args = (task, env_cfg, cameras, max_steps, point_cloud, noise_degrees, noise_cameras)
-    fns = [_make_env(*args) for _ in range(n_envs)]
+    fns = [_make_env(*args, in_worker=n_envs > 1) for _ in range(n_envs)]
     if n_envs == 1:
         return gym.vector.SyncVectorEnv(fns, autoreset_mode=gym.vector.AutoresetMode.DISABLED)
     return gym.vector.AsyncVectorEnv(fns, context="spawn", autoreset_mode=gym.vector.AutoresetMode.DISABLED)

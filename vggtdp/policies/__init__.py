@@ -1,7 +1,6 @@
 """Diffusion policies: the method, separate from the task data. One DiffusionPolicy (1D FiLM U-Net +
-DDIM, normalizer inside) with a swappable observation encoder registered by name."""
+DDIM, normalizer inside) with a swappable observation encoder, one per method (vggtdp.methods)."""
 
-from vggtdp.policies import baseline_encoders  # noqa: F401  (registers "dp" and "dp3")
 from vggtdp.policies.diffusion import (
     DiffusionPolicy,
     load_policy,
@@ -11,18 +10,16 @@ from vggtdp.policies.diffusion import (
 )
 from vggtdp.policies.normalizer import MinMaxNormalizer, NormalizerDict, NotFittedError
 from vggtdp.policies.obs_encoders import (
-    OBS_ENCODERS,
     LowDimEncoder,
     ObservationEncoder,
     VGGTDPEncoder,
     build_obs_encoder,
-    register_obs_encoder,
 )
 from vggtdp.policies.unet import ConditionalUnet1D
 
 __all__ = [
-    "OBS_ENCODERS", "ConditionalUnet1D", "DiffusionPolicy", "LowDimEncoder", "MinMaxNormalizer",
+    "ConditionalUnet1D", "DiffusionPolicy", "LowDimEncoder", "MinMaxNormalizer",
     "NormalizerDict", "NotFittedError", "ObservationEncoder", "VGGTDPEncoder", "build_obs_encoder",
-    "load_policy", "policy_from_checkpoint_dict", "policy_from_hparams", "register_obs_encoder",
+    "load_policy", "policy_from_checkpoint_dict", "policy_from_hparams",
     "save_policy",
 ]

@@ -18,7 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from vggtdp.policies.obs_encoders import ObservationEncoder, _state, _window, register_obs_encoder
+from vggtdp.policies.obs_encoders import ObservationEncoder, _state, _window
 
 RESNET18_WIDTHS = (64, 128, 256, 512)
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -114,7 +114,6 @@ class CameraEncoder(nn.Module):
         return self.head(self.pool(self.backbone(images)))
 
 
-@register_obs_encoder("dp")
 class DPImageEncoder(ObservationEncoder):
     """Diffusion Policy's image encoder.
 
@@ -127,6 +126,8 @@ class DPImageEncoder(ObservationEncoder):
     [camera features..., state] for every frame, flattened: output_dim = To * (V * feature_dim + state_dim).
     `share_backbone` uses one CameraEncoder (trunk and head) for all cameras, as DP's share_rgb_model.
     """
+
+    name = "dp"
 
     normalized_keys = ("proprio", "gripper")
 
@@ -193,7 +194,6 @@ class DPImageEncoder(ObservationEncoder):
         return torch.cat([features, state.to(features.dtype)], dim=-1).flatten(1), {}
 
 
-@register_obs_encoder("dp3")
 class DP3PointEncoder(ObservationEncoder):
     """3D Diffusion Policy's encoder (DP3Encoder with PointNetEncoderXYZ, layernorm + final layernorm).
 
@@ -207,6 +207,8 @@ class DP3PointEncoder(ObservationEncoder):
     DP3 also min-max normalises the point cloud per coordinate; `normalize_points=True` does so too, by
     listing "point_cloud" in normalized_keys (the policy's normalizer must then be fitted on it).
     """
+
+    name = "dp3"
 
     def __init__(self, n_obs_steps: int, out_dim: int = 64, state_dim: int = 11, state_feature_dim: int = 64,
                  use_rgb: bool = False, normalize_points: bool = False):

@@ -13,6 +13,7 @@ that evaluation needs.
 from __future__ import annotations
 
 import copy
+import pickle
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -22,6 +23,7 @@ import torch.nn.functional as F
 from diffusers import DDIMScheduler
 from torch import Tensor, nn
 
+from vggtdp.outputs import save_atomic
 from vggtdp.policies.normalizer import NormalizerDict
 from vggtdp.policies.obs_encoders import ObservationEncoder, build_obs_encoder
 from vggtdp.policies.unet import ConditionalUnet1D
@@ -64,6 +66,9 @@ class DiffusionPolicy(nn.Module):
         self.n_obs_steps, self.n_action_steps = n_obs_steps, n_action_steps
         self.num_inference_steps, self.prediction_type = num_inference_steps, prediction_type
         self.proprio_loss_weight = proprio_loss_weight
+        # what it was trained on (the trainer sets it: the data identity, token-store fingerprint included),
+        # saved with the weights so evaluation can refuse observations from another encoder
+        self.provenance: dict[str, Any] = {}
 
         self.obs_encoder = obs_encoder
         self.unet = ConditionalUnet1D(action_dim, obs_encoder.output_dim, diffusion_step_embed_dim,
@@ -174,6 +179,7 @@ class DiffusionPolicy(nn.Module):
     def checkpoint_dict(self) -> dict[str, Any]:
         """Everything needed to rebuild the policy: `policy_from_checkpoint_dict(d)`."""
         return {"format": CHECKPOINT_FORMAT, "hparams": copy.deepcopy(self.hparams),
+                "provenance": copy.deepcopy(self.provenance),
                 "state_dict": {k: v.detach().cpu().clone() for k, v in self.state_dict().items()}}
 
 
@@ -190,14 +196,19 @@ def policy_from_checkpoint_dict(d: Mapping[str, Any],
         raise ValueError(f"not a policy checkpoint: format {d.get('format')!r}, expected {CHECKPOINT_FORMAT!r}")
     policy = policy_from_hparams(d["hparams"])
     policy.load_state_dict(d["state_dict"], strict=True)
+    policy.provenance = dict(d.get("provenance", {}))
     return policy.to(map_location)
 
 
 def save_policy(policy: DiffusionPolicy, path: str | Path) -> None:
-    torch.save(policy.checkpoint_dict(), path)
+    """Atomic: a kill mid-write leaves the previous file (or none), never a truncated one."""
+    save_atomic(policy.checkpoint_dict(), path)
 
 
 def load_policy(path: str | Path, map_location: str | torch.device = "cpu") -> DiffusionPolicy:
     """Rebuild a policy saved by save_policy, in eval mode."""
-    d = torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        d = torch.load(path, map_location="cpu", weights_only=True)
+    except (RuntimeError, EOFError, pickle.UnpicklingError) as err:  # truncated or not a torch file
+        raise ValueError(f"policy file {path} is damaged ({err}); delete it and rerun its train stage") from None
     return policy_from_checkpoint_dict(d, map_location).eval()

@@ -2,8 +2,8 @@
 
 An encoder turns a batch of observation windows (dict of [B, To, ...] tensors, To = n_obs_steps)
 into the U-Net's global condition [B, output_dim], and in the same pass any auxiliary losses
-(`encode`). Methods register under a name (`@register_obs_encoder`), so a checkpoint stores
-(name, hparams) and `build_obs_encoder(name, **hparams)` rebuilds the encoder.
+(`encode`). An encoder's `name` is its method's (vggtdp.methods declares which class each method
+uses), so a checkpoint stores (name, hparams) and `build_obs_encoder(name, **hparams)` rebuilds it.
 
 The policy min-max normalises the obs fields an encoder lists in `normalized_keys` before calling it.
 """
@@ -17,32 +17,24 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-OBS_ENCODERS: dict[str, type[ObservationEncoder]] = {}
 TOKEN_NORMS = ("none", "center")  # how VGGT tokens enter the projector: as they are, or centred per slot
 POOLS = ("mean", "attention")  # how the projector's tokens become one vector: their mean (paper) or learned attention
 
 
-def register_obs_encoder(name: str):
-    def register(cls: type[ObservationEncoder]) -> type[ObservationEncoder]:
-        if name in OBS_ENCODERS:
-            raise ValueError(f"observation encoder {name!r} is already registered ({OBS_ENCODERS[name]})")
-        cls.name = name
-        OBS_ENCODERS[name] = cls
-        return cls
-    return register
-
-
 def build_obs_encoder(name: str, **kwargs: Any) -> ObservationEncoder:
-    if name not in OBS_ENCODERS:
-        raise ValueError(f"unknown observation encoder {name!r}; registered: {sorted(OBS_ENCODERS)}")
-    return OBS_ENCODERS[name](**kwargs)
+    """The encoder of method `name` (see vggtdp.methods) with the saved constructor arguments."""
+    from vggtdp.methods import METHODS
+
+    if name not in METHODS:
+        raise ValueError(f"unknown observation encoder {name!r}; the methods are {sorted(METHODS)}")
+    return METHODS[name].encoder_class()(**kwargs)
 
 
 class ObservationEncoder(nn.Module):
     """Base class. Subclasses set `output_dim`, `n_obs_steps`, `hparams` (their constructor kwargs,
     plain values) and implement `encode`."""
 
-    name: ClassVar[str] = ""  # set by @register_obs_encoder
+    name: ClassVar[str] = ""  # the method's name in vggtdp.methods
     normalized_keys: tuple[str, ...] = ()  # obs fields the policy normalises before encoding
     fit_keys: tuple[str, ...] = ()  # training arrays `fit` reads; DiffusionPolicy.fit_normalizer checks them
     fit_keys_reason: str = ""  # why, and the way out, for that check's error
@@ -99,9 +91,10 @@ class _TransformerLayer(nn.TransformerEncoderLayer):
         return self.dropout1(attention.out_proj(mixed.transpose(1, 2).reshape(batch, length, width)))
 
 
-@register_obs_encoder("state")
 class LowDimEncoder(ObservationEncoder):
     """Low-dimensional baseline: each frame's state (default proprio + gripper) through an MLP."""
+
+    name = "state"
 
     def __init__(self, n_obs_steps: int, state_dim: int = 11, feature_dim: int = 64,
                  keys: tuple[str, ...] = ("proprio", "gripper")):
@@ -118,7 +111,6 @@ class LowDimEncoder(ObservationEncoder):
         return self.state_mlp(state).flatten(1), {}
 
 
-@register_obs_encoder("vggt_dp")
 class VGGTDPEncoder(ObservationEncoder):
     """VGGT-DP's trainable visual projector over precomputed frozen VGGT tokens, plus proprioception.
 
@@ -132,6 +124,8 @@ class VGGTDPEncoder(ObservationEncoder):
     Auxiliary "proprio" loss: a decoder D predicts the (normalised) proprio + gripper from C_t alone,
     never from the state input (that would let it copy instead of shaping the visual feature).
     """
+
+    name = "vggt_dp"
 
     normalized_keys = ("proprio", "gripper")
     fit_keys_reason = ("token_norm 'center' fits each token slot's mean on the training tokens [N, V, T, D]; "

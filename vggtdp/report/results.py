@@ -17,7 +17,7 @@ from vggtdp.pretraining.run import rotation_summary  # noqa: E402
 PAPER = json.loads((Path(__file__).with_name("paper_results.json")).read_text())
 
 
-def _name(method: str) -> str:
+def method_label(method: str) -> str:
     return PAPER["methods"].get(method, {"state": "state (39-d)"}.get(method, method))
 
 
@@ -62,10 +62,10 @@ def comparisons(table: dict, methods: list[str]) -> list[str]:
         for i, a in enumerate(done):
             for b in done[i + 1:]:
                 if intervals_overlap(row["ci95"][a], row["ci95"][b]):
-                    noise.append(f"{_name(a)} ~ {_name(b)}")
+                    noise.append(f"{method_label(a)} ~ {method_label(b)}")
                 else:
                     hi, lo = (a, b) if row["ours"][a][0] > row["ours"][b][0] else (b, a)
-                    apart.append(f"{_name(hi)} > {_name(lo)}")
+                    apart.append(f"{method_label(hi)} > {method_label(lo)}")
         if apart or noise:
             lines.append(f"{row['task']}: " + "; ".join(
                 ([f"outside the intervals: {', '.join(apart)}"] if apart else [])
@@ -90,7 +90,7 @@ def markdown(table: dict, methods: list[str], notes: list[str], labels: dict[str
     """`labels`: extra text for a method's column (VGGT-DP: the encoder weights it used);
     `geometry`: the pretrain stage's metrics, shown as a table; `diagnostics`: diagnostics_table's lines."""
     labels = labels or {}
-    head = "| task | " + " | ".join(f"{_name(m)}{' ' + labels[m] if m in labels else ''} (ours) | {_name(m)} (paper)"
+    head = "| task | " + " | ".join(f"{method_label(m)}{' ' + labels[m] if m in labels else ''} (ours) | {method_label(m)} (paper)"
                                     for m in methods) + " |"
     lines = ["# Results", "",
              "Success rate (%), mean ± std over training seeds of each seed's top-k evaluations, "
@@ -112,7 +112,7 @@ def markdown(table: dict, methods: list[str], notes: list[str], labels: dict[str
     for row in table["rows"]:
         for m in methods:
             sets = row["seed_sets"][m] or {}
-            lines.append(f"| {row['task']} | {_name(m)} | " + " | ".join(_count(sets.get(k)) for k in SEED_SETS) + " |")
+            lines.append(f"| {row['task']} | {method_label(m)} | " + " | ".join(_count(sets.get(k)) for k in SEED_SETS) + " |")
     lines.append("")
     lines += diagnostics or []
     if geometry:
@@ -146,7 +146,7 @@ def diagnostics_table(tasks: list[str], methods: list[str], eval_dir: Path, prob
             d = json.loads(path.read_text()).get("diagnostics") if path.exists() else None
             if d:
                 ol = d["open_loop"]
-                lines.append(f"| {task} | {_name(method)} condition | {r2(d['condition_probe'], 'object')} | "
+                lines.append(f"| {task} | {method_label(method)} condition | {r2(d['condition_probe'], 'object')} | "
                              f"{r2(d['condition_probe'], 'goal')} | {ol['chunk_mae']:.3f} | "
                              f"{ol['first_action_spread']:.3f} ({ol['demo_first_action_spread']:.3f}) |")
     return lines + [""]
@@ -185,9 +185,9 @@ def success_figure(table: dict, methods: list[str], out: Path) -> Path:
         paper = [r["paper"][method] or [np.nan, 0] for r in table["rows"]]
         errors = [[o[0] - c[0] for o, c in zip(ours, ci)], [c[1] - o[0] for o, c in zip(ours, ci)]]
         ax.bar(x + (2 * i) * width, [o[0] for o in ours], width, yerr=errors, capsize=2, color=colors(i),
-               label=f"{_name(method)} (ours, 95 % interval)")
+               label=f"{method_label(method)} (ours, 95 % interval)")
         ax.bar(x + (2 * i + 1) * width, [p[0] for p in paper], width, color=colors(i), alpha=0.35,
-               label=f"{_name(method)} (paper)")
+               label=f"{method_label(method)} (paper)")
     ax.set_xticks(x + width * (len(methods) - 0.5), [t.replace("-v3", "") for t in tasks], rotation=20, fontsize=8)
     ax.set_ylabel("success (%)")
     ax.set_ylim(0, 100)
@@ -229,7 +229,7 @@ def learning_curve_figure(rows: list[dict], tasks: list[str], methods: list[str]
             points = sorted((r["step"], r["success"], r["ci95"]) for r in rows if r["task"] == task and r["method"] == method)
             if points:
                 steps = [p[0] for p in points]
-                ax.plot(steps, [100 * p[1] for p in points], "o-", color=colors(i), label=_name(method))
+                ax.plot(steps, [100 * p[1] for p in points], "o-", color=colors(i), label=method_label(method))
                 ax.fill_between(steps, [100 * p[2][0] for p in points], [100 * p[2][1] for p in points],
                                 color=colors(i), alpha=0.12)
         ax.set_title(task, fontsize=9)

@@ -13,12 +13,14 @@ Data parallel: under `torchrun` every process trains on its shard of each epoch'
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import hashlib
 import json
 import logging
 import math
 import os
+import pickle
 import shutil
 import time
 from dataclasses import asdict, dataclass
@@ -35,7 +37,8 @@ from tqdm import tqdm
 from vggtdp.config import TrainConfig
 from vggtdp.data.sequence import WindowDataset
 from vggtdp.policies.diffusion import DiffusionPolicy, save_policy
-from vggtdp.runtime import resolve_device, resolve_dtype, save_atomic
+from vggtdp.outputs import output_lock, remove_scratch, save_atomic
+from vggtdp.runtime import resolve_device, resolve_dtype
 
 logger = logging.getLogger(__name__)
 CHECKPOINT = "checkpoint.pt"
@@ -76,6 +79,18 @@ def settings_fingerprint(cfg: TrainConfig, seed: int, policy: DiffusionPolicy, d
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
+def _load_checkpoint(path: Path, device) -> dict | None:
+    """The checkpoint, or None when it is damaged (a torn write of an older version, a bad disk): it is
+    moved aside with a warning and training starts over, rather than failing on every rerun."""
+    try:
+        return torch.load(path, map_location=device, weights_only=True)
+    except (RuntimeError, EOFError, pickle.UnpicklingError) as err:
+        damaged = path.with_name(f"{path.stem}.damaged-{int(time.time())}{path.suffix}")
+        os.replace(path, damaged)
+        logger.warning("%s is damaged (%s): moved to %s, training starts over", path, err, damaged.name)
+        return None
+
+
 def _to(batch, device):
     if isinstance(batch, dict):
         return {k: _to(v, device) for k, v in batch.items()}
@@ -92,7 +107,23 @@ def train_policy(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig,
                  data_identity: dict, seed: int = 0, snapshot_epochs: list[int] = (),
                  log_metrics: Callable[[dict, int], None] | None = None,
                  on_epoch_end: Callable[[int], None] | None = None, progress: bool = True) -> TrainResult:
+    """Train into `out_dir` (checkpoint, EMA snapshots after `snapshot_epochs`, the final policy), resuming
+    a run with the same settings; one writer at a time (a second fails at once, naming the first)."""
     out_dir = Path(out_dir)
+    follower = dist.is_available() and dist.is_initialized() and dist.get_rank() != 0  # rank 0 writes
+    with contextlib.nullcontext() if follower else output_lock(out_dir, "training output"):
+        if not follower:  # saves a killed run left half-written
+            remove_scratch(out_dir)
+            remove_scratch(out_dir / SNAPSHOTS)
+        return _train(policy, data, cfg, out_dir, data_identity=data_identity, seed=seed,
+                      snapshot_epochs=snapshot_epochs, log_metrics=log_metrics, on_epoch_end=on_epoch_end,
+                      progress=progress)
+
+
+def _train(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig, out_dir: Path, *,
+           data_identity: dict, seed: int, snapshot_epochs: list[int],
+           log_metrics: Callable[[dict, int], None] | None,
+           on_epoch_end: Callable[[int], None] | None, progress: bool) -> TrainResult:
     distributed = dist.is_available() and dist.is_initialized()
     rank, world = (dist.get_rank(), dist.get_world_size()) if distributed else (0, 1)
     if cfg.batch_size % world:
@@ -113,14 +144,15 @@ def train_policy(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig,
     ema = EMAModel(policy.parameters(), decay=cfg.ema_max_decay, min_decay=0.0, use_ema_warmup=True,
                    inv_gamma=1.0, power=cfg.ema_power)
     fingerprint = settings_fingerprint(cfg, seed, policy, data_identity, snapshot_epochs)
+    policy.provenance = {"data": data_identity, "train_fingerprint": fingerprint}
 
     start_epoch, step = 0, 0
     # what the run measured so far, kept in the checkpoint so a resumed (or already finished) run reports it
     trained = {"samples": 0, "train_s": 0.0, "losses": {}}
     checkpoint_path = out_dir / CHECKPOINT
     torch.manual_seed(seed + rank)  # noise, diffusion steps and token pruning
-    if checkpoint_path.exists():
-        state = torch.load(checkpoint_path, map_location=device, weights_only=True)
+    state = _load_checkpoint(checkpoint_path, device) if checkpoint_path.exists() else None
+    if state is not None:
         if state.get("fingerprint") == fingerprint:
             policy.load_state_dict(state["model"])
             ema.load_state_dict(state["ema"])

@@ -1,0 +1,49 @@
+"""VGGT-DP: a trainable projector over the frozen VGGT aggregator's cached tokens."""
+
+from dataclasses import dataclass
+from typing import Literal
+
+from vggtdp.checks import at_least, check
+from vggtdp.methods import register
+
+
+def _encoder_class():
+    from vggtdp.policies.obs_encoders import VGGTDPEncoder
+
+    return VGGTDPEncoder
+
+
+def _build(cfg, n_obs_steps, data):
+    tokens = data.arrays["tokens"]  # [N, V, 1 + N_p, 2C]
+    return _encoder_class()(
+        token_dim=tokens.shape[-1], n_views=tokens.shape[1], n_obs_steps=n_obs_steps,
+        n_patch_tokens=tokens.shape[2] - 1, width=cfg.width, layers=cfg.layers, heads=cfg.heads,
+        condition_dim=cfg.condition_dim, proprio_dim=cfg.proprio_dim, prune_ratio=cfg.prune_ratio,
+        prune_at_inference=cfg.prune_at_inference, token_norm=cfg.token_norm, pool=cfg.pool)
+
+
+@register("vggt_dp", obs_keys=("tokens", "proprio", "gripper"), build_encoder=_build, encoder_class=_encoder_class,
+          cameras=lambda params: params.encoder_cameras)
+@dataclass
+class VGGTDPMethodConfig:
+    """VGGT-DP's projector over frozen tokens, token pruning and proprioception loss."""
+
+    width: int = 128  # Transformer encoder width (an input projection maps the 2C-wide tokens to it)
+    layers: int = 2
+    heads: int = 4
+    condition_dim: int = 64  # C_t (paper: 64)
+    proprio_dim: int = 64  # feature of p_t concatenated with C_t
+    prune_ratio: float = 0.5  # fraction of patch tokens dropped per view in training; the camera token stays
+    prune_at_inference: bool = False
+    proprio_loss_weight: float = 1.0  # lambda of L_proprio
+    token_norm: Literal["none", "center"] = "center"  # subtract each token slot's training mean; none: the paper's raw tokens
+    pool: Literal["mean", "attention"] = "mean"  # tokens -> one vector: the mean (paper) or learned attention
+
+    def __post_init__(self):
+        for name in ("width", "layers", "heads", "condition_dim", "proprio_dim"):
+            at_least(f"methods.vggt_dp.{name}", getattr(self, name), 1)
+        check(self.width % self.heads == 0, "methods.vggt_dp.heads", self.heads,
+              f"must divide methods.vggt_dp.width ({self.width})")
+        check(0.0 <= self.prune_ratio < 1.0, "methods.vggt_dp.prune_ratio", self.prune_ratio, "must be in [0, 1)")
+        check(self.proprio_loss_weight >= 0, "methods.vggt_dp.proprio_loss_weight", self.proprio_loss_weight,
+              "must be >= 0")

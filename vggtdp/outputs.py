@@ -1,0 +1,82 @@
+"""Writing outputs safely: one writer per output, and no half-written file under an output's name.
+
+`output_lock(path)` holds an exclusive lock beside the output (`<path>.writer-lock`) for as long as a
+writer works on it; a second writer fails at once with an error naming the holder's pid. The lock is
+the kernel's (flock): a killed writer releases it, so a stale lock file never blocks anyone.
+`temporary_path(path)` names a scratch file or folder unique to this writer, and `save_atomic` writes
+through one and renames it into place, so a kill mid-write leaves the previous file intact.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import os
+import uuid
+from pathlib import Path
+from typing import Iterator
+
+import torch
+
+LOCK_SUFFIX = ".writer-lock"
+
+
+class OutputLockedError(RuntimeError):
+    """Another process is writing the same output."""
+
+
+def temporary_path(path: str | Path, kind: str = "tmp") -> Path:
+    """`<path>.<kind>-<pid>-<random>`: two writers never share a scratch name."""
+    path = Path(path)
+    return path.with_name(f"{path.name}.{kind}-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+
+
+@contextlib.contextmanager
+def output_lock(path: str | Path, what: str = "output", *, wait: bool = False) -> Iterator[Path]:
+    """Hold the exclusive writer lock of `path`; if another process holds it, raise OutputLockedError
+    (or, with `wait`, block until it is released)."""
+    path = Path(path)
+    lock_path = path.with_name(path.name + LOCK_SUFFIX)
+    lock_path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+        except BlockingIOError:
+            holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "unknown"
+            raise OutputLockedError(
+                f"{what} {path} is being written by another process (pid {holder}, lock {lock_path}): "
+                f"wait for it to finish or stop it, then rerun") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        try:
+            yield path
+        finally:
+            os.ftruncate(fd, 0)  # the lock file stays (removing it would race a waiting writer), empty
+            fcntl.flock(fd, fcntl.LOCK_UN)
+    finally:
+        os.close(fd)
+
+
+def remove_scratch(folder: str | Path) -> list[Path]:
+    """Delete the scratch files (`*.tmp-<pid>-<hex>`) that killed writers left in `folder`; call it only
+    while holding the folder's writer lock, when no live writer can own one."""
+    stale = sorted(Path(folder).glob("*.tmp-*")) if Path(folder).is_dir() else []
+    for path in stale:
+        path.unlink(missing_ok=True)
+    return stale
+
+
+def save_atomic(obj, path: str | Path) -> None:
+    """torch.save to a name unique to this writer, flushed to disk, then renamed onto `path`."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = temporary_path(path)
+    try:
+        with open(tmp, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
