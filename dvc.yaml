@@ -13,7 +13,7 @@ stages:
       - vggtdp/envs/cameras.py
       - vggtdp/envs/metaworld_env.py
       - vggtdp/envs/pointcloud.py
-      - vggtdp/methods/__init__.py
+      - vggtdp/methods
       - vggtdp/outputs.py
       - vggtdp/pipeline.py
       - vggtdp/pretraining
@@ -47,7 +47,7 @@ stages:
         - vggtdp/envs/cameras.py
         - vggtdp/envs/metaworld_env.py
         - vggtdp/envs/pointcloud.py
-        - vggtdp/methods/__init__.py
+        - vggtdp/methods
         - vggtdp/outputs.py
         - vggtdp/pipeline.py
         - vggtdp/report/__init__.py
@@ -79,7 +79,7 @@ stages:
         - vggtdp/data/token_store.py
         - vggtdp/data/zarr_io.py
         - vggtdp/encoders
-        - vggtdp/methods/__init__.py
+        - vggtdp/methods
         - vggtdp/outputs.py
         - vggtdp/pipeline.py
         - vggtdp/runtime.py
@@ -110,10 +110,11 @@ stages:
         - vggtdp/envs/pointcloud.py
         - vggtdp/evaluation/__init__.py
         - vggtdp/evaluation/diagnostics.py
-        - vggtdp/methods/__init__.py
+        - vggtdp/methods
         - vggtdp/outputs.py
         - vggtdp/pipeline.py
         - vggtdp/policies/__init__.py
+        - vggtdp/policies/baseline_encoders.py
         - vggtdp/policies/diffusion.py
         - vggtdp/policies/normalizer.py
         - vggtdp/policies/obs_encoders.py
@@ -151,15 +152,10 @@ stages:
       - vggtdp/data/token_store.py
       - vggtdp/data/zarr_io.py
       - vggtdp/encoders
-      - vggtdp/methods/__init__.py
+      - vggtdp/methods
       - vggtdp/outputs.py
       - vggtdp/pipeline.py
-      - vggtdp/policies/__init__.py
-      - vggtdp/policies/diffusion.py
-      - vggtdp/policies/methods.py
-      - vggtdp/policies/normalizer.py
-      - vggtdp/policies/obs_encoders.py
-      - vggtdp/policies/unet.py
+      - vggtdp/policies
       - vggtdp/runtime.py
       - vggtdp/tracking.py
       - vggtdp/training
@@ -194,15 +190,10 @@ stages:
       - vggtdp/data/token_store.py
       - vggtdp/data/zarr_io.py
       - vggtdp/encoders
-      - vggtdp/methods/__init__.py
+      - vggtdp/methods
       - vggtdp/outputs.py
       - vggtdp/pipeline.py
-      - vggtdp/policies/__init__.py
-      - vggtdp/policies/diffusion.py
-      - vggtdp/policies/methods.py
-      - vggtdp/policies/normalizer.py
-      - vggtdp/policies/obs_encoders.py
-      - vggtdp/policies/unet.py
+      - vggtdp/policies
       - vggtdp/runtime.py
       - vggtdp/tracking.py
       - vggtdp/training
@@ -242,15 +233,10 @@ stages:
       - vggtdp/encoders
       - vggtdp/envs
       - vggtdp/evaluation
-      - vggtdp/methods/__init__.py
+      - vggtdp/methods
       - vggtdp/outputs.py
       - vggtdp/pipeline.py
-      - vggtdp/policies/__init__.py
-      - vggtdp/policies/diffusion.py
-      - vggtdp/policies/methods.py
-      - vggtdp/policies/normalizer.py
-      - vggtdp/policies/obs_encoders.py
-      - vggtdp/policies/unet.py
+      - vggtdp/policies
       - vggtdp/pretraining/__init__.py
       - vggtdp/pretraining/probe.py
       - vggtdp/runtime.py
@@ -269,6 +255,8 @@ stages:
       - policy.horizon
       - policy.n_obs_steps
       - policy.n_action_steps
+    outs:
+      - videos/${item.method}/${item.task}   # GIFs of the first eval.video_episodes episodes of every snapshot
     metrics:
       - metrics/eval/${item.method}/${item.task}.json:
           cache: false
@@ -291,15 +279,10 @@ stages:
       - vggtdp/encoders
       - vggtdp/envs
       - vggtdp/evaluation
-      - vggtdp/methods/__init__.py
+      - vggtdp/methods
       - vggtdp/outputs.py
       - vggtdp/pipeline.py
-      - vggtdp/policies/__init__.py
-      - vggtdp/policies/diffusion.py
-      - vggtdp/policies/methods.py
-      - vggtdp/policies/normalizer.py
-      - vggtdp/policies/obs_encoders.py
-      - vggtdp/policies/unet.py
+      - vggtdp/policies
       - vggtdp/pretraining/__init__.py
       - vggtdp/pretraining/probe.py
       - vggtdp/runtime.py
@@ -321,6 +304,8 @@ stages:
       - policy.horizon
       - policy.n_obs_steps
       - policy.n_action_steps
+    outs:
+      - videos/${item.method}/${item.task}   # GIFs of the first eval.video_episodes episodes of every snapshot
     metrics:
       - metrics/eval/${item.method}/${item.task}.json:
           cache: false
@@ -339,18 +324,13 @@ stages:
       - vggtdp/data/zarr_io.py
       - vggtdp/encoders
       - vggtdp/envs
-      - vggtdp/evaluation/__init__.py
-      - vggtdp/evaluation/evaluate.py
-      - vggtdp/evaluation/rollout.py
-      - vggtdp/methods/__init__.py
+      - vggtdp/evaluation
+      - vggtdp/methods
       - vggtdp/outputs.py
       - vggtdp/pipeline.py
-      - vggtdp/policies/__init__.py
-      - vggtdp/policies/diffusion.py
-      - vggtdp/policies/methods.py
-      - vggtdp/policies/normalizer.py
-      - vggtdp/policies/obs_encoders.py
-      - vggtdp/policies/unet.py
+      - vggtdp/policies
+      - vggtdp/pretraining/__init__.py
+      - vggtdp/pretraining/probe.py
       - vggtdp/runtime.py
       - vggtdp/tracking.py
       - vggtdp/training
@@ -381,7 +361,7 @@ stages:
       - vggtdp/checks.py
       - vggtdp/config.py
       - vggtdp/encoders
-      - vggtdp/methods/__init__.py
+      - vggtdp/methods
       - vggtdp/outputs.py
       - vggtdp/pipeline.py
       - vggtdp/runtime.py
@@ -425,7 +405,7 @@ stages:
       - vggtdp/envs/pointcloud.py
       - vggtdp/evaluation/__init__.py
       - vggtdp/evaluation/protocol.py
-      - vggtdp/methods/__init__.py
+      - vggtdp/methods
       - vggtdp/outputs.py
       - vggtdp/pipeline.py
       - vggtdp/pretraining
@@ -436,6 +416,7 @@ stages:
       - metrics/eval
       - metrics/probe
       - metrics/train             # training steps of each snapshot, for the learning curves
+      - videos                    # the report links each cell's GIFs
       - metrics/viewpoint.json
       - metrics/pretrain.json
       - bench/latency.png

@@ -131,6 +131,7 @@ eval:                        # the paper's protocol (every 200 epochs, 20 episod
   check_episodes: 10         # ... and this many check seeds from check_seed, on which nothing was chosen
   check_seed: 200000
   diagnostics: true          # the best snapshot's condition probed and run open loop (needs probe@<task>)
+  video_episodes: 4          # the first 4 episodes of every snapshot, rendered every step -> videos/<method>/<task>/*.gif
   device: auto
   threads: 1
 

@@ -64,7 +64,8 @@ def run_cell(method: str, task: str, profile: str, work: Path, log) -> dict:
                "--out-dir", str(models), "--metrics-dir", str(metrics / "train")], log)
     train_s = time.time() - started
     run_stage(["stages/eval.py", *common, "--method", method, "--demos-dir", str(demos), "--tokens-dir", str(tokens),
-               "--models-dir", str(models), "--metrics-dir", str(metrics / "eval")], log)
+               "--models-dir", str(models), "--metrics-dir", str(metrics / "eval"), "--videos-dir", str(work / "videos")],
+              log)
     result = json.loads((metrics / "eval" / method / f"{task}.json").read_text())
     result["train"] = json.loads((metrics / "train" / method / f"{task}.json").read_text())
     result["train_stage_wall_s"] = train_s

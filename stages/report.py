@@ -8,8 +8,8 @@ import sys
 from pathlib import Path
 
 from vggtdp.config import load_params
-from vggtdp.report.results import (diagnostics_table, learning_curve_figure, learning_curves, markdown, results_table,
-                                   success_figure, viewpoint_figure)
+from vggtdp.report.results import (diagnostics_table, learning_curve_figure, learning_curves, markdown, phase_lines,
+                                   results_table, success_figure, viewpoint_figure)
 from vggtdp.tracking import stage_run
 
 
@@ -21,6 +21,7 @@ def main() -> int:
     parser.add_argument("--latency", default="bench/latency.png")
     parser.add_argument("--geometry", default="metrics/pretrain.json")
     parser.add_argument("--probe-dir", default="metrics/probe")
+    parser.add_argument("--videos-dir", default="videos")
     parser.add_argument("--train-dir", default="metrics/train")
     parser.add_argument("--curves", default="plots/learning_curves.json")
     parser.add_argument("--out-dir", default="report")
@@ -48,7 +49,8 @@ def main() -> int:
              "the scale in params.yaml."]
     (out / "results.json").write_text(json.dumps({"table": table, "viewpoint": viewpoint, "notes": notes,
                                                   "column_labels": labels, "geometry": geometry}, indent=2) + "\n")
-    diagnostics = diagnostics_table(tasks, methods, Path(args.eval_dir), Path(args.probe_dir))
+    diagnostics = (phase_lines(tasks, methods, Path(args.eval_dir), Path(args.videos_dir), out)
+                   + diagnostics_table(tasks, methods, Path(args.eval_dir), Path(args.probe_dir)))
     (out / "results.md").write_text(markdown(table, methods, notes, labels, geometry, diagnostics))
     success_figure(table, methods, out / "success.png")
     curves = learning_curves(tasks, methods, Path(args.eval_dir), Path(args.train_dir))

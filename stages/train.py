@@ -56,7 +56,7 @@ def main() -> int:
     identity = {"demos": demos.attrs.get("summary"), "episode_seeds": demos["meta/episode_seeds"][:].tolist(),
                 "tokens": token_hash}
     out = Path(args.out_dir) / args.method / args.task
-    name = f"train@{args.method}-{args.task}"
+    name = method.stage("train", args.task)
     logged = {"method": args.method, "task": args.task, "policy": asdict(params.policy), "train": asdict(cfg),
               "method_config": asdict(params.method(args.method)), "world_size": world, "windows": len(data),
               "snapshot_epochs": snapshot_epochs}

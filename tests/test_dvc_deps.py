@@ -48,9 +48,10 @@ def test_the_baselines_stages_do_not_read_the_token_store_or_the_encoder():
             assert family == "${pipeline.token_methods}" and reads_tokens and "encoder" in stage["params"]
 
 
-def test_a_stage_run_hashes_the_code_dvc_lists(tmp_path):
+def test_a_stage_run_hashes_the_code_dvc_lists(tmp_path, monkeypatch):
     import mlflow
 
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)  # an earlier test's store, exported by MLflow
     from vggtdp.config import TrackingConfig
     from vggtdp.tracking import stage_run
 

@@ -40,7 +40,8 @@ TINY = {
                            "frame_stride": 2}},
     "train": {"epochs": 1, "batch_size": 16, "warmup_steps": 1},
     "bench": {"n_obs_steps": [1, 2], "batch_sizes": [1, 2], "warmup": 0, "repeats": 1, "threads": 1},
-    "eval": {"n_episodes": 2, "max_steps": 10, "every_epochs": 1, "n_envs": 2, "demo_episodes": 1, "check_episodes": 2},
+    "eval": {"n_episodes": 2, "max_steps": 10, "every_epochs": 1, "n_envs": 2, "demo_episodes": 1, "check_episodes": 2,
+             "video_episodes": 2},
     "diagnose": {"n_episodes": 8, "projector_steps": 2, "threads": 1},
 }
 
@@ -137,6 +138,11 @@ def test_dvc_repro_runs_the_pipeline_and_reruns_only_what_changed(project):
     assert "| DP (ours) | DP (paper) | DP3 (ours) | DP3 (paper) |" in report  # all three columns
     assert f"VGGT-DP [cpu-small, {Path(CHECKPOINT).name} (sha256:" in report  # the weights it used
     assert "Encoder geometry" in report and "Where the episode's information goes" in report
+    assert "How far the failures got" in report and "../videos/vggt_dp/reach-v3/" in report  # videos linked
+    gifs = sorted((copy / "videos" / "vggt_dp" / "reach-v3").glob("*.gif"))
+    assert len(gifs) == 2 and all(g.stat().st_size > 0 for g in gifs)  # eval.video_episodes of the one snapshot
+    phases = json.loads((copy / "metrics" / "eval" / "vggt_dp" / "reach-v3.json").read_text())["phases"]
+    assert phases["best"]["all"]["episodes"] == 2 and "final_to_goal_cm" in phases["best"]["all"]
     assert "(n=2)" in report and "its demo seeds" in report  # every rate with its episodes
     assert json.loads((copy / "plots" / "learning_curves.json").read_text())[0]["step"] > 0
     for figure in ("success.png", "learning_curves.png", "viewpoint.png", "latency.png"):
@@ -152,6 +158,11 @@ def test_dvc_repro_runs_the_pipeline_and_reruns_only_what_changed(project):
     assert demo_run.data.metrics["episodes_kept"] == 1 and demo_run.data.params["demos.n_episodes"] == "1"
     token_run = next(r for r in runs if r.info.run_name == "tokens@reach-v3")
     assert token_run.data.metrics["frames_per_s"] > 0 and token_run.data.tags["encoder_weights"].startswith("sha256:")
+    import mlflow
+
+    eval_run = next(r for r in runs if r.info.run_name == "eval_on_tokens@vggt_dp-reach-v3")
+    client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{copy / 'mlflow.db'}")
+    assert len(client.list_artifacts(eval_run.info.run_id, "videos")) == 2  # the rollout GIFs
     pretrain_run = next(r for r in runs if r.info.run_name == "pretrain")
     assert "pretrain/camera" in pretrain_run.data.metrics and "probe.pretrained.mean_r2" in pretrain_run.data.metrics
     assert "up to date" in _run(["dvc", "status"], copy, env).lower()
@@ -167,7 +178,7 @@ def test_dvc_repro_runs_the_pipeline_and_reruns_only_what_changed(project):
     params["policy"]["horizon"] = 16
     (copy / "params.yaml").write_text(yaml.safe_dump(params))
     status = _run(["dvc", "status"], copy, env)
-    assert "tokens@" not in status and "demos@" not in status and "train@" in status
+    assert not re.search(r"^(tokens|demos)@", status, re.M) and re.search(r"^train(_on_tokens)?@", status, re.M)
     params["policy"]["horizon"] = 8
     (copy / "params.yaml").write_text(yaml.safe_dump(params))
     assert "up to date" in _run(["dvc", "status"], copy, env).lower()
@@ -187,8 +198,32 @@ def test_dvc_repro_runs_the_pipeline_and_reruns_only_what_changed(project):
     params["encoder"]["layer"] = 0
     (copy / "params.yaml").write_text(yaml.safe_dump(params))
     status = _run(["dvc", "status"], copy, env)
-    assert "tokens@reach-v3" in status and "train_on_tokens@vggt_dp-reach-v3" in status and "demos@" not in status
+    assert re.search(r"^tokens@reach-v3", status, re.M) and "train_on_tokens@vggt_dp-reach-v3" in status
+    assert not re.search(r"^demos@", status, re.M)
     assert not re.search(r"^(train|eval)@", status, re.M), status  # DP, DP3 and state stay up to date
+
+
+@pytest.mark.slow
+def test_outputs_pushed_to_a_remote_come_back_in_a_fresh_clone_with_nothing_to_rerun(project, tmp_path):
+    """README "Sharing data and models": `dvc push` to a shared folder, then a new clone pulls the stores
+    and models instead of recomputing them."""
+    copy, env = project
+    params = yaml.safe_load((copy / "params.yaml").read_text())
+    params["encoder"]["layer"] = -1  # back to what the last `dvc repro` ran
+    (copy / "params.yaml").write_text(yaml.safe_dump(params))
+    assert "up to date" in _run(["dvc", "status"], copy, env).lower()
+    remote = tmp_path / "remote"
+    _run(["dvc", "remote", "add", "-d", "shared", str(remote)], copy, env)
+    _run(["git", "add", "-A"], copy, env)
+    _run(["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "results and remote"], copy, env)
+    _run(["dvc", "push"], copy, env)
+    clone = tmp_path / "clone"
+    _run(["git", "clone", "-q", str(copy), str(clone)], tmp_path, env)
+    _run(["dvc", "pull"], clone, env)
+    assert (clone / "data" / "demos" / "reach-v3.zarr" / "zarr.json").exists()
+    assert (clone / "models" / "vggt_dp" / "reach-v3" / "seed_0" / "policy.pt").exists()
+    status = _run(["dvc", "status"], clone, env)
+    assert "up to date" in status.lower(), status
 
 
 def test_the_shipped_encoder_weights_are_what_the_pretrain_stage_would_make():

@@ -41,7 +41,8 @@ def test_a_terminated_stage_ends_its_run_as_killed(tmp_path):
     assert _statuses(uri) == ["KILLED"]
 
 
-def test_a_run_whose_process_died_is_ended_by_the_next_run_of_its_stage(tmp_path):
+def test_a_run_whose_process_died_is_ended_by_the_next_run_of_its_stage(tmp_path, monkeypatch):
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)  # an earlier test's store, exported by MLflow
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     process = _start(uri, tmp_path)
     os.kill(process.pid, signal.SIGKILL)

@@ -441,6 +441,9 @@ class EvalConfig:
     # the best snapshot's condition probed and its open loop on the demos (needs the probe stage's frames);
     # false: success only, as a campaign that reads nothing else wants
     diagnostics: bool = True
+    # the first this many protocol episodes of every snapshot render every frame and are saved as GIFs
+    # (the eval stage's videos/<method>/<task>/, and MLflow), successes and failures named so
+    video_episodes: int = 4
     device: str = "auto"
     threads: int = 1
 
@@ -449,7 +452,7 @@ class EvalConfig:
             _at_least("eval.snapshots", self.snapshots, 1)
         for name in ("n_episodes", "max_steps", "every_epochs", "top_k", "n_envs", "threads"):
             _at_least(f"eval.{name}", getattr(self, name), 1)
-        for name in ("demo_episodes", "check_episodes", "seed", "check_seed"):
+        for name in ("demo_episodes", "check_episodes", "video_episodes", "seed", "check_seed"):
             _at_least(f"eval.{name}", getattr(self, name), 0)
         _check_device("eval.device", self.device)
         _check(not set(range(self.seed, self.seed + self.n_episodes))

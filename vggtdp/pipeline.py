@@ -26,10 +26,20 @@ def _module_file(name: str) -> Path | None:
     return path.with_suffix(".py") if path.with_suffix(".py").is_file() else None
 
 
+# Packages that import every module of theirs by convention (pkgutil): importing one imports them all.
+# Their modules' function-level imports are not followed: a method module's encoder import runs only when
+# a policy is built, and every stage that builds one imports vggtdp.policies, which imports every encoder.
+REGISTRIES = (f"{PACKAGE}/methods",)
+
+
 def _imported(file: Path) -> set[str]:
-    """Project modules `file` imports (an imported name that is itself a module counts as one)."""
+    """Project modules `file` imports, at module level and inside functions (an imported name that is
+    itself a module counts as one)."""
+    tree = ast.parse(file.read_text(), str(file))
+    in_registry = any(file.is_relative_to(ROOT / r) for r in REGISTRIES)
+    nodes = tree.body if in_registry else list(ast.walk(tree))
     names = set()
-    for node in ast.walk(ast.parse(file.read_text(), str(file))):
+    for node in nodes:
         if isinstance(node, ast.Import):
             names |= {a.name for a in node.names if a.name.split(".")[0] == PACKAGE}
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and (node.module or "").split(".")[0] == PACKAGE:
@@ -50,6 +60,9 @@ def imported_files(script: str | Path) -> set[Path]:
         for name in _imported(file):
             parts = name.split(".")
             todo += [f for i in range(1, len(parts) + 1) if (f := _module_file(".".join(parts[:i])))]
+        for registry in REGISTRIES:
+            if file == ROOT / registry / "__init__.py":
+                todo += sorted(_python_files(ROOT / registry))
     return seen
 
 

@@ -108,6 +108,7 @@ eval:                        # the paper's protocol (every 200 epochs, 20 episod
   check_episodes: 0
   check_seed: 200000
   diagnostics: false
+  video_episodes: 0
   device: auto
   threads: 1
 

@@ -12,11 +12,11 @@ from vggtdp.policies.diffusion import DiffusionPolicy
 from vggtdp.policies.obs_encoders import LowDimEncoder, VGGTDPEncoder
 
 
-def _policy(encoder, n_action_steps=4):
+def _policy(encoder, n_action_steps=4, **arrays):
     policy = DiffusionPolicy(encoder, horizon=8, n_obs_steps=2, n_action_steps=n_action_steps, down_dims=(16, 32),
                              diffusion_step_embed_dim=16)
     policy.fit_normalizer({"action": torch.rand(50, 4) * 2 - 1, "proprio": torch.randn(50, 10),
-                           "gripper": torch.rand(50, 1)})
+                           "gripper": torch.rand(50, 1), **arrays})
     return policy
 
 
@@ -61,7 +61,8 @@ def test_a_short_real_rollout_through_the_eval_code_path():
     obs_encoder = VGGTDPEncoder(token_dim=encoder.token_dim, n_views=2, n_obs_steps=2,
                                 n_patch_tokens=encoder.num_tokens - 1, width=16, layers=1, heads=2,
                                 condition_dim=8, proprio_dim=8)
-    policy = _policy(obs_encoder)
+    # the training tokens the default centred tokens are fitted on
+    policy = _policy(obs_encoder, tokens=torch.randn(50, 2, encoder.num_tokens, encoder.token_dim))
     vec = make_vector_env("reach-v3", EnvConfig(image_size=28), ["corner2", "topview"], n_envs=2, max_steps=10)
     try:
         paths = {False: [], True: []}
@@ -138,3 +139,26 @@ def test_a_damaged_policy_file_is_named_with_the_fix(tmp_path):
     path.write_bytes(path.read_bytes()[:500])
     with pytest.raises(ValueError, match=rf"policy file {path} is damaged .*delete it and rerun its train stage"):
         load_policy(path)
+
+
+def test_episodes_carry_their_phases_and_recorded_ones_come_back_as_videos(tmp_path):
+    from vggtdp.evaluation.evaluate import phase_table, write_videos
+
+    policy = _policy(LowDimEncoder(n_obs_steps=2))
+    vec = make_vector_env("pick-out-of-hole-v3", EnvConfig(image_size=28), ["corner2", "topview"], n_envs=2,
+                          max_steps=12)
+    try:
+        summary = run_episodes(policy, ("proprio", "gripper"), vec, seeds=[100, 101, 102], record={101})
+    finally:
+        vec.close()
+    for episode in summary.episodes:
+        assert set(episode.phases) == {"near_object", "grasp_success", "object_moved_m", "min_obj_to_target_m",
+                                       "final_obj_to_target_m"}
+        assert episode.phases["min_obj_to_target_m"] <= episode.phases["final_obj_to_target_m"]
+    assert list(summary.videos) == [101]
+    assert summary.videos[101].shape == (summary.episodes[1].length + 1, 28, 2 * 28, 3)  # both views side by side
+    table = phase_table(summary.episodes)
+    assert table["all"]["episodes"] == 3 and table["failures"]["episodes"] == 3 - sum(e.success for e in summary.episodes)
+    assert "final_to_goal_cm" in table["all"]
+    (path,) = write_videos(summary, tmp_path, "epoch_00001")
+    assert path.name.startswith("epoch_00001_seed101_") and path.stat().st_size > 0

@@ -42,7 +42,8 @@ def demo(length=40, seed=0):
                 "tokens": torch.stack([tokens[frames(i, TO)] for i in starts])},
         "action": torch.stack([action[frames(i, H)] for i in starts]),
     }
-    arrays = {"action": action, "proprio": proprio, "gripper": gripper}
+    # the training arrays a WindowDataset gives the normalizer (tokens: for the default centred tokens)
+    arrays = {"action": action, "proprio": proprio, "gripper": gripper, "tokens": tokens}
     return windows, arrays
 
 
@@ -98,6 +99,7 @@ class TestLoss:
 
     def test_centred_tokens_need_the_training_tokens_to_fit(self):
         windows, arrays = demo()
+        arrays.pop("tokens")
         policy = DiffusionPolicy(VGGTDPEncoder(token_dim=D, n_views=V, n_obs_steps=TO, n_patch_tokens=NP, width=32,
                                                layers=1, heads=2, token_norm="center"),
                                  horizon=H, n_obs_steps=TO, n_action_steps=TA, down_dims=(32, 64))

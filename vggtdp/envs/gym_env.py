@@ -8,6 +8,12 @@ import numpy as np
 from vggtdp.config import EnvConfig, PointCloudConfig
 
 
+# MetaWorld's per-step info the closed loop keeps: near_object and grasp_success are 0/1 flags on the
+# grasping tasks (reach reports distances there), obj_to_target the object's (reach: the hand's) distance
+# to the goal in metres
+PHASE_INFO = ("near_object", "grasp_success", "obj_to_target")
+
+
 class MetaWorldGymEnv(gym.Env):
     """Observation: {"rgb": [V, H, W, 3] uint8 of `cameras`, "proprio", "gripper", "state",
     ("point_cloud")}. An episode terminates at its first success and is truncated at `max_steps`.
@@ -64,13 +70,15 @@ class MetaWorldGymEnv(gym.Env):
 
     def step(self, action):
         if self._t >= self.max_steps:  # an idle env of a vector env: stay put (MetaWorld caps episodes at 500)
-            return self._last, 0.0, False, True, {"success": False}
-        obs, reward, success, _ = self.env.step(np.asarray(action, dtype=np.float32), render=self.render_next)
+            return self._last, 0.0, False, True, {"success": False, **dict.fromkeys(PHASE_INFO, 0.0)}
+        obs, reward, success, info = self.env.step(np.asarray(action, dtype=np.float32), render=self.render_next)
         self._t += 1
         self._last = self._obs(obs)
         if success:  # the episode ends at its first success; later steps of an idle env stay put
             self._t = self.max_steps
-        return self._last, reward, success, self._t >= self.max_steps, {"success": success}
+        # how far the episode got, in the simulator's own terms (vggtdp.evaluation.rollout's phases)
+        phases = {k: float(info.get(k, np.nan)) for k in PHASE_INFO}
+        return self._last, reward, success, self._t >= self.max_steps, {"success": success, **phases}
 
     def close(self):
         self.env.close()

@@ -1,9 +1,10 @@
-"""Evaluating saved policies: what the eval and viewpoint stages share."""
+"""Evaluating saved policies: the eval stage's protocol (`run_protocol`) and what the viewpoint stage shares."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from vggtdp.config import Params
@@ -62,12 +63,117 @@ class Evaluator:
         """The evaluation seeds eval.seed ... of the paper's protocol (disjoint from the demo seeds)."""
         return list(range(self.params.eval.seed, self.params.eval.seed + n_episodes))
 
-    def evaluate(self, checkpoint: Path, seeds: list[int]) -> RolloutSummary:
-        """Roll out `checkpoint` once from each of `seeds`."""
+    def evaluate(self, checkpoint: Path, seeds: list[int], record: set[int] = frozenset()) -> RolloutSummary:
+        """Roll out `checkpoint` once from each of `seeds` (the episodes of `record` as videos)."""
         policy = load_policy(checkpoint, map_location=resolve_device(self.params.eval.device))
         if self.encoder is not None:
             require_same_encoder(policy, self.encoder, checkpoint)
-        return run_episodes(policy, self.method.obs_keys, self.vec_env, seeds, encoder=self.encoder)
+        return run_episodes(policy, self.method.obs_keys, self.vec_env, seeds, encoder=self.encoder, record=record)
 
     def close(self) -> None:
         self.vec_env.close()
+
+
+def phase_table(episodes) -> dict:
+    """How far the episodes got, their failures apart: the share ever near the object and ever grasping
+    it (MetaWorld's 0/1 flags on the grasping tasks), and medians in cm of how far the object moved and
+    of its final and closest distance to the goal (reach: the hand's)."""
+    def summary(group) -> dict:
+        out = {"episodes": len(group)}
+        for key in ("near_object", "grasp_success"):
+            values = [e.phases[key] for e in group if key in e.phases]
+            if values:
+                out[key] = float(np.mean(values))
+        for key, name in (("object_moved_m", "object_moved_cm"), ("final_obj_to_target_m", "final_to_goal_cm"),
+                          ("min_obj_to_target_m", "closest_to_goal_cm")):
+            values = [e.phases[key] for e in group if key in e.phases]
+            if values:
+                out[name] = round(100 * float(np.median(values)), 1)
+        return out
+
+    return {"all": summary(episodes), "failures": summary([e for e in episodes if not e.success]),
+            "successes": summary([e for e in episodes if e.success])}
+
+
+def write_videos(summary: RolloutSummary, folder: Path, prefix: str, every: int = 2) -> list[Path]:
+    """The summary's recorded episodes as GIFs `<prefix>_seed<s>_<success|failure>.gif` (every `every`-th
+    frame, 10 frames/s), the policy's views side by side."""
+    import imageio.v3 as iio
+
+    folder.mkdir(parents=True, exist_ok=True)
+    outcome = {e.seed: "success" if e.success else "failure" for e in summary.episodes}
+    paths = []
+    for seed, frames in sorted(summary.videos.items()):
+        path = folder / f"{prefix}_seed{seed}_{outcome[seed]}.gif"
+        iio.imwrite(path, frames[::every], duration=100 * every, loop=0)
+        paths.append(path)
+    return paths
+
+
+def run_protocol(params: Params, method: str, task: str, *, models: Path, demos, tokens_path: Path | None,
+                 probe_frames: dict | None, videos: Path | None, log=print, log_metric=None) -> dict:
+    """The eval stage's protocol: every EMA snapshot of every training seed on the protocol seeds, the
+    paper's top-k score per seed, then each seed's best snapshot from its demo seeds and from check seeds
+    nothing was chosen on; each set's phase table; the first `eval.video_episodes` episodes of every
+    snapshot recorded as GIFs under `videos`; with `eval.diagnostics`, the best snapshot's open loop and
+    condition probe. Returns the eval JSON."""
+    from vggtdp.data.sequence import WindowDataset
+    from vggtdp.evaluation.diagnostics import policy_diagnostics
+    from vggtdp.evaluation.protocol import aggregate_seeds, rate_summary, seed_score
+    from vggtdp.tracking import git_commit
+
+    cfg, p, spec = params.eval, params.policy, METHODS[method]
+    snapshots = {seed: snapshot_epochs(models / f"seed_{seed}") for seed in params.train.seeds}
+    demo_seeds = demos["meta/episode_seeds"][:].tolist()
+    other_seeds = {"demo_seeds": demo_seeds[:cfg.demo_episodes],
+                   "check_seeds": list(range(cfg.check_seed, cfg.check_seed + cfg.check_episodes))}
+    name = f"{method} on {task}"
+    evaluator = Evaluator(params, method, task, tokens_path=tokens_path)
+    protocol_seeds = evaluator.protocol_seeds(cfg.n_episodes)
+    record = set(protocol_seeds[:cfg.video_episodes]) if videos is not None else set()
+    per_seed, steps, wall = {}, 0, 0.0
+    try:
+        for seed, by_epoch in snapshots.items():
+            success, phases = {}, {}
+            for epoch, path in by_epoch.items():
+                summary = evaluator.evaluate(path, protocol_seeds, record=record)
+                success[epoch], phases[epoch] = summary.success_rate, phase_table(summary.episodes)
+                steps, wall = steps + summary.env_steps, wall + summary.wall_s
+                if videos is not None:
+                    write_videos(summary, videos, f"trainseed{seed}_epoch{epoch:05d}")
+                if log_metric:
+                    log_metric(f"seed{seed}/success", summary.success_rate, epoch)
+                log(f"{name} seed {seed} epoch {epoch}: success {summary.success_rate:.2f} "
+                    f"({summary.env_steps_per_s:.1f} env steps/s, {summary.frames_encoded} frames encoded)")
+            per_seed[seed] = seed_score(success, cfg.top_k, cfg.n_episodes)
+            best_epoch = per_seed[seed]["best_epochs"][0]
+            per_seed[seed]["phases"] = {"best": phases[best_epoch], "by_epoch": {str(e): t for e, t in phases.items()}}
+            best = by_epoch[best_epoch]
+            for kind, seeds in other_seeds.items():
+                if seeds:
+                    summary = evaluator.evaluate(best, seeds)
+                    per_seed[seed][kind] = rate_summary(sum(e.success for e in summary.episodes), len(seeds))
+                    per_seed[seed]["phases"][kind] = phase_table(summary.episodes)
+                    log(f"{name} seed {seed} epoch {best_epoch} from its {kind}: "
+                        f"success {per_seed[seed][kind]['rate']:.2f} of {len(seeds)}")
+            if cfg.diagnostics:  # where the episode's information goes: open loop on its demos, its condition
+                data = WindowDataset(demos, spec.obs_keys, horizon=p.horizon, n_obs_steps=p.n_obs_steps,
+                                     n_action_steps=p.n_action_steps, tokens_path=tokens_path,
+                                     cameras=spec.cameras(params))
+                per_seed[seed]["diagnostics"] = policy_diagnostics(
+                    load_policy(best), spec.obs_keys, data, demos.episode_ends, probe_frames,
+                    params.diagnose.n_train, env_cameras=params.env.cameras, cameras=spec.cameras(params),
+                    encoder=evaluator.encoder)
+    finally:
+        evaluator.close()
+    pooled = {kind: rate_summary(sum(s[kind]["successes"] for s in per_seed.values()),
+                                 sum(s[kind]["episodes"] for s in per_seed.values()))
+              for kind, seeds in other_seeds.items() if seeds}
+    first = per_seed[params.train.seeds[0]]
+    return {**aggregate_seeds(per_seed), **pooled, "phases": first["phases"],
+            "diagnostics": first.get("diagnostics"), "per_seed": {str(k): v for k, v in per_seed.items()},
+            "env_steps_per_s": steps / max(wall, 1e-9), "episodes_per_evaluation": cfg.n_episodes,
+            "encoder_weights": evaluator.encoder.weights if evaluator.encoder else None,
+            "seed_ranges": {"protocol": [cfg.seed, cfg.seed + cfg.n_episodes - 1], **{
+                kind: [min(seeds), max(seeds)] for kind, seeds in other_seeds.items() if seeds}},
+            "rollout_wall_s": wall, "commit": git_commit(Path.cwd())}

@@ -36,6 +36,31 @@ class EpisodeResult:
     success: bool
     success_step: int | None
     length: int
+    # how far it got, from the simulator's info and state: ever near the object / grasping it (0/1 on the
+    # grasping tasks), the object's largest displacement from its start, its distance to the goal (metres)
+    phases: dict = dataclasses.field(default_factory=dict)
+
+
+class _Phases:
+    """Per env: the running phase outcome of its episode (from what the env reports; an env without
+    MetaWorld's info or state leaves those entries out)."""
+
+    def __init__(self, state: np.ndarray | None):
+        self.start = None if state is None else state[4:7].copy()  # the (first) object's position in the state
+        self.out: dict = {}
+
+    def update(self, state: np.ndarray | None, info: dict, env: int) -> None:
+        out = self.out
+        for key in ("near_object", "grasp_success"):
+            if key in info:
+                out[key] = max(out.get(key, 0.0), float(info[key][env]))
+        if "obj_to_target" in info:
+            distance = float(info["obj_to_target"][env])
+            out["min_obj_to_target_m"] = min(out.get("min_obj_to_target_m", distance), distance)
+            out["final_obj_to_target_m"] = distance
+        if state is not None and self.start is not None:
+            moved = float(np.linalg.norm(state[4:7] - self.start))
+            out["object_moved_m"] = max(out.get("object_moved_m", 0.0), moved)
 
 
 @dataclass
@@ -47,6 +72,8 @@ class RolloutSummary:
     env_steps_per_s: float
     policy_calls: int
     frames_encoded: int
+    # seed -> [T, H, V * W, 3] uint8: every frame of the recorded episodes, the policy's views side by side
+    videos: dict = dataclasses.field(default_factory=dict)
 
 
 def _make_env(*args, in_worker: bool):
@@ -115,12 +142,13 @@ def _select(obs: dict, env: int) -> dict:
 @torch.no_grad()
 def run_episodes(policy: DiffusionPolicy, obs_keys: tuple[str, ...], vec_env: gym.vector.VectorEnv,
                  seeds: list[int], *, encoder: FrozenVGGTEncoder | None = None, sample_seed: int = 0,
-                 render_every_step: bool = False, on_step=None) -> RolloutSummary:
-    """Run one episode per seed on `vec_env` and report success.
+                 render_every_step: bool = False, on_step=None, record: set[int] = frozenset()) -> RolloutSummary:
+    """Run one episode per seed on `vec_env` and report success and each episode's phases.
 
     Only the frames the next query reads (the n_obs_steps before each replanning) are rendered and
     encoded; the other steps run the simulator alone (rendering never changes the physics).
-    `render_every_step` renders all frames, e.g. for `on_step(env, obs)` to record videos."""
+    `render_every_step` renders all frames, e.g. for `on_step(env, obs)`; the episodes of the seeds in
+    `record` render every frame and come back as videos."""
     n_envs = vec_env.num_envs
     policy.eval()
     device = policy.device
@@ -133,6 +161,9 @@ def run_episodes(policy: DiffusionPolicy, obs_keys: tuple[str, ...], vec_env: gy
     first_success: list[int | None] = [None] * n_envs
     actions: list[deque] = [deque() for _ in range(n_envs)]
     results, steps, calls = [], 0, 0
+    phases: list[_Phases | None] = [None] * n_envs
+    frames: list[list | None] = [None] * n_envs
+    videos = {}
     rendering = [True] * n_envs
     vec_env.set_attr("render_next", rendering)
     start = time.perf_counter()
@@ -153,8 +184,14 @@ def run_episodes(policy: DiffusionPolicy, obs_keys: tuple[str, ...], vec_env: gy
         obs, _ = vec_env.reset(seed=reset_seeds, options={"reset_mask": mask})
         return obs
 
+    def begin(envs: list[int], obs: dict) -> None:
+        for env in envs:
+            phases[env] = _Phases(obs["state"][env] if "state" in obs else None)
+            frames[env] = [obs["rgb"][env]] if seed_of[env] in record else None
+
     first = list(range(min(n_envs, len(pending))))
     obs = start_episodes(first, idle=[e for e in range(n_envs) if e not in first])
+    begin(first, obs)
     while any(s is not None for s in seed_of):
         active = [e for e in range(n_envs) if seed_of[e] is not None]
         for env in active:
@@ -174,7 +211,8 @@ def run_episodes(policy: DiffusionPolicy, obs_keys: tuple[str, ...], vec_env: gy
         render_next = [False] * n_envs
         for env in active:
             step_actions[env] = actions[env].popleft()
-            render_next[env] = render_every_step or len(actions[env]) < T  # the next frame feeds the next query
+            # the next frame feeds the next query (or a video)
+            render_next[env] = render_every_step or frames[env] is not None or len(actions[env]) < T
         if render_next != rendering:
             vec_env.set_attr("render_next", render_next)
             rendering[:] = render_next
@@ -183,10 +221,18 @@ def run_episodes(policy: DiffusionPolicy, obs_keys: tuple[str, ...], vec_env: gy
         for env in active:
             t[env] += 1
             steps += 1
+            phases[env].update(obs["state"][env] if "state" in obs else None, info, env)
+            if frames[env] is not None:
+                frames[env].append(obs["rgb"][env])
             if terminated[env] and first_success[env] is None:
                 first_success[env] = t[env]
             if terminated[env] or truncated[env]:
-                results.append(EpisodeResult(seed_of[env], first_success[env] is not None, first_success[env], t[env]))
+                results.append(EpisodeResult(seed_of[env], first_success[env] is not None, first_success[env], t[env],
+                                             phases=phases[env].out))
+                if frames[env] is not None:  # [T, V, H, W, 3] -> [T, H, V * W, 3]
+                    clip = np.stack(frames[env])
+                    videos[seed_of[env]] = clip.transpose(0, 2, 1, 3, 4).reshape(
+                        clip.shape[0], clip.shape[2], -1, 3)
                 seed_of[env] = None
                 finished.append(env)
         restart, idle = finished[:len(pending)], finished[len(pending):]
@@ -195,8 +241,9 @@ def run_episodes(policy: DiffusionPolicy, obs_keys: tuple[str, ...], vec_env: gy
             fresh = start_episodes(restart, idle)
             for key in obs:
                 obs[key][restart] = fresh[key][restart]
+            begin(restart, obs)
     wall = time.perf_counter() - start
     results.sort(key=lambda r: seeds.index(r.seed))
     return RolloutSummary(episodes=results, success_rate=float(np.mean([r.success for r in results])),
                           env_steps=steps, wall_s=wall, env_steps_per_s=steps / max(wall, 1e-9), policy_calls=calls,
-                          frames_encoded=windows.frames_encoded)
+                          frames_encoded=windows.frames_encoded, videos=videos)

@@ -28,6 +28,10 @@ class Method:
         """Its stages depend on the token store and the encoder (pipeline.token_methods)."""
         return "tokens" in self.obs_keys
 
+    def stage(self, family: str, task: str) -> str:
+        """Its DVC stage (and MLflow run) name: `train@dp-reach-v3`, `train_on_tokens@vggt_dp-reach-v3`."""
+        return f"{family}{'_on_tokens' if self.reads_tokens else ''}@{self.name}-{task}"
+
 
 METHODS: dict[str, Method] = {}
 

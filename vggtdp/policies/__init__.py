@@ -1,6 +1,8 @@
 """Diffusion policies: the method, separate from the task data. One DiffusionPolicy (1D FiLM U-Net +
 DDIM, normalizer inside) with a swappable observation encoder, one per method (vggtdp.methods)."""
 
+# every method's encoder, imported with the package: a stage that builds policies depends on them all
+from vggtdp.policies import baseline_encoders  # noqa: F401
 from vggtdp.policies.diffusion import (
     DiffusionPolicy,
     load_policy,

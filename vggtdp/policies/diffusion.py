@@ -23,6 +23,7 @@ import torch.nn.functional as F
 from diffusers import DDIMScheduler
 from torch import Tensor, nn
 
+from vggtdp.config import PolicyConfig
 from vggtdp.outputs import save_atomic
 from vggtdp.policies.normalizer import NormalizerDict
 from vggtdp.policies.obs_encoders import ObservationEncoder, build_obs_encoder
@@ -30,15 +31,18 @@ from vggtdp.policies.unet import ConditionalUnet1D
 
 CHECKPOINT_FORMAT = "vggtdp.diffusion_policy/1"
 PREDICTION_TYPES = ("epsilon", "sample")
+_P = PolicyConfig()
 
 
 class DiffusionPolicy(nn.Module):
-    def __init__(self, obs_encoder: ObservationEncoder, action_dim: int = 4, horizon: int = 16,
-                 n_obs_steps: int = 2, n_action_steps: int = 8, down_dims: tuple[int, ...] = (64, 128, 256),
-                 kernel_size: int = 5, n_groups: int = 8, diffusion_step_embed_dim: int = 128,
-                 num_train_timesteps: int = 100, num_inference_steps: int = 10,
-                 beta_schedule: str = "squaredcos_cap_v2", clip_sample: bool = True,
-                 prediction_type: str = "epsilon", proprio_loss_weight: float = 1.0):
+    # defaults: params.yaml's `policy` section's (vggtdp.config.PolicyConfig), the one source of them
+    def __init__(self, obs_encoder: ObservationEncoder, action_dim: int = 4, horizon: int = _P.horizon,
+                 n_obs_steps: int = _P.n_obs_steps, n_action_steps: int = _P.n_action_steps,
+                 down_dims: tuple[int, ...] = tuple(_P.down_dims), kernel_size: int = _P.kernel_size,
+                 n_groups: int = _P.n_groups, diffusion_step_embed_dim: int = _P.diffusion_step_embed_dim,
+                 num_train_timesteps: int = _P.num_train_timesteps, num_inference_steps: int = _P.num_inference_steps,
+                 beta_schedule: str = _P.beta_schedule, clip_sample: bool = _P.clip_sample,
+                 prediction_type: str = _P.prediction_type, proprio_loss_weight: float = 1.0):
         super().__init__()
         if prediction_type not in PREDICTION_TYPES:
             raise ValueError(f"prediction_type {prediction_type!r}; allowed: {list(PREDICTION_TYPES)}")

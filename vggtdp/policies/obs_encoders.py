@@ -17,6 +17,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from vggtdp.methods.vggt_dp import VGGTDPMethodConfig
+
+_V = VGGTDPMethodConfig()
 TOKEN_NORMS = ("none", "center")  # how VGGT tokens enter the projector: as they are, or centred per slot
 POOLS = ("mean", "attention")  # how the projector's tokens become one vector: their mean (paper) or learned attention
 
@@ -131,10 +134,12 @@ class VGGTDPEncoder(ObservationEncoder):
     fit_keys_reason = ("token_norm 'center' fits each token slot's mean on the training tokens [N, V, T, D]; "
                        "or set methods.vggt_dp.token_norm: none")
 
+    # defaults: params.yaml's `methods.vggt_dp` section's (vggtdp.methods.vggt_dp), the one source of them
     def __init__(self, token_dim: int, n_views: int, n_obs_steps: int, n_patch_tokens: int,
-                 width: int = 128, layers: int = 2, heads: int = 4, condition_dim: int = 64,
-                 proprio_dim: int = 64, prune_ratio: float = 0.5, prune_at_inference: bool = False,
-                 proprio_input_dim: int = 11, token_norm: str = "none", pool: str = "mean"):
+                 width: int = _V.width, layers: int = _V.layers, heads: int = _V.heads,
+                 condition_dim: int = _V.condition_dim, proprio_dim: int = _V.proprio_dim,
+                 prune_ratio: float = _V.prune_ratio, prune_at_inference: bool = _V.prune_at_inference,
+                 proprio_input_dim: int = 11, token_norm: str = _V.token_norm, pool: str = _V.pool):
         super().__init__()
         if not 0.0 <= prune_ratio < 1.0:
             raise ValueError(f"prune_ratio must be in [0, 1), got {prune_ratio}")

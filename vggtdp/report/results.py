@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import matplotlib
@@ -120,6 +121,34 @@ def markdown(table: dict, methods: list[str], notes: list[str], labels: dict[str
     lines += ["![success](success.png)", "", "![learning curves](learning_curves.png)", "",
               "![viewpoint](viewpoint.png)", "", "![latency](latency.png)", ""]
     return "\n".join(lines)
+
+
+def phase_lines(tasks: list[str], methods: list[str], eval_dir: Path, videos_dir: Path, report_dir: Path) -> list[str]:
+    """How far the best snapshot's failing protocol episodes got (the eval JSON's `phases`), with links to
+    the GIFs of its recorded episodes."""
+    lines = ["## How far the failures got", "",
+             "The best snapshot's failing protocol episodes (of n): the share that came near the object and "
+             "that grasped it (MetaWorld's 0/1 flags; reach reports distances there, so `-`), and medians of how "
+             "far the object moved and of its final distance to the goal (reach: the hand's), in cm; videos: the "
+             "first episodes of each snapshot, rendered every step.", "",
+             "| task | method | failures (n) | near object | grasped | object moved | final distance to goal | videos |",
+             "|---|---|---|---|---|---|---|---|"]
+    share = lambda table, key: "-" if key not in table or table[key] > 1 else f"{100 * table[key]:.0f} %"  # noqa: E731
+    for task in tasks:
+        for method in methods:
+            path = eval_dir / method / f"{task}.json"
+            phases = json.loads(path.read_text()).get("phases") if path.exists() else None
+            if not phases:
+                continue
+            failures, everything = phases["best"]["failures"], phases["best"]["all"]
+            gifs = sorted((videos_dir / method / task).glob("*.gif"))
+            links = " ".join(f"[{'✓' if g.stem.endswith('success') else '✗'}]({os.path.relpath(g, report_dir)})"
+                             for g in gifs[-4:])
+            lines.append(f"| {task} | {method_label(method)} | {failures['episodes']} ({everything['episodes']}) | "
+                         f"{share(failures, 'near_object')} | {share(failures, 'grasp_success')} | "
+                         f"{failures.get('object_moved_cm', '-')} | {failures.get('final_to_goal_cm', '-')} | "
+                         f"{links or '-'} |")
+    return lines + [""]
 
 
 def diagnostics_table(tasks: list[str], methods: list[str], eval_dir: Path, probe_dir: Path) -> list[str]:
