@@ -4,12 +4,7 @@ size, and a proprioception loss that trains the visual projector and its decoder
 import pytest
 import torch
 
-from vggtdp.policies.obs_encoders import (
-    LowDimEncoder,
-    ObservationEncoder,
-    VGGTDPEncoder,
-    build_obs_encoder,
-)
+from vggtdp.policies.obs_encoders import LowDimEncoder, VGGTDPEncoder, build_obs_encoder
 
 B, TO, V, NP, D = 6, 2, 3, 16, 8
 
