@@ -1,7 +1,6 @@
 """DVC stage `bench`: encoder latency with and without frame-wise token reuse -> bench/*.json, bench/latency.png."""
 
 import argparse
-import json
 import logging
 import sys
 from dataclasses import asdict
@@ -13,6 +12,7 @@ from vggtdp.benchmarks.latency import latency_figure, latency_grid
 from vggtdp.config import load_params
 from vggtdp.encoders.tokens import encoder_from_config
 from vggtdp.runtime import resolve_device
+from vggtdp.outputs import write_json
 from vggtdp.tracking import stage_run
 
 
@@ -42,16 +42,16 @@ def main() -> int:
                    tags={"encoder_weights": encoder.weights}):
         records = latency_grid(encoder, n_obs_steps=cfg.n_obs_steps, batch_sizes=cfg.batch_sizes, views=views,
                                image_size=enc.image_size, warmup=cfg.warmup, repeats=cfg.repeats)
-        (out / "latency.json").write_text(json.dumps({"setting": setting, "records": records}, indent=2) + "\n")
+        write_json(out / "latency.json", {"setting": setting, "records": records})
         # DVC plot data: one row per (T, batch) and mode, to compare experiments with `dvc plots diff`
         rows = [{"n_obs_steps": r["n_obs_steps"], "batch_size": r["batch_size"], "ftr": ftr,
                  "latency_ms": r["with_ftr_ms" if ftr else "without_ftr_ms"]} for r in records for ftr in (True, False)]
-        (out / "latency_plot.json").write_text(json.dumps(rows, indent=1) + "\n")
+        write_json(out / "latency_plot.json", rows, indent=1)
         speedups = [{"n_obs_steps": r["n_obs_steps"], "batch_size": r["batch_size"], "speedup": r["speedup"],
                      "ideal": r["ideal_speedup"]} for r in records]
-        (out / "ftr_speedup.json").write_text(json.dumps(speedups, indent=1) + "\n")
+        write_json(out / "ftr_speedup.json", speedups, indent=1)
         summary = {f"speedup_T{r['n_obs_steps']}_b{r['batch_size']}": round(r["speedup"], 3) for r in records}
-        (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+        write_json(out / "summary.json", summary, indent=1)
         title = (f"VGGT encoder latency, {enc.arch} ({encoder.weights}), {views} views at {enc.image_size} px, "
                  f"{setting['dtype']} on {setting['device_name']}")
         figure = latency_figure(records, out / "latency.png", title)

@@ -1,7 +1,6 @@
 """DVC stage `demos@<task>`: scripted-expert demonstrations of one task -> data/demos/<task>.zarr."""
 
 import argparse
-import json
 import sys
 import tempfile
 from dataclasses import asdict
@@ -12,6 +11,7 @@ from vggtdp.config import load_params
 from vggtdp.data.demo_store import open_demo_store
 from vggtdp.data.demos import generate_demos
 from vggtdp.report.figures import demo_preview
+from vggtdp.outputs import write_json
 from vggtdp.tracking import stage_run
 
 
@@ -42,7 +42,7 @@ def main() -> int:
             mlflow.log_artifact(str(demo_preview(store, Path(tmp) / f"{args.task}_frames.png")))
         metrics = Path(args.metrics_dir) / f"{args.task}.json"
         metrics.parent.mkdir(parents=True, exist_ok=True)
-        metrics.write_text(json.dumps(asdict(summary), indent=2) + "\n")
+        write_json(metrics, asdict(summary))
     print(f"{args.task}: kept {summary.episodes_kept}/{summary.attempts} attempts, mean length "
           f"{summary.mean_length:.0f}, {summary.recorded_steps_per_s:.1f} recorded steps/s, "
           f"{summary.wall_s:.0f} s -> {out}")

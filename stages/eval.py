@@ -3,7 +3,6 @@ seed in MetaWorld and score them with the paper's protocol (vggtdp.evaluation.ev
 metrics/eval/<method>/<task>.json, and GIFs of the first episodes of each snapshot -> videos/<method>/<task>/."""
 
 import argparse
-import json
 import logging
 import shutil
 import sys
@@ -16,6 +15,7 @@ from vggtdp.config import load_params
 from vggtdp.data.demo_store import open_demo_store
 from vggtdp.evaluation.evaluate import run_protocol
 from vggtdp.policies.methods import METHODS
+from vggtdp.outputs import write_json
 from vggtdp.tracking import stage_run
 
 
@@ -58,7 +58,7 @@ def main() -> int:
             mlflow.log_artifacts(str(videos), artifact_path="videos")
         out = Path(args.metrics_dir) / args.method / f"{args.task}.json"
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(result, indent=2) + "\n")
+        write_json(out, result)
     low, high = result["ci95"]
     print(f"{name}: success {100 * result['success_mean']:.1f} +- {100 * result['success_std']:.1f} % "
           f"(top-{params.eval.top_k} over {result['n_seeds']} seeds; {result['successes']}/{result['episodes']} episodes, "

@@ -3,7 +3,6 @@ features carry it -> data/probe/<task>.npz (first frames of new episodes, which 
 policy's condition on) and metrics/probe/<task>.json (R^2 of ridge and projector-shaped probes)."""
 
 import argparse
-import json
 import sys
 import time
 from dataclasses import asdict
@@ -15,6 +14,7 @@ import torch
 from vggtdp.config import load_params
 from vggtdp.encoders.tokens import encoder_from_config
 from vggtdp.evaluation import diagnostics
+from vggtdp.outputs import write_json
 from vggtdp.tracking import stage_run
 
 
@@ -59,7 +59,7 @@ def main() -> int:
                             for feature, scores in result[kind].items() for target, r2 in scores.items()})
         metrics = Path(args.metrics_dir) / f"{args.task}.json"
         metrics.parent.mkdir(parents=True, exist_ok=True)
-        metrics.write_text(json.dumps(result, indent=2) + "\n")
+        write_json(metrics, result)
     print(f"{name}: R^2 on {cfg.n_episodes - cfg.n_train} held-out episodes: "
           + "; ".join(f"{kind} {feature} {scores}" for kind in ("ridge", "projector")
                       for feature, scores in result[kind].items()))

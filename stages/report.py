@@ -10,6 +10,7 @@ from pathlib import Path
 from vggtdp.config import load_params
 from vggtdp.report.results import (diagnostics_table, learning_curve_figure, learning_curves, markdown, phase_lines,
                                    results_table, success_figure, viewpoint_figure)
+from vggtdp.outputs import write_json, write_text_atomic
 from vggtdp.tracking import stage_run
 
 
@@ -47,15 +48,15 @@ def main() -> int:
              f"training seeds {params.train.seeds}; U-Net down_dims {params.policy.down_dims}.",
              "The paper's numbers come from MetaWorld v2 (mujoco-py) and its GPU-scale training; ours from v3 at "
              "the scale in params.yaml."]
-    (out / "results.json").write_text(json.dumps({"table": table, "viewpoint": viewpoint, "notes": notes,
-                                                  "column_labels": labels, "geometry": geometry}, indent=2) + "\n")
+    write_json(out / "results.json", {"table": table, "viewpoint": viewpoint, "notes": notes, "column_labels": labels,
+                                      "geometry": geometry})
     diagnostics = (phase_lines(tasks, methods, Path(args.eval_dir), Path(args.videos_dir), out)
                    + diagnostics_table(tasks, methods, Path(args.eval_dir), Path(args.probe_dir)))
-    (out / "results.md").write_text(markdown(table, methods, notes, labels, geometry, diagnostics))
+    write_text_atomic(out / "results.md", markdown(table, methods, notes, labels, geometry, diagnostics))
     success_figure(table, methods, out / "success.png")
     curves = learning_curves(tasks, methods, Path(args.eval_dir), Path(args.train_dir))
     Path(args.curves).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.curves).write_text(json.dumps(curves, indent=1) + "\n")  # the DVC plot
+    write_json(args.curves, curves, indent=1)  # the DVC plot
     learning_curve_figure(curves, tasks, methods, out / "learning_curves.png")
     viewpoint_figure(viewpoint["curve"] if viewpoint else None, out / "viewpoint.png")
     if Path(args.latency).exists():

@@ -1,7 +1,6 @@
 """DVC stage `tokens@<task>`: the frozen VGGT encoder over every demo frame -> data/tokens/<task>.zarr."""
 
 import argparse
-import json
 import logging
 import sys
 from dataclasses import asdict
@@ -14,6 +13,7 @@ from vggtdp.data.demo_store import open_demo_store
 from vggtdp.data.token_store import precompute_tokens
 from vggtdp.encoders.tokens import encoder_from_config
 from vggtdp.runtime import resolve_device
+from vggtdp.outputs import write_json
 from vggtdp.tracking import stage_run
 
 
@@ -44,7 +44,7 @@ def main() -> int:
                             "wall_s": summary.wall_s, "store_mb": summary.store_bytes / 2**20})
         metrics = Path(args.metrics_dir) / f"{args.task}.json"
         metrics.parent.mkdir(parents=True, exist_ok=True)
-        metrics.write_text(json.dumps({**asdict(summary), "fingerprint": encoder.fingerprint()}, indent=2) + "\n")
+        write_json(metrics, {**asdict(summary), "fingerprint": encoder.fingerprint()})
     print(f"{args.task}: {summary.frames} frames at {summary.frames_per_s:.1f} frames/s, "
           f"{summary.store_bytes / 2**20:.0f} MB, weights {summary.weights} -> {out}")
     return 0

@@ -5,7 +5,6 @@ Multi-process data parallel: `torchrun --nproc_per_node N stages/train.py --meth
 
 import argparse
 import contextlib
-import json
 import logging
 import os
 import sys
@@ -21,6 +20,7 @@ from vggtdp.data.sequence import WindowDataset
 from vggtdp.encoders.tokens import encoder_from_config
 from vggtdp.policies.methods import METHODS, build_policy
 from vggtdp.training.trainer import train_policy
+from vggtdp.outputs import write_json
 from vggtdp.tracking import stage_run
 
 
@@ -87,7 +87,7 @@ def main() -> int:
             mlflow.log_params({f"parameters.{k}": v for k, v in summary["parameters"].items()})
             metrics = Path(args.metrics_dir) / args.method / f"{args.task}.json"
             metrics.parent.mkdir(parents=True, exist_ok=True)
-            metrics.write_text(json.dumps(summary, indent=2) + "\n")
+            write_json(metrics, summary)
     if world > 1:
         dist.destroy_process_group()
     return 0

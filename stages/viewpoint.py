@@ -11,6 +11,7 @@ from pathlib import Path
 from vggtdp.config import load_params
 from vggtdp.evaluation.evaluate import Evaluator, snapshot_epochs
 from vggtdp.policies.methods import METHODS
+from vggtdp.outputs import write_json
 from vggtdp.tracking import stage_run
 
 
@@ -58,7 +59,7 @@ def main() -> int:
         for path, data in ((args.out, {"method": cfg.method, "task": cfg.task, "checkpoint": str(checkpoint),
                                         "curve": curve}), (args.plot, curve)):
             Path(path).parent.mkdir(parents=True, exist_ok=True)
-            Path(path).write_text(json.dumps(data, indent=2) + "\n")
+            write_json(path, data)
     return 0
 
 

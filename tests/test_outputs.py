@@ -67,3 +67,13 @@ def test_scratch_files_of_killed_writers_are_removed_by_the_next_holder(tmp_path
     with output_lock(tmp_path):
         assert [p.name for p in remove_scratch(tmp_path)] == ["checkpoint.pt.tmp-123-abcdef12"]
     assert [p.name for p in tmp_path.iterdir()] == ["checkpoint.pt"]
+
+
+def test_a_json_write_replaces_the_file_whole_or_not_at_all(tmp_path):
+    from vggtdp.outputs import write_json
+
+    path = write_json(tmp_path / "metrics" / "eval.json", {"success": 0.5})
+    with pytest.raises(TypeError):
+        write_json(path, {"success": object()})  # fails while serialising: nothing written
+    assert path.read_text() == '{\n  "success": 0.5\n}\n'
+    assert sorted(p.name for p in path.parent.iterdir()) == ["eval.json"]

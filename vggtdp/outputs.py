@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import json
 import os
 import uuid
 from pathlib import Path
@@ -65,6 +66,24 @@ def remove_scratch(folder: str | Path) -> list[Path]:
     for path in stale:
         path.unlink(missing_ok=True)
     return stale
+
+
+def write_text_atomic(path: str | Path, text: str) -> Path:
+    """Write `text` under a scratch name and rename it onto `path` (made with its folders): a reader never
+    sees half a file (metrics JSON, reports)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = temporary_path(path)
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def write_json(path: str | Path, data, indent: int = 2) -> Path:
+    return write_text_atomic(path, json.dumps(data, indent=indent) + "\n")
 
 
 def save_atomic(obj, path: str | Path) -> None:
