@@ -8,6 +8,10 @@ tasks:
     train_steps: 1000
   pick-out-of-hole-v3:
     train_steps: 2250
+  shelf-place-v3:
+    train_steps: 1000
+  reach-v3:
+    train_steps: 1000
 env:
   cameras:
   - corner
