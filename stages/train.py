@@ -19,7 +19,7 @@ from vggtdp.data.demo_store import open_demo_store
 from vggtdp.data.sequence import WindowDataset
 from vggtdp.encoders.tokens import encoder_from_config
 from vggtdp.policies.methods import METHODS, build_policy
-from vggtdp.training.trainer import train_policy
+from vggtdp.training.trainer import FINAL_POLICY, SNAPSHOTS, train_policy
 from vggtdp.outputs import write_json
 from vggtdp.tracking import stage_run
 
@@ -81,6 +81,10 @@ def main() -> int:
             if rank == 0:
                 mlflow.log_metrics({f"seed{seed}/samples_per_s": result.samples_per_s,
                                     f"seed{seed}/wall_s": result.wall_s})
+                # the policy and its EMA snapshots, so a run found in the UI loads with
+                # load_policy("runs:/<run id>/seed<s>/policy.pt")
+                mlflow.log_artifact(str(out / f"seed_{seed}" / FINAL_POLICY), artifact_path=f"seed{seed}")
+                mlflow.log_artifacts(str(out / f"seed_{seed}" / SNAPSHOTS), artifact_path=f"seed{seed}/{SNAPSHOTS}")
                 print(f"{name} seed {seed}: {result.steps} steps, {result.samples_per_s:.0f} samples/s, "
                       f"{result.wall_s:.0f} s, final loss {result.final_losses.get('total', float('nan')):.4f}")
         if rank == 0:

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
+import torch
 import yaml
 
 from vggtdp.data.demo_store import open_demo_store
@@ -163,6 +164,15 @@ def test_dvc_repro_runs_the_pipeline_and_reruns_only_what_changed(project):
     eval_run = next(r for r in runs if r.info.run_name == "eval_on_tokens@vggt_dp-reach-v3")
     client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{copy / 'mlflow.db'}")
     assert len(client.list_artifacts(eval_run.info.run_id, "videos")) == 2  # the rollout GIFs
+    # a train run holds its policy and snapshots: one call loads the policy from the run
+    train_run = next(r for r in runs if r.info.run_name == "train_on_tokens@vggt_dp-reach-v3")
+    assert [a.path for a in client.list_artifacts(train_run.info.run_id, "seed0/snapshots")] == [
+        "seed0/snapshots/epoch_00001.pt"]
+    from_run = load_policy(f"runs:/{train_run.info.run_id}/seed0/policy.pt",
+                           tracking_uri=f"sqlite:///{copy / 'mlflow.db'}")
+    on_disk = load_policy(copy / "models" / "vggt_dp" / "reach-v3" / "seed_0" / "policy.pt")
+    for key, value in on_disk.state_dict().items():
+        assert torch.equal(from_run.state_dict()[key], value), key
     pretrain_run = next(r for r in runs if r.info.run_name == "pretrain")
     assert "pretrain/camera" in pretrain_run.data.metrics and "probe.pretrained.mean_r2" in pretrain_run.data.metrics
     assert "up to date" in _run(["dvc", "status"], copy, env).lower()

@@ -209,8 +209,15 @@ def save_policy(policy: DiffusionPolicy, path: str | Path) -> None:
     save_atomic(policy.checkpoint_dict(), path)
 
 
-def load_policy(path: str | Path, map_location: str | torch.device = "cpu") -> DiffusionPolicy:
-    """Rebuild a policy saved by save_policy, in eval mode."""
+def load_policy(path: str | Path, map_location: str | torch.device = "cpu",
+                tracking_uri: str | None = None) -> DiffusionPolicy:
+    """Rebuild a policy saved by save_policy, in eval mode. `path` is a file, or an MLflow artifact URI:
+    a train stage's run logs its policies (`runs:/<run id>/seed0/policy.pt`, `.../seed0/snapshots/...`),
+    fetched from the store at `tracking_uri` (default: MLflow's, e.g. $MLFLOW_TRACKING_URI)."""
+    if str(path).startswith(("runs:/", "mlflow-artifacts:/", "models:/")):
+        import mlflow
+
+        path = mlflow.artifacts.download_artifacts(artifact_uri=str(path), tracking_uri=tracking_uri)
     try:
         d = torch.load(path, map_location="cpu", weights_only=True)
     except (RuntimeError, EOFError, pickle.UnpicklingError) as err:  # truncated or not a torch file
