@@ -12,6 +12,8 @@ tasks:
     train_steps: 1000
   reach-v3:
     train_steps: 1000
+  soccer-v3:
+    train_steps: 2000
 env:
   cameras:
   - corner
