@@ -18,7 +18,7 @@ def test_the_script_imports(script: Path):
     assert hasattr(module, "main"), f"{script} has no main()"
 
 
-def test_no_committed_script_names_a_path_of_one_machine():
-    for script in SCRIPTS:
-        text = script.read_text()
-        assert "/work/" not in text and "/tmp/" not in text, script
+def test_no_committed_script_or_note_names_a_path_of_one_machine():
+    for path in SCRIPTS + sorted((PROJECT_ROOT / "results").rglob("*.md")):
+        text = path.read_text()
+        assert "/work/" not in text and "/tmp/" not in text, path
