@@ -17,8 +17,6 @@ import uuid
 from pathlib import Path
 from typing import Iterator
 
-import torch
-
 LOCK_SUFFIX = ".writer-lock"
 
 
@@ -88,6 +86,8 @@ def write_json(path: str | Path, data, indent: int = 2) -> Path:
 
 def save_atomic(obj, path: str | Path) -> None:
     """torch.save to a name unique to this writer, flushed to disk, then renamed onto `path`."""
+    import torch  # here, not at the top: the stores' writers (demos stage) use this module without torch
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = temporary_path(path)
