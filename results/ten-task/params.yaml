@@ -1,5 +1,5 @@
 # The ten-task campaign's profile, written by scripts/budget_curves.py from results/ten-task/budget.json:
-# params.yaml with each task's train_steps (from the state policy's curve) and {'eval': {'snapshots': 5, 'top_k': 5, 'demo_episodes': 0, 'check_episodes': 50, 'diagnostics': False, 'video_episodes': 0}}.
+# params.yaml with each task's train_steps (from the state policy's curve) and {'eval': {'snapshots': 5, 'top_k': 5, 'demo_episodes': 0, 'check_episodes': 50, 'diagnostics': False, 'video_episodes': 0}, 'train': {'threads': 1}}.
 # Run: .venv/bin/python scripts/campaign.py --params results/ten-task/params.yaml --out results/ten-task/cells --work data/ten-task/cells --commit
 tasks:
   disassemble-v3:
@@ -127,7 +127,7 @@ train:
   checkpoint_every: 5
   seeds:
   - 0
-  threads: 2
+  threads: 1
   device: auto
   precision: fp32
   log_every: 10
