@@ -1,6 +1,9 @@
 stages:
   pretrain:                  # geometry pretraining of the CPU aggregator; its checkpoint is kept in git, so a
-    cmd: scripts/stage.sh python stages/pretrain.py   # fresh `dvc repro` skips this stage (`dvc repro -f pretrain` reruns it)
+    cmd: >-                  # fresh `dvc repro` skips this stage (`dvc repro -f pretrain` reruns it)
+      scripts/stage.sh python stages/pretrain.py --work-dir data/pretrain
+      --checkpoint models/pretrained/cpu-small-geometry.safetensors --figure plots/pretrain_depth.png
+      --details details/pretrain.json --metrics metrics/pretrain.json
     deps:
       - stages/pretrain.py
       - vggtdp/__init__.py
@@ -13,11 +16,15 @@ stages:
       - vggtdp/envs/cameras.py
       - vggtdp/envs/metaworld_env.py
       - vggtdp/envs/pointcloud.py
+      - vggtdp/headlines.py
       - vggtdp/methods
       - vggtdp/outputs.py
+      - vggtdp/params_convert.py
+      - vggtdp/params_rules.py
       - vggtdp/pipeline.py
       - vggtdp/pretraining
       - vggtdp/runtime.py
+      - vggtdp/stage_cli.py
       - vggtdp/tracking.py
     params:
       - pretrain
@@ -26,6 +33,8 @@ stages:
           cache: false
       - plots/pretrain_depth.png:
           cache: false
+      - details/pretrain.json:
+          cache: false
     metrics:
       - metrics/pretrain.json:
           cache: false
@@ -33,7 +42,9 @@ stages:
   demos:
     foreach: ${tasks}
     do:
-      cmd: scripts/stage.sh python stages/demos.py --task ${key}
+      cmd: >-
+        scripts/stage.sh python stages/demos.py --task ${key} --store data/demos/${key}.zarr
+        --details details/demos/${key}.json --metrics metrics/demos/${key}.json
       deps:
         - stages/demos.py
         - vggtdp/__init__.py
@@ -47,12 +58,16 @@ stages:
         - vggtdp/envs/cameras.py
         - vggtdp/envs/metaworld_env.py
         - vggtdp/envs/pointcloud.py
+        - vggtdp/headlines.py
         - vggtdp/methods
         - vggtdp/outputs.py
+        - vggtdp/params_convert.py
+        - vggtdp/params_rules.py
         - vggtdp/pipeline.py
         - vggtdp/report/__init__.py
         - vggtdp/report/figures.py
         - vggtdp/runtime.py
+        - vggtdp/stage_cli.py
         - vggtdp/tracking.py
       params:
         - env
@@ -61,6 +76,8 @@ stages:
         - tasks.${key}
       outs:
         - data/demos/${key}.zarr
+        - details/demos/${key}.json:
+            cache: false
       metrics:
         - metrics/demos/${key}.json:
             cache: false
@@ -68,7 +85,9 @@ stages:
   tokens:
     foreach: ${tasks}
     do:
-      cmd: scripts/stage.sh python stages/tokens.py --task ${key}
+      cmd: >-
+        scripts/stage.sh python stages/tokens.py --task ${key} --demos data/demos/${key}.zarr
+        --store data/tokens/${key}.zarr --details details/tokens/${key}.json --metrics metrics/tokens/${key}.json
       deps:
         - stages/tokens.py
         - vggtdp/__init__.py
@@ -79,10 +98,14 @@ stages:
         - vggtdp/data/token_store.py
         - vggtdp/data/zarr_io.py
         - vggtdp/encoders
+        - vggtdp/headlines.py
         - vggtdp/methods
         - vggtdp/outputs.py
+        - vggtdp/params_convert.py
+        - vggtdp/params_rules.py
         - vggtdp/pipeline.py
         - vggtdp/runtime.py
+        - vggtdp/stage_cli.py
         - vggtdp/tracking.py
         - data/demos/${key}.zarr
         - models/pretrained/cpu-small-geometry.safetensors   # the default encoder.checkpoint
@@ -90,6 +113,8 @@ stages:
         - encoder
       outs:
         - data/tokens/${key}.zarr
+        - details/tokens/${key}.json:
+            cache: false
       metrics:
         - metrics/tokens/${key}.json:
             cache: false
@@ -97,7 +122,9 @@ stages:
   probe:
     foreach: ${tasks}
     do:
-      cmd: scripts/stage.sh python stages/probe.py --task ${key}
+      cmd: >-
+        scripts/stage.sh python stages/probe.py --task ${key} --frames data/probe/${key}.npz
+        --details details/probe/${key}.json --metrics metrics/probe/${key}.json
       deps:
         - stages/probe.py
         - vggtdp/__init__.py
@@ -109,9 +136,13 @@ stages:
         - vggtdp/envs/metaworld_env.py
         - vggtdp/envs/pointcloud.py
         - vggtdp/evaluation/__init__.py
-        - vggtdp/evaluation/diagnostics.py
+        - vggtdp/evaluation/first_frames.py
+        - vggtdp/evaluation/probes.py
+        - vggtdp/headlines.py
         - vggtdp/methods
         - vggtdp/outputs.py
+        - vggtdp/params_convert.py
+        - vggtdp/params_rules.py
         - vggtdp/pipeline.py
         - vggtdp/policies/__init__.py
         - vggtdp/policies/baseline_encoders.py
@@ -122,6 +153,7 @@ stages:
         - vggtdp/pretraining/__init__.py
         - vggtdp/pretraining/probe.py
         - vggtdp/runtime.py
+        - vggtdp/stage_cli.py
         - vggtdp/tracking.py
         - models/pretrained/cpu-small-geometry.safetensors   # the default encoder.checkpoint
       params:
@@ -132,6 +164,8 @@ stages:
         - methods.vggt_dp       # the projector-shaped probe has the projector's size
       outs:
         - data/probe/${key}.npz
+        - details/probe/${key}.json:
+            cache: false
       metrics:
         - metrics/probe/${key}.json:
             cache: false
@@ -140,7 +174,10 @@ stages:
     matrix:
       method: ${pipeline.demo_methods}
       task: ${tasks}
-    cmd: scripts/stage.sh python stages/train.py --method ${item.method} --task ${item.task}
+    cmd: >-
+      scripts/stage.sh python stages/train.py --method ${item.method} --task ${item.task}
+      --demos data/demos/${item.task}.zarr --models models/${item.method}/${item.task}
+      --details details/train/${item.method}/${item.task}.json --metrics metrics/train/${item.method}/${item.task}.json
     deps:
       - stages/train.py
       - vggtdp/__init__.py
@@ -152,11 +189,15 @@ stages:
       - vggtdp/data/token_store.py
       - vggtdp/data/zarr_io.py
       - vggtdp/encoders
+      - vggtdp/headlines.py
       - vggtdp/methods
       - vggtdp/outputs.py
+      - vggtdp/params_convert.py
+      - vggtdp/params_rules.py
       - vggtdp/pipeline.py
       - vggtdp/policies
       - vggtdp/runtime.py
+      - vggtdp/stage_cli.py
       - vggtdp/tracking.py
       - vggtdp/training
       - data/demos/${item.task}.zarr
@@ -170,6 +211,8 @@ stages:
     outs:
       - models/${item.method}/${item.task}:
           persist: true      # keeps checkpoint.pt across reruns: a killed stage resumes from it
+      - details/train/${item.method}/${item.task}.json:
+          cache: false
     metrics:
       - metrics/train/${item.method}/${item.task}.json:
           cache: false
@@ -178,7 +221,10 @@ stages:
     matrix:
       method: ${pipeline.token_methods}
       task: ${tasks}
-    cmd: scripts/stage.sh python stages/train.py --method ${item.method} --task ${item.task}
+    cmd: >-
+      scripts/stage.sh python stages/train.py --method ${item.method} --task ${item.task}
+      --demos data/demos/${item.task}.zarr --tokens data/tokens/${item.task}.zarr --models models/${item.method}/${item.task}
+      --details details/train/${item.method}/${item.task}.json --metrics metrics/train/${item.method}/${item.task}.json
     deps:
       - stages/train.py
       - vggtdp/__init__.py
@@ -190,11 +236,15 @@ stages:
       - vggtdp/data/token_store.py
       - vggtdp/data/zarr_io.py
       - vggtdp/encoders
+      - vggtdp/headlines.py
       - vggtdp/methods
       - vggtdp/outputs.py
+      - vggtdp/params_convert.py
+      - vggtdp/params_rules.py
       - vggtdp/pipeline.py
       - vggtdp/policies
       - vggtdp/runtime.py
+      - vggtdp/stage_cli.py
       - vggtdp/tracking.py
       - vggtdp/training
       - data/demos/${item.task}.zarr
@@ -211,6 +261,8 @@ stages:
     outs:
       - models/${item.method}/${item.task}:
           persist: true
+      - details/train/${item.method}/${item.task}.json:
+          cache: false
     metrics:
       - metrics/train/${item.method}/${item.task}.json:
           cache: false
@@ -219,7 +271,11 @@ stages:
     matrix:
       method: ${pipeline.demo_methods}
       task: ${tasks}
-    cmd: scripts/stage.sh python stages/eval.py --method ${item.method} --task ${item.task}
+    cmd: >-
+      scripts/stage.sh python stages/eval.py --method ${item.method} --task ${item.task}
+      --models models/${item.method}/${item.task} --demos data/demos/${item.task}.zarr --probe data/probe/${item.task}.npz
+      --videos videos/${item.method}/${item.task} --details details/eval/${item.method}/${item.task}.json
+      --metrics metrics/eval/${item.method}/${item.task}.json
     deps:
       - stages/eval.py
       - vggtdp/__init__.py
@@ -232,14 +288,23 @@ stages:
       - vggtdp/data/zarr_io.py
       - vggtdp/encoders
       - vggtdp/envs
-      - vggtdp/evaluation
+      - vggtdp/evaluation/__init__.py
+      - vggtdp/evaluation/evaluate.py
+      - vggtdp/evaluation/policy_checks.py
+      - vggtdp/evaluation/probes.py
+      - vggtdp/evaluation/protocol.py
+      - vggtdp/evaluation/rollout.py
+      - vggtdp/headlines.py
       - vggtdp/methods
       - vggtdp/outputs.py
+      - vggtdp/params_convert.py
+      - vggtdp/params_rules.py
       - vggtdp/pipeline.py
       - vggtdp/policies
       - vggtdp/pretraining/__init__.py
       - vggtdp/pretraining/probe.py
       - vggtdp/runtime.py
+      - vggtdp/stage_cli.py
       - vggtdp/tracking.py
       - vggtdp/training
       - models/${item.method}/${item.task}
@@ -257,6 +322,8 @@ stages:
       - policy.n_action_steps
     outs:
       - videos/${item.method}/${item.task}   # GIFs of the first eval.video_episodes episodes of every snapshot
+      - details/eval/${item.method}/${item.task}.json:
+          cache: false
     metrics:
       - metrics/eval/${item.method}/${item.task}.json:
           cache: false
@@ -265,7 +332,11 @@ stages:
     matrix:
       method: ${pipeline.token_methods}
       task: ${tasks}
-    cmd: scripts/stage.sh python stages/eval.py --method ${item.method} --task ${item.task}
+    cmd: >-
+      scripts/stage.sh python stages/eval.py --method ${item.method} --task ${item.task}
+      --models models/${item.method}/${item.task} --demos data/demos/${item.task}.zarr --tokens data/tokens/${item.task}.zarr
+      --probe data/probe/${item.task}.npz --videos videos/${item.method}/${item.task}
+      --details details/eval/${item.method}/${item.task}.json --metrics metrics/eval/${item.method}/${item.task}.json
     deps:
       - stages/eval.py
       - vggtdp/__init__.py
@@ -278,14 +349,23 @@ stages:
       - vggtdp/data/zarr_io.py
       - vggtdp/encoders
       - vggtdp/envs
-      - vggtdp/evaluation
+      - vggtdp/evaluation/__init__.py
+      - vggtdp/evaluation/evaluate.py
+      - vggtdp/evaluation/policy_checks.py
+      - vggtdp/evaluation/probes.py
+      - vggtdp/evaluation/protocol.py
+      - vggtdp/evaluation/rollout.py
+      - vggtdp/headlines.py
       - vggtdp/methods
       - vggtdp/outputs.py
+      - vggtdp/params_convert.py
+      - vggtdp/params_rules.py
       - vggtdp/pipeline.py
       - vggtdp/policies
       - vggtdp/pretraining/__init__.py
       - vggtdp/pretraining/probe.py
       - vggtdp/runtime.py
+      - vggtdp/stage_cli.py
       - vggtdp/tracking.py
       - vggtdp/training
       - models/${item.method}/${item.task}
@@ -306,12 +386,17 @@ stages:
       - policy.n_action_steps
     outs:
       - videos/${item.method}/${item.task}   # GIFs of the first eval.video_episodes episodes of every snapshot
+      - details/eval/${item.method}/${item.task}.json:
+          cache: false
     metrics:
       - metrics/eval/${item.method}/${item.task}.json:
           cache: false
 
   viewpoint:
-    cmd: scripts/stage.sh python stages/viewpoint.py
+    cmd: >-
+      scripts/stage.sh python stages/viewpoint.py --evaluation details/eval/${viewpoint.method}/${viewpoint.task}.json
+      --models models/${viewpoint.method}/${viewpoint.task} --details details/viewpoint.json
+      --metrics metrics/viewpoint.json --plot plots/viewpoint.json
     deps:
       - stages/viewpoint.py
       - vggtdp/__init__.py
@@ -324,17 +409,26 @@ stages:
       - vggtdp/data/zarr_io.py
       - vggtdp/encoders
       - vggtdp/envs
-      - vggtdp/evaluation
+      - vggtdp/evaluation/__init__.py
+      - vggtdp/evaluation/evaluate.py
+      - vggtdp/evaluation/policy_checks.py
+      - vggtdp/evaluation/probes.py
+      - vggtdp/evaluation/protocol.py
+      - vggtdp/evaluation/rollout.py
+      - vggtdp/headlines.py
       - vggtdp/methods
       - vggtdp/outputs.py
+      - vggtdp/params_convert.py
+      - vggtdp/params_rules.py
       - vggtdp/pipeline.py
       - vggtdp/policies
       - vggtdp/pretraining/__init__.py
       - vggtdp/pretraining/probe.py
       - vggtdp/runtime.py
+      - vggtdp/stage_cli.py
       - vggtdp/tracking.py
       - vggtdp/training
-      - metrics/eval/${viewpoint.method}/${viewpoint.task}.json
+      - details/eval/${viewpoint.method}/${viewpoint.task}.json
       - models/${viewpoint.method}/${viewpoint.task}
       - models/pretrained/cpu-small-geometry.safetensors   # the default encoder.checkpoint
     params:
@@ -343,6 +437,9 @@ stages:
       - env
       - encoder
       - train.seeds
+    outs:
+      - details/viewpoint.json:
+          cache: false
     metrics:
       - metrics/viewpoint.json:
           cache: false
@@ -353,7 +450,9 @@ stages:
           y: success
 
   bench:
-    cmd: scripts/stage.sh python stages/bench.py
+    cmd: >-
+      scripts/stage.sh python stages/bench.py --details bench/latency.json --figure bench/latency.png
+      --latency-plot bench/latency_plot.json --speedup-plot bench/ftr_speedup.json --metrics bench/summary.json
     deps:
       - stages/bench.py
       - vggtdp/__init__.py
@@ -361,16 +460,21 @@ stages:
       - vggtdp/checks.py
       - vggtdp/config.py
       - vggtdp/encoders
+      - vggtdp/headlines.py
       - vggtdp/methods
       - vggtdp/outputs.py
+      - vggtdp/params_convert.py
+      - vggtdp/params_rules.py
       - vggtdp/pipeline.py
       - vggtdp/runtime.py
+      - vggtdp/stage_cli.py
       - vggtdp/tracking.py
       - models/pretrained/cpu-small-geometry.safetensors   # the default encoder.checkpoint
     params:
       - bench
       - encoder
       - env.cameras
+      - policy.n_obs_steps     # the headline speed-up is at the policy's observation frames
     outs:
       - bench/latency.png:
           cache: false
@@ -390,7 +494,10 @@ stages:
           y: speedup
 
   report:
-    cmd: scripts/stage.sh python stages/report.py
+    cmd: >-
+      scripts/stage.sh python stages/report.py --eval-dir details/eval --train-dir details/train
+      --probe-dir details/probe --videos-dir videos --viewpoint details/viewpoint.json --geometry details/pretrain.json
+      --latency bench/latency.png --curves plots/learning_curves.json --out-dir report
     deps:
       - stages/report.py
       - vggtdp/__init__.py
@@ -407,18 +514,21 @@ stages:
       - vggtdp/evaluation/protocol.py
       - vggtdp/methods
       - vggtdp/outputs.py
+      - vggtdp/params_convert.py
+      - vggtdp/params_rules.py
       - vggtdp/pipeline.py
       - vggtdp/pretraining
       - vggtdp/report/__init__.py
       - vggtdp/report/results.py
       - vggtdp/runtime.py
+      - vggtdp/stage_cli.py
       - vggtdp/tracking.py
-      - metrics/eval
-      - metrics/probe
-      - metrics/train             # training steps of each snapshot, for the learning curves
+      - details/eval
+      - details/probe
+      - details/train             # training steps of each snapshot, for the learning curves
       - videos                    # the report links each cell's GIFs
-      - metrics/viewpoint.json
-      - metrics/pretrain.json
+      - details/viewpoint.json
+      - details/pretrain.json
       - bench/latency.png
     params:
       - tasks

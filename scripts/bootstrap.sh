@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# Idempotent setup of a fresh machine: Debian packages for headless GL, a virtual environment at .venv,
-# torch first (so the project's install keeps it), then the project with its dev extras, then the
-# MLflow experiment. Safe to rerun: finished steps are skipped.
+# Idempotent setup of a fresh machine: Debian packages for headless GL (and Chromium for the MLflow UI test),
+# a virtual environment at .venv, torch first (so the project's install keeps it), then the project with its
+# dev extras, then the MLflow experiment. Safe to rerun: finished steps are skipped.
 #
 #   TORCH_SPEC       pip requirement for torch (default torch==2.13.0, the CPU build on PyPI's index here)
 #   TORCH_INDEX_URL  index for torch, e.g. https://download.pytorch.org/whl/cu126 for a CUDA build
@@ -13,17 +13,25 @@ TORCH_SPEC=${TORCH_SPEC:-torch==2.13.0}
 PYTHON=${PYTHON:-python3}
 GL_PACKAGES=(libegl1 libopengl0 libegl-mesa0 libgl1-mesa-dri libgbm1)
 
-missing=()
-for pkg in "${GL_PACKAGES[@]}"; do
-  dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "ok installed" || missing+=("$pkg")
-done
-if [ ${#missing[@]} -gt 0 ]; then
-  echo "bootstrap: installing Debian packages for headless GL: ${missing[*]}"
+# apt_install NEEDED WHAT PACKAGE...: install the packages not yet there; without root, stop if NEEDED is yes,
+# else only say so
+apt_install() {
+  local needed=$1 what=$2 missing=() pkg
+  shift 2
+  for pkg in "$@"; do
+    dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "ok installed" || missing+=("$pkg")
+  done
+  [ ${#missing[@]} -gt 0 ] || return 0
+  echo "bootstrap: installing Debian packages for $what: ${missing[*]}"
   if [ "$(id -u)" = 0 ]; then SUDO=""; elif sudo -n true 2>/dev/null; then SUDO="sudo"; else
-    echo "bootstrap: need root to install ${missing[*]} (apt-get install ${missing[*]})" >&2; exit 1
+    echo "bootstrap: need root to install ${missing[*]} (apt-get install ${missing[*]})" >&2
+    if [ "$needed" = yes ]; then exit 1; else return 0; fi
   fi
   $SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}"
-fi
+}
+apt_install yes "headless GL" "${GL_PACKAGES[@]}"
+# the stages run without it; tests/test_mlflow_ui.py reads the MLflow UI in it and is skipped where it is missing
+apt_install no "the MLflow UI test" chromium
 
 if [ ! -x .venv/bin/python ]; then
   echo "bootstrap: creating .venv with $($PYTHON --version)"

@@ -51,23 +51,31 @@ def run_stage(argv: list[str], log) -> None:
 
 
 def run_cell(method: str, task: str, profile: str, work: Path, log) -> dict:
-    """The stages of one cell; returns its eval result with the training summary beside it."""
-    demos, tokens, models, metrics = work / "demos", work / "tokens", work / "models", work / "metrics"
+    """The stages of one cell, laid out under `work` as dvc.yaml lays them out under the project; returns
+    the eval record with the training record beside it."""
+    demos, tokens, models = work / "demos" / f"{task}.zarr", work / "tokens" / f"{task}.zarr", work / "models" / method / task
+    records = {stage: (work / "details" / stage, work / "metrics" / stage) for stage in ("demos", "tokens", "train", "eval")}
+
+    def outputs(stage: str, name: str) -> list[str]:
+        details, metrics = records[stage]
+        return ["--details", str(details / f"{name}.json"), "--metrics", str(metrics / f"{name}.json")]
+
     common = ["--params", profile, "--task", task]
-    if not (demos / f"{task}.zarr" / "zarr.json").exists() or not (metrics / "demos" / f"{task}.json").exists():
-        run_stage(["stages/demos.py", *common, "--out-dir", str(demos), "--metrics-dir", str(metrics / "demos")], log)
-    if "tokens" in METHODS[method].obs_keys and not (metrics / "tokens" / f"{task}.json").exists():
-        run_stage(["stages/tokens.py", *common, "--demos-dir", str(demos), "--out-dir", str(tokens),
-                   "--metrics-dir", str(metrics / "tokens")], log)
+    if not (demos / "zarr.json").exists() or not (records["demos"][1] / f"{task}.json").exists():
+        run_stage(["stages/demos.py", *common, "--store", str(demos), *outputs("demos", task)], log)
+    reads_tokens = METHODS[method].reads_tokens
+    if reads_tokens and not (records["tokens"][1] / f"{task}.json").exists():
+        run_stage(["stages/tokens.py", *common, "--demos", str(demos), "--store", str(tokens), *outputs("tokens", task)],
+                  log)
+    token_args = ["--tokens", str(tokens)] if reads_tokens else []
     started = time.time()
-    run_stage(["stages/train.py", *common, "--method", method, "--demos-dir", str(demos), "--tokens-dir", str(tokens),
-               "--out-dir", str(models), "--metrics-dir", str(metrics / "train")], log)
+    run_stage(["stages/train.py", *common, "--method", method, "--demos", str(demos), *token_args,
+               "--models", str(models), *outputs("train", f"{method}/{task}")], log)
     train_s = time.time() - started
-    run_stage(["stages/eval.py", *common, "--method", method, "--demos-dir", str(demos), "--tokens-dir", str(tokens),
-               "--models-dir", str(models), "--metrics-dir", str(metrics / "eval"), "--videos-dir", str(work / "videos")],
-              log)
-    result = json.loads((metrics / "eval" / method / f"{task}.json").read_text())
-    result["train"] = json.loads((metrics / "train" / method / f"{task}.json").read_text())
+    run_stage(["stages/eval.py", *common, "--method", method, "--demos", str(demos), *token_args, "--models", str(models),
+               "--videos", str(work / "videos" / method / task), *outputs("eval", f"{method}/{task}")], log)
+    result = json.loads((records["eval"][0] / method / f"{task}.json").read_text())
+    result["train"] = json.loads((records["train"][0] / method / f"{task}.json").read_text())
     result["train_stage_wall_s"] = train_s
     result["cell_wall_s"] = time.time() - started
     return result

@@ -1,6 +1,6 @@
-"""DVC stage `bench`: encoder latency with and without frame-wise token reuse -> bench/*.json, bench/latency.png."""
+"""DVC stage `bench`: encoder latency with and without frame-wise token reuse -> every record (--details), a
+figure, DVC plot data (--latency-plot, --speedup-plot) and the headline speed-ups (--metrics)."""
 
-import argparse
 import logging
 import sys
 from dataclasses import asdict
@@ -9,17 +9,20 @@ from pathlib import Path
 import torch
 
 from vggtdp.benchmarks.latency import latency_figure, latency_grid
+from vggtdp import headlines
 from vggtdp.config import load_params
 from vggtdp.encoders.tokens import encoder_from_config
 from vggtdp.runtime import resolve_device
 from vggtdp.outputs import write_json
 from vggtdp.tracking import stage_run
+from vggtdp.stage_cli import stage_parser
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--params", default="params.yaml")
-    parser.add_argument("--out-dir", default="bench")
+    parser = stage_parser(__doc__, record="the setting and every (T, batch) record")
+    parser.add_argument("--figure", required=True, help="latency against batch size (PNG)")
+    parser.add_argument("--latency-plot", required=True, help="DVC plot data: latency per (T, batch) and mode")
+    parser.add_argument("--speedup-plot", required=True, help="DVC plot data: FTR's speed-up per (T, batch)")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
 
@@ -32,8 +35,6 @@ def main() -> int:
     setting = {"arch": enc.arch, "weights": encoder.weights, "views": views, "image_size": enc.image_size,
                "dtype": encoder.resolved_dtype(), "device": str(device), "threads": cfg.threads,
                "device_name": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"}
-    out = Path(args.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
 
     import mlflow
 
@@ -42,21 +43,20 @@ def main() -> int:
                    tags={"encoder_weights": encoder.weights}):
         records = latency_grid(encoder, n_obs_steps=cfg.n_obs_steps, batch_sizes=cfg.batch_sizes, views=views,
                                image_size=enc.image_size, warmup=cfg.warmup, repeats=cfg.repeats)
-        write_json(out / "latency.json", {"setting": setting, "records": records})
+        headlines.write({"setting": setting, "records": records}, headlines.bench(records, params.policy.n_obs_steps),
+                        details=args.details, metrics=args.metrics)
         # DVC plot data: one row per (T, batch) and mode, to compare experiments with `dvc plots diff`
         rows = [{"n_obs_steps": r["n_obs_steps"], "batch_size": r["batch_size"], "ftr": ftr,
                  "latency_ms": r["with_ftr_ms" if ftr else "without_ftr_ms"]} for r in records for ftr in (True, False)]
-        write_json(out / "latency_plot.json", rows, indent=1)
+        write_json(args.latency_plot, rows, indent=1)
         speedups = [{"n_obs_steps": r["n_obs_steps"], "batch_size": r["batch_size"], "speedup": r["speedup"],
                      "ideal": r["ideal_speedup"]} for r in records]
-        write_json(out / "ftr_speedup.json", speedups, indent=1)
-        summary = {f"speedup_T{r['n_obs_steps']}_b{r['batch_size']}": round(r["speedup"], 3) for r in records}
-        write_json(out / "summary.json", summary, indent=1)
+        write_json(args.speedup_plot, speedups, indent=1)
         title = (f"VGGT encoder latency, {enc.arch} ({encoder.weights}), {views} views at {enc.image_size} px, "
                  f"{setting['dtype']} on {setting['device_name']}")
-        figure = latency_figure(records, out / "latency.png", title)
+        figure = latency_figure(records, Path(args.figure), title)
         mlflow.log_artifact(str(figure))
-        mlflow.log_artifact(str(out / "latency.json"))
+        mlflow.log_artifact(args.details)
         for r in records:
             mlflow.log_metric(f"speedup_T{r['n_obs_steps']}", r["speedup"], step=r["batch_size"])
     for r in records:

@@ -1,33 +1,31 @@
-"""DVC stage `demos@<task>`: scripted-expert demonstrations of one task -> data/demos/<task>.zarr."""
+"""DVC stage `demos@<task>`: scripted-expert demonstrations of one task -> a demo store (zarr), with the
+recording's summary (--details) and its headline figure (--metrics)."""
 
-import argparse
 import sys
 import tempfile
 from dataclasses import asdict
 from pathlib import Path
 
 import vggtdp.envs  # noqa: F401  (headless GL settings, before mujoco loads)
+from vggtdp import headlines
 from vggtdp.config import load_params
 from vggtdp.data.demo_store import open_demo_store
 from vggtdp.data.demos import generate_demos
 from vggtdp.report.figures import demo_preview
-from vggtdp.outputs import write_json
 from vggtdp.tracking import stage_run
+from vggtdp.stage_cli import stage_parser
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--task", required=True)
-    parser.add_argument("--params", default="params.yaml")
-    parser.add_argument("--out-dir", default="data/demos")
-    parser.add_argument("--metrics-dir", default="metrics/demos")
+    parser = stage_parser(__doc__, task=True, record="the recording's summary")
+    parser.add_argument("--store", required=True, type=Path, help="the demo store to write (<task>.zarr)")
     args = parser.parse_args()
 
     params = load_params(args.params)
     if args.task not in params.tasks:
         sys.exit(f"task {args.task!r} is not under `tasks` in {args.params} ({sorted(params.tasks)})")
     demos = params.demos_for(args.task)
-    out = Path(args.out_dir) / f"{args.task}.zarr"
+    out = args.store
     logged = {"task": args.task, "demos": asdict(demos), "env": asdict(params.env),
               "point_cloud": asdict(params.point_cloud)}
     inputs = [args.params]
@@ -40,9 +38,7 @@ def main() -> int:
         store = open_demo_store(out)
         with tempfile.TemporaryDirectory() as tmp:
             mlflow.log_artifact(str(demo_preview(store, Path(tmp) / f"{args.task}_frames.png")))
-        metrics = Path(args.metrics_dir) / f"{args.task}.json"
-        metrics.parent.mkdir(parents=True, exist_ok=True)
-        write_json(metrics, asdict(summary))
+        headlines.write(asdict(summary), headlines.demos(asdict(summary)), details=args.details, metrics=args.metrics)
     print(f"{args.task}: kept {summary.episodes_kept}/{summary.attempts} attempts, mean length "
           f"{summary.mean_length:.0f}, {summary.recorded_steps_per_s:.1f} recorded steps/s, "
           f"{summary.wall_s:.0f} s -> {out}")

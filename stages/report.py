@@ -1,7 +1,6 @@
 """DVC stage `report`: the results table (Markdown, JSON) against the paper's numbers, and figures
 (success per task, viewpoint curve, encoder latency) -> report/."""
 
-import argparse
 import json
 import shutil
 import sys
@@ -12,20 +11,20 @@ from vggtdp.report.results import (diagnostics_table, learning_curve_figure, lea
                                    results_table, success_figure, viewpoint_figure)
 from vggtdp.outputs import write_json, write_text_atomic
 from vggtdp.tracking import stage_run
+from vggtdp.stage_cli import stage_parser
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--params", default="params.yaml")
-    parser.add_argument("--eval-dir", default="metrics/eval")
-    parser.add_argument("--viewpoint", default="metrics/viewpoint.json")
-    parser.add_argument("--latency", default="bench/latency.png")
-    parser.add_argument("--geometry", default="metrics/pretrain.json")
-    parser.add_argument("--probe-dir", default="metrics/probe")
-    parser.add_argument("--videos-dir", default="videos")
-    parser.add_argument("--train-dir", default="metrics/train")
-    parser.add_argument("--curves", default="plots/learning_curves.json")
-    parser.add_argument("--out-dir", default="report")
+    parser = stage_parser(__doc__)
+    parser.add_argument("--eval-dir", required=True, help="the eval stages' records (<method>/<task>.json)")
+    parser.add_argument("--train-dir", required=True, help="the train stages' records (<method>/<task>.json)")
+    parser.add_argument("--probe-dir", required=True, help="the probe stages' records (<task>.json)")
+    parser.add_argument("--videos-dir", required=True, help="the eval stages' GIFs (<method>/<task>/)")
+    parser.add_argument("--viewpoint", required=True, help="the viewpoint stage's record")
+    parser.add_argument("--geometry", required=True, help="the pretrain stage's record")
+    parser.add_argument("--latency", required=True, help="the bench stage's figure")
+    parser.add_argument("--curves", required=True, help="the learning curves to write (DVC plot data)")
+    parser.add_argument("--out-dir", required=True)
     args = parser.parse_args()
 
     params = load_params(args.params)

@@ -1,9 +1,9 @@
-"""DVC stage `train@<method>-<task>`: train one method on one task's demos -> models/<method>/<task>/.
+"""DVC stage `train@<method>-<task>` (and `train_on_tokens@`): train one method on one task's demos -> its
+models folder (one seed_<s>/ per training seed), the runs' summary (--details) and headline (--metrics).
 
 Multi-process data parallel: `torchrun --nproc_per_node N stages/train.py --method M --task T`.
 """
 
-import argparse
 import contextlib
 import logging
 import os
@@ -14,25 +14,19 @@ from pathlib import Path
 import torch
 import torch.distributed as dist
 
+from vggtdp import headlines
 from vggtdp.config import load_params
 from vggtdp.data.demo_store import open_demo_store
 from vggtdp.data.sequence import WindowDataset
 from vggtdp.encoders.tokens import encoder_from_config
 from vggtdp.policies.methods import METHODS, build_policy
-from vggtdp.training.trainer import FINAL_POLICY, SNAPSHOTS, train_policy
-from vggtdp.outputs import write_json
+from vggtdp.stage_cli import stage_parser, token_store
 from vggtdp.tracking import stage_run
+from vggtdp.training.trainer import FINAL_POLICY, SNAPSHOTS, train_policy
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--method", required=True, choices=sorted(METHODS))
-    parser.add_argument("--task", required=True)
-    parser.add_argument("--params", default="params.yaml")
-    parser.add_argument("--demos-dir", default="data/demos")
-    parser.add_argument("--tokens-dir", default="data/tokens")
-    parser.add_argument("--out-dir", default="models")
-    parser.add_argument("--metrics-dir", default="metrics/train")
+    parser = stage_parser(__doc__, method=True, task=True, record="the training runs' summary", policy_inputs=True)
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
 
@@ -42,12 +36,12 @@ def main() -> int:
         dist.init_process_group("nccl" if torch.cuda.is_available() and params.train.device != "cpu" else "gloo")
     rank = dist.get_rank() if world > 1 else 0
 
-    demos = open_demo_store(Path(args.demos_dir) / f"{args.task}.zarr")
+    demos = open_demo_store(args.demos)
     method = METHODS[args.method]
-    tokens = Path(args.tokens_dir) / f"{args.task}.zarr"
+    tokens = token_store(parser, args)
     data = WindowDataset(demos, method.obs_keys, horizon=params.policy.horizon,
                          n_obs_steps=params.policy.n_obs_steps, n_action_steps=params.policy.n_action_steps,
-                         tokens_path=tokens if "tokens" in method.obs_keys else None, cameras=method.cameras(params))
+                         tokens_path=tokens if method.reads_tokens else None, cameras=method.cameras(params))
     token_hash = getattr(data, "token_attrs", {}).get("fingerprint_hash")
     if token_hash is not None and token_hash != (configured := encoder_from_config(params.encoder).fingerprint_hash()):
         raise SystemExit(f"{tokens} holds tokens of encoder {token_hash}, but {args.params}'s encoder is {configured}: "
@@ -55,7 +49,7 @@ def main() -> int:
     cfg, snapshot_epochs = params.schedule_for(args.task, len(data))
     identity = {"demos": demos.attrs.get("summary"), "episode_seeds": demos["meta/episode_seeds"][:].tolist(),
                 "tokens": token_hash}
-    out = Path(args.out_dir) / args.method / args.task
+    out = args.models
     name = method.stage("train", args.task)
     logged = {"method": args.method, "task": args.task, "policy": asdict(params.policy), "train": asdict(cfg),
               "method_config": asdict(params.method(args.method)), "world_size": world, "windows": len(data),
@@ -89,9 +83,7 @@ def main() -> int:
                       f"{result.wall_s:.0f} s, final loss {result.final_losses.get('total', float('nan')):.4f}")
         if rank == 0:
             mlflow.log_params({f"parameters.{k}": v for k, v in summary["parameters"].items()})
-            metrics = Path(args.metrics_dir) / args.method / f"{args.task}.json"
-            metrics.parent.mkdir(parents=True, exist_ok=True)
-            write_json(metrics, summary)
+            headlines.write(summary, headlines.train(summary), details=args.details, metrics=args.metrics)
     if world > 1:
         dist.destroy_process_group()
     return 0

@@ -1,38 +1,36 @@
 """DVC stage `viewpoint`: rerun the best EMA snapshot of `viewpoint.method` on `viewpoint.task` with
-per-step camera orientation noise of +-d degrees -> metrics/viewpoint.json, plots/viewpoint.json."""
+per-step camera orientation noise of +-d degrees -> the success curve (--details, --plot) and its points as
+headline figures (--metrics)."""
 
-import argparse
 import json
 import logging
 import sys
 from dataclasses import asdict
 from pathlib import Path
 
+from vggtdp import headlines
 from vggtdp.config import load_params
 from vggtdp.evaluation.evaluate import Evaluator, snapshot_epochs
-from vggtdp.policies.methods import METHODS
 from vggtdp.outputs import write_json
 from vggtdp.tracking import stage_run
+from vggtdp.stage_cli import stage_parser
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--params", default="params.yaml")
-    parser.add_argument("--models-dir", default="models")
-    parser.add_argument("--tokens-dir", default="data/tokens")
-    parser.add_argument("--eval-dir", default="metrics/eval")
-    parser.add_argument("--out", default="metrics/viewpoint.json")
-    parser.add_argument("--plot", default="plots/viewpoint.json")
+    parser = stage_parser(__doc__, record="the curve, with the snapshot it comes from")
+    parser.add_argument("--evaluation", required=True, type=Path,
+                        help="the eval stage's record of viewpoint.method on viewpoint.task (its best snapshot)")
+    parser.add_argument("--models", required=True, type=Path, help="that method's models folder for the task")
+    parser.add_argument("--plot", required=True, help="the curve as DVC plot data (JSON)")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
 
     params = load_params(args.params)
     cfg = params.viewpoint
-    evaluation = json.loads((Path(args.eval_dir) / cfg.method / f"{cfg.task}.json").read_text())
+    evaluation = json.loads(args.evaluation.read_text())
     seed = params.train.seeds[0]
     best_epoch = evaluation["per_seed"][str(seed)]["best_epochs"][0]  # the chosen checkpoint
-    checkpoint = snapshot_epochs(Path(args.models_dir) / cfg.method / cfg.task / f"seed_{seed}")[best_epoch]
-    tokens = Path(args.tokens_dir) / f"{cfg.task}.zarr" if "tokens" in METHODS[cfg.method].obs_keys else None
+    checkpoint = snapshot_epochs(args.models / f"seed_{seed}")[best_epoch]
 
     import mlflow
 
@@ -47,8 +45,8 @@ def main() -> int:
                 mlflow.log_metric("success", success, step=0)
                 print(f"viewpoint {cfg.method} {cfg.task} +-0 deg: success {success:.2f} (from the eval stage)")
                 continue
-            evaluator = Evaluator(params, cfg.method, cfg.task, tokens_path=tokens, noise_degrees=degrees,
-                                  noise_cameras=cfg.cameras)
+            # the policy's provenance names the encoder its tokens came from (checked before it rolls out)
+            evaluator = Evaluator(params, cfg.method, cfg.task, noise_degrees=degrees, noise_cameras=cfg.cameras)
             try:
                 summary = evaluator.evaluate(checkpoint, evaluator.protocol_seeds(cfg.n_episodes))
             finally:
@@ -56,10 +54,9 @@ def main() -> int:
             curve.append({"degrees": degrees, "success": summary.success_rate})
             mlflow.log_metric("success", summary.success_rate, step=int(degrees))
             print(f"viewpoint {cfg.method} {cfg.task} +-{degrees:g} deg: success {summary.success_rate:.2f}")
-        for path, data in ((args.out, {"method": cfg.method, "task": cfg.task, "checkpoint": str(checkpoint),
-                                        "curve": curve}), (args.plot, curve)):
-            Path(path).parent.mkdir(parents=True, exist_ok=True)
-            write_json(path, data)
+        headlines.write({"method": cfg.method, "task": cfg.task, "checkpoint": str(checkpoint), "curve": curve},
+                        headlines.viewpoint(curve), details=args.details, metrics=args.metrics)
+        write_json(args.plot, curve)
     return 0
 
 

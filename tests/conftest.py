@@ -13,6 +13,17 @@ TINY_AGGREGATOR = {"img_size": 28, "patch_size": 14, "embed_dim": 32, "depth": 2
                    "num_register_tokens": 4, "patch_embed": "conv"}
 
 
+@pytest.hookimpl(tryfirst=True)
+def pytest_configure(config):
+    """pytest-benchmark keeps its runs per CPU model, so `--benchmark-compare` compares absolute times only
+    with the same CPU's earlier runs (the gate in tests/benchmarks/gate.py compares machine-free ratios)."""
+    if getattr(config.option, "benchmark_storage", None) in (".benchmarks", "file://./.benchmarks"):  # not a chosen one
+        from tests.benchmarks.gate import cpu_name
+
+        slug = "".join(c if c.isalnum() else "-" for c in cpu_name()).strip("-")
+        config.option.benchmark_storage = f"file://./.benchmarks/{slug}"
+
+
 @pytest.fixture(autouse=True, scope="session")
 def _one_torch_thread():
     # Threads oversubscribe badly on a 2-core machine when another process is busy (REFERENCE.md).

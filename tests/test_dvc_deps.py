@@ -62,3 +62,33 @@ def test_a_stage_run_hashes_the_code_dvc_lists(tmp_path, monkeypatch):
     tags = mlflow.tracking.MlflowClient(tracking_uri=uri).get_run(run_id).data.tags
     hashed = sorted(k.removeprefix("input_hash.") for k in tags if k.startswith("input_hash."))
     assert hashed == code_deps("stages/train.py")
+
+
+def _paths(entries) -> list[str]:
+    return [next(iter(e)) if isinstance(e, dict) else e for e in entries or []]
+
+
+def test_every_path_a_stage_reads_or_writes_is_in_its_command():
+    """dvc.yaml's cmd passes each dep and output, so what DVC tracks is what the script opens."""
+    checkpoint = yaml.safe_load((PROJECT_ROOT / "params.yaml").read_text())["encoder"]["checkpoint"]
+    missing = {}
+    for name, _, stage in _stages():
+        data = [d for d in stage["deps"] if not is_code(d) and d != checkpoint]  # the encoder reads params' path
+        paths = data + _paths(stage.get("outs")) + _paths(stage.get("metrics")) + _paths(stage.get("plots"))
+        if absent := [p for p in paths if p not in stage["cmd"].split()]:
+            missing[name] = absent
+    assert not missing, f"paths DVC tracks but the stage's cmd does not pass: {missing}"
+
+
+def test_no_stage_script_has_a_path_default():
+    """A default path beside dvc.yaml's would be a second place to change (only --params has one)."""
+    import ast
+
+    defaults = {}
+    for name, script, _ in _stages():
+        for node in ast.walk(ast.parse((PROJECT_ROOT / script).read_text())):
+            if isinstance(node, ast.Call) and getattr(node.func, "attr", "") == "add_argument":
+                flag = node.args[0].value if node.args else ""
+                if flag != "--params" and any(k.arg == "default" for k in node.keywords):
+                    defaults.setdefault(script, []).append(flag)
+    assert not defaults, defaults

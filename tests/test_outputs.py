@@ -77,3 +77,20 @@ def test_a_json_write_replaces_the_file_whole_or_not_at_all(tmp_path):
         write_json(path, {"success": object()})  # fails while serialising: nothing written
     assert path.read_text() == '{\n  "success": 0.5\n}\n'
     assert sorted(p.name for p in path.parent.iterdir()) == ["eval.json"]
+
+
+def test_resume_state_gives_only_a_run_of_the_same_settings_and_sets_the_others_aside(tmp_path):
+    import torch
+
+    from vggtdp.outputs import resume_state
+
+    path = tmp_path / "checkpoint.pt"
+    torch.save({"fingerprint": "aaaa", "step": 3}, path)
+    assert resume_state(path, "aaaa")["step"] == 3
+    assert resume_state(path, "bbbb", writer=False) is None and path.exists()  # a follower moves nothing
+    dropped = []
+    assert resume_state(path, "bbbb", on_other_run=lambda: dropped.append(True)) is None
+    assert not path.exists() and (tmp_path / "checkpoint.stale-aaaa.pt").exists() and dropped
+    path.write_bytes(b"half a checkpoint")
+    assert resume_state(path, "bbbb") is None and len(list(tmp_path.glob("checkpoint.damaged-*.pt"))) == 1
+    assert resume_state(tmp_path / "none.pt", "bbbb") is None

@@ -94,6 +94,12 @@ def _mlflow_runs(copy: Path):
     return client.search_runs([experiment.experiment_id])
 
 
+def _leaves(data: dict) -> list:
+    """The values `dvc metrics show` prints (it leaves lists out)."""
+    return [v for value in data.values() for v in (_leaves(value) if isinstance(value, dict) else
+                                                    [] if isinstance(value, list) else [value])]
+
+
 def _ran(out: str) -> set[str]:
     return set(re.findall(r"Running stage '([^']+)'", out))
 
@@ -116,15 +122,15 @@ def test_dvc_repro_runs_the_pipeline_and_reruns_only_what_changed(project):
         policy = load_policy(copy / "models" / "vggt_dp" / task / "seed_0" / "policy.pt")
         assert policy.hparams["obs_encoder"]["kwargs"]["n_patch_tokens"] == (56 // 14) ** 2
         for method in METHODS:
-            evaluation = json.loads((copy / "metrics" / "eval" / method / f"{task}.json").read_text())
+            evaluation = json.loads((copy / "details" / "eval" / method / f"{task}.json").read_text())
             assert 0 <= evaluation["success_mean"] <= 1 and evaluation["per_seed"]["0"]["k"] == 1
             assert evaluation["episodes"] == 2 and 0 <= evaluation["ci95"][0] <= evaluation["ci95"][1] <= 1
             assert evaluation["demo_seeds"]["episodes"] == 1 and evaluation["check_seeds"]["episodes"] == 2
             assert set(evaluation["diagnostics"]) == {"open_loop", "condition_probe"}
-        probe = json.loads((copy / "metrics" / "probe" / f"{task}.json").read_text())
+        probe = json.loads((copy / "details" / "probe" / f"{task}.json").read_text())
         assert set(probe["ridge"]) == {"tokens", "random_tokens", "pixels"}
         assert set(probe["projector"]) == {"tokens_none", "tokens_center"}
-    geometry = json.loads((copy / "metrics" / "pretrain.json").read_text())
+    geometry = json.loads((copy / "details" / "pretrain.json").read_text())
     assert geometry["training"]["steps"] == 4 and geometry["data"]["scenes_heldout"] == 2
     for section in ("pretrained", "mean_baseline", "random_weights_trained_heads"):
         assert 0 <= geometry[section]["depth_delta1"] <= 1
@@ -132,7 +138,7 @@ def test_dvc_repro_runs_the_pipeline_and_reruns_only_what_changed(project):
     assert (copy / "plots" / "pretrain_depth.png").stat().st_size > 0
     bench = json.loads((copy / "bench" / "latency.json").read_text())
     assert {(r["n_obs_steps"], r["batch_size"]) for r in bench["records"]} == {(1, 1), (1, 2), (2, 1), (2, 2)}
-    viewpoint = json.loads((copy / "metrics" / "viewpoint.json").read_text())
+    viewpoint = json.loads((copy / "details" / "viewpoint.json").read_text())
     assert [c["degrees"] for c in viewpoint["curve"]] == [0, 10]
     report = (copy / "report" / "results.md").read_text()
     assert "reach-v3" in report and "42.0 ± 8.0" in report  # ours beside the paper's number
@@ -142,9 +148,11 @@ def test_dvc_repro_runs_the_pipeline_and_reruns_only_what_changed(project):
     assert "How far the failures got" in report and "../videos/vggt_dp/reach-v3/" in report  # videos linked
     gifs = sorted((copy / "videos" / "vggt_dp" / "reach-v3").glob("*.gif"))
     assert len(gifs) == 2 and all(g.stat().st_size > 0 for g in gifs)  # eval.video_episodes of the one snapshot
-    phases = json.loads((copy / "metrics" / "eval" / "vggt_dp" / "reach-v3.json").read_text())["phases"]
+    phases = json.loads((copy / "details" / "eval" / "vggt_dp" / "reach-v3.json").read_text())["phases"]
     assert phases["best"]["all"]["episodes"] == 2 and "final_to_goal_cm" in phases["best"]["all"]
     assert "(n=2)" in report and "its demo seeds" in report  # every rate with its episodes
+    eval_runs = re.findall(r"\]\(http://127\.0\.0\.1:5000/#/experiments/\d+/runs/([0-9a-f]{32})\?", report)
+    assert len(eval_runs) == len(TASKS) * len(METHODS)  # each cell links its eval run
     assert json.loads((copy / "plots" / "learning_curves.json").read_text())[0]["step"] > 0
     for figure in ("success.png", "learning_curves.png", "viewpoint.png", "latency.png"):
         assert (copy / "report" / figure).stat().st_size > 0
@@ -162,6 +170,7 @@ def test_dvc_repro_runs_the_pipeline_and_reruns_only_what_changed(project):
     import mlflow
 
     eval_run = next(r for r in runs if r.info.run_name == "eval_on_tokens@vggt_dp-reach-v3")
+    assert eval_run.info.run_id in eval_runs
     client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{copy / 'mlflow.db'}")
     assert len(client.list_artifacts(eval_run.info.run_id, "videos")) == 2  # the rollout GIFs
     # a train run holds its policy and snapshots: one call loads the policy from the run
@@ -176,6 +185,11 @@ def test_dvc_repro_runs_the_pipeline_and_reruns_only_what_changed(project):
     pretrain_run = next(r for r in runs if r.info.run_name == "pretrain")
     assert "pretrain/camera" in pretrain_run.data.metrics and "probe.pretrained.mean_r2" in pretrain_run.data.metrics
     assert "up to date" in _run(["dvc", "status"], copy, env).lower()
+    # `dvc metrics show` is a table a person reads: the headline figures only (the default has these stages too)
+    shown = json.loads(subprocess.run(["dvc", "metrics", "show", "--json"], cwd=copy, env=env, capture_output=True,
+                                      text=True, check=True).stdout)
+    values = [v for files in shown[""]["data"].values() for v in _leaves(files["data"])]
+    assert len(values) <= 60, f"{len(values)} metrics values"
 
     # the pruning ratio is not an encoder setting: training reruns, tokens and demos do not
     params = yaml.safe_load((copy / "params.yaml").read_text())
@@ -270,7 +284,7 @@ def test_a_sweep_runs_as_queued_dvc_experiments_tracked_in_mlflow(project):
     assert set(experiments) == {"prune-0.1", "prune-0.3"}
     for name, exp in experiments.items():
         metrics = exp["data"]["metrics"]["metrics/eval/vggt_dp/reach-v3.json"]["data"]
-        assert 0 <= metrics["success_mean"] <= 1
+        assert 0 <= metrics["success"] <= 1 and metrics["ci95"].endswith(" of 2")
         assert exp["data"]["params"]["params.yaml"]["data"]["methods"]["vggt_dp"]["prune_ratio"] == float(name[6:])
     tagged = {r.data.tags.get("dvc_experiment") for r in _mlflow_runs(copy) if r.data.tags.get("dvc_experiment")}
     assert tagged == {"prune-0.1", "prune-0.3"}

@@ -1,4 +1,5 @@
-"""MLflow runs end with the stage: FINISHED, FAILED, or KILLED when the stage was stopped or died."""
+"""MLflow runs end with the stage: FINISHED, FAILED, or KILLED when the stage was stopped or died; the experiment
+is of the model-training kind; eval runs log their episodes as a table."""
 
 import os
 import signal
@@ -8,7 +9,9 @@ import sys
 import mlflow
 
 from vggtdp.config import TrackingConfig
-from vggtdp.tracking import stage_run
+from vggtdp.evaluation.evaluate import episode_rows
+from vggtdp.evaluation.rollout import EpisodeResult, RolloutSummary
+from vggtdp.tracking import EXPERIMENT_KIND, ensure_experiment, log_rows, stage_run
 
 STAGE = ("import sys, time\nfrom vggtdp.config import TrackingConfig\nfrom vggtdp.tracking import stage_run\n"
          "with stage_run('train@x', TrackingConfig(uri=sys.argv[1]), params={}, inputs=[]):\n"
@@ -62,3 +65,28 @@ def test_two_stages_starting_on_a_new_store_both_run(tmp_path):
     errors = [p.communicate(timeout=300)[1] for p in processes]
     assert [p.returncode for p in processes] == [0, 0], errors
     assert _statuses(uri) == ["FINISHED", "FINISHED"]
+
+
+def test_the_experiment_is_of_the_model_training_kind_also_one_made_before(tmp_path, monkeypatch):
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    client = mlflow.MlflowClient(uri)
+    client.create_experiment("made-before")  # a store from before vggtdp set the kind
+    for name in ("vggtdp", "made-before"):
+        experiment_id = ensure_experiment(TrackingConfig(uri=uri, experiment=name), tmp_path)
+        assert client.get_experiment(experiment_id).tags[EXPERIMENT_KIND[0]] == "custom_model_development"
+
+
+def test_an_eval_runs_episodes_are_a_table_in_its_run(tmp_path, monkeypatch):
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    monkeypatch.chdir(tmp_path)  # the experiment's artifacts go to ./mlruns
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    episodes = [EpisodeResult(1000, True, 40, 41, {"near_object": 1.0}), EpisodeResult(1001, False, None, 100)]
+    summary = RolloutSummary(episodes, 0.5, 141, 1.0, 141.0, 20, 0)
+    with stage_run("eval@x", TrackingConfig(uri=uri), params={}, inputs=[], root=tmp_path) as run:
+        log_rows(episode_rows(summary, train_seed=0, epoch=10, seeds="protocol"), "episodes.json")
+    table = mlflow.MlflowClient(uri).load_table(run.info.experiment_id, "episodes.json", run_ids=[run.info.run_id])
+    assert list(table.columns) == ["train_seed", "epoch", "seeds", "seed", "success", "success_step", "length",
+                                   "near_object"]
+    assert table["seed"].tolist() == [1000, 1001] and table["success"].tolist() == [True, False]
+    assert table["near_object"].isna().tolist() == [False, True]  # a measure the episode lacks is empty

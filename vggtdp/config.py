@@ -1,17 +1,15 @@
-"""params.yaml -> typed, validated config objects. The only reader of params.
+"""params.yaml -> typed, validated config objects: the schema. The only reader of params.
 
-Every section is a dataclass; `load_params` builds them recursively from the YAML, checking unknown
-keys, missing sections and types, and each dataclass checks its own values in `__post_init__` (each
-key's own range first, then the rules between keys, naming the key whose value breaks them). Every
-error is a `ConfigError` that names the key path, the bad value and what is allowed.
+Every section is a dataclass; `load_params` builds them recursively from the YAML (vggtdp.params_convert
+checks unknown keys, missing sections and types), each dataclass checks its own values in `__post_init__`
+(each key's own range first, then the rules between its keys), and vggtdp.params_rules the rules between
+sections. Every error is a `ConfigError` that names the key path, the bad value and what is allowed.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import types
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -25,6 +23,7 @@ from vggtdp.checks import check_cameras as _check_cameras
 from vggtdp.checks import check_device as _check_device
 from vggtdp.checks import positive as _positive
 from vggtdp.methods import METHODS
+from vggtdp.params_convert import PROJECT_PARAMS, build  # noqa: F401  (PROJECT_PARAMS: callers import it from here)
 
 PAPER_TASKS = (
     "disassemble-v3",
@@ -41,7 +40,6 @@ PAPER_TASKS = (
 # MetaWorld's SawyerXYZEnv refuses to step past its max_path_length.
 METAWORLD_MAX_PATH_LENGTH = 500
 VGGT_PATCH_SIZE = 14
-PROJECT_PARAMS = Path(__file__).resolve().parent.parent / "params.yaml"
 
 
 def metaworld_task_names() -> list[str]:
@@ -464,7 +462,7 @@ class EvalConfig:
 
 @dataclass
 class DiagnoseConfig:
-    """Where the episode's information is lost (vggtdp.evaluation.diagnostics): first frames of
+    """Where the episode's information is lost (vggtdp.evaluation.probes, policy_checks): first frames of
     `n_episodes` new episodes (seeds seed ...), probes fitted on the first `train_fraction` of them and
     scored on the rest; the eval stage also probes each policy's condition on them and runs it open loop."""
 
@@ -538,59 +536,9 @@ class Params:
     pipeline: PipelineConfig = field(default_factory=PipelineConfig)
 
     def __post_init__(self):
-        _check(len(self.tasks) > 0, "tasks", self.tasks, "list at least one MetaWorld v3 task")
-        _check(len(self.methods) > 0, "methods", self.methods, f"list at least one of {sorted(METHODS)}")
-        for name, raw in list(self.methods.items()):
-            _check(name in METHODS, f"methods.{name}", name, f"unknown method; choose from {sorted(METHODS)}")
-            if not dataclasses.is_dataclass(raw):
-                self.methods[name] = _convert(METHODS[name].config, raw, f"methods.{name}")
-        for name in self.methods:
-            reads_tokens = METHODS[name].reads_tokens
-            group, other = ("token_methods", "demo_methods") if reads_tokens else ("demo_methods", "token_methods")
-            _check(name in getattr(self.pipeline, group) and name not in getattr(self.pipeline, other),
-                   f"pipeline.{group}", getattr(self.pipeline, group),
-                   f"must list {name} (it {'reads' if reads_tokens else 'does not read'} the token store), "
-                   f"and pipeline.{other} must not")
-        for group in ("token_methods", "demo_methods"):
-            for name in getattr(self.pipeline, group):
-                _check(name in self.methods, f"pipeline.{group}", name, f"is not under `methods` {sorted(self.methods)}")
-        if self.encoder.cameras is not None:
-            _check_cameras("encoder.cameras", self.encoder.cameras, self.env.cameras, "the recorded env.cameras")
-        known = set(metaworld_task_names())
-        for task in self.tasks:
-            _check(task in known, f"tasks.{task}", task,
-                   f"not a MetaWorld v3 env; choose from {sorted(known)}")
-        for task in self.pretrain.tasks + [self.pretrain.probe.task]:
-            _check(task in known, "pretrain.tasks" if task in self.pretrain.tasks else "pretrain.probe.task", task,
-                   f"not a MetaWorld v3 env; choose from {sorted(known)}")
-        _check(self.viewpoint.task in self.tasks, "viewpoint.task", self.viewpoint.task,
-               f"must be one of the pipeline's tasks {sorted(self.tasks)}")
-        _check(self.viewpoint.method in self.methods, "viewpoint.method", self.viewpoint.method,
-               f"must be one of the pipeline's methods {sorted(self.methods)}")
-        if "dp" in self.methods and self.method("dp").cameras is not None:
-            _check_cameras("methods.dp.cameras", self.method("dp").cameras, self.env.cameras,
-                           "the recorded env.cameras")
-        if "dp3" in self.methods and self.method("dp3").use_rgb:
-            _check(self.point_cloud.use_rgb, "methods.dp3.use_rgb", True, "needs point_cloud.use_rgb: true")
-        if self.viewpoint.cameras is not None:
-            _check_cameras("viewpoint.cameras", self.viewpoint.cameras, self.encoder_cameras,
-                           "the encoder's views")
-        for task in self.tasks:
-            budget = self.tasks[task].train_steps
-            _check(budget is None or budget >= 1, f"tasks.{task}.train_steps", budget, "must be >= 1 or null")
-            demos = self.demos_for(task)
-            # the evaluator replays the first demo_episodes demos: more would silently replay fewer
-            _check(self.eval.demo_episodes <= demos.n_episodes, "eval.demo_episodes", self.eval.demo_episodes,
-                   f"must be <= {task}'s demos ({demos.n_episodes})")
-            demo_seeds = range(demos.seed, demos.seed + demos.max_attempts)
-            overlap = set(demo_seeds) & set(range(self.eval.seed, self.eval.seed + max(self.eval.n_episodes,
-                                                                                      self.viewpoint.n_episodes)))
-            _check(not overlap, "eval.seed", self.eval.seed,
-                   f"evaluation seeds must differ from {task}'s demo seeds {demo_seeds.start}..{demo_seeds.stop - 1}")
-            for name, first, count in (("eval.check_seed", self.eval.check_seed, self.eval.check_episodes),
-                                       ("diagnose.seed", self.diagnose.seed, self.diagnose.n_episodes)):
-                _check(not set(demo_seeds) & set(range(first, first + count)), name, first,
-                       f"these seeds must differ from {task}'s demo seeds {demo_seeds.start}..{demo_seeds.stop - 1}")
+        from vggtdp.params_rules import check_params  # the rules between sections, each naming its key
+
+        check_params(self)
 
     @property
     def encoder_cameras(self) -> list[str]:
@@ -623,68 +571,6 @@ class Params:
             return dataclasses.replace(self.demos, **self.tasks[task].demos_overrides)
         except ConfigError as err:  # name the override, not the global key
             raise ConfigError(err.key.replace("demos.", f"tasks.{task}.", 1), err.value, err.allowed) from None
-
-
-# ---------------------------------------------------------------- building from plain data
-
-
-def _type_name(tp: Any) -> str:
-    return getattr(tp, "__name__", str(tp)).replace("typing.", "")
-
-
-def _convert(tp: Any, value: Any, key: str) -> Any:
-    """Check `value` against the annotation `tp`, recursing into dataclasses, lists and dicts."""
-    origin = typing.get_origin(tp)
-    if origin in (typing.Union, types.UnionType):
-        options = typing.get_args(tp)
-        if value is None:
-            _check(type(None) in options, key, value, "must not be null")
-            return None
-        (inner,) = [o for o in options if o is not type(None)]
-        return _convert(inner, value, key)
-    if origin is Literal:
-        allowed = typing.get_args(tp)
-        _check(value in allowed, key, value, f"must be one of {list(allowed)}")
-        return value
-    if dataclasses.is_dataclass(tp):
-        if value is None:  # `section:` with nothing under it means all defaults
-            value = {}
-        _check(isinstance(value, dict), key, value, f"must be a mapping of {tp.__name__} fields")
-        return build(tp, value, key)
-    if origin is list:
-        _check(isinstance(value, list), key, value, "must be a list")
-        (inner,) = typing.get_args(tp)
-        return [_convert(inner, v, f"{key}[{i}]") for i, v in enumerate(value)]
-    if origin is dict:
-        _check(isinstance(value, dict), key, value, "must be a mapping")
-        _, inner = typing.get_args(tp)
-        return {str(k): _convert(inner, v, f"{key}.{k}") for k, v in value.items()}
-    _check(value is not None, key, value, f"must be a {_type_name(tp)}, not null")
-    if tp is float:
-        _check(isinstance(value, (int, float)) and not isinstance(value, bool), key, value, "must be a number")
-        return float(value)
-    if tp is int:
-        _check(isinstance(value, int) and not isinstance(value, bool), key, value, "must be an integer")
-        return value
-    _check(isinstance(value, tp), key, value, f"must be a {_type_name(tp)}")
-    return value
-
-
-def build(cls: type, data: dict, prefix: str = "", required: bool = False) -> Any:
-    """Build dataclass `cls` from a mapping, refusing unknown keys; missing keys take defaults, or with
-    `required` are an error."""
-    hints = typing.get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls)]
-    for key in data:
-        _check(key in names, f"{prefix}.{key}".lstrip("."), data[key],
-               f"unknown key; `{prefix or 'params'}` takes {names}")
-    missing = [name for name in names if name not in data]
-    if required and missing:
-        raise ConfigError(f"{prefix}.{missing[0]}".lstrip("."), MISSING,
-                          f"the params file lacks {', '.join(missing)}; copy {'them' if len(missing) > 1 else 'it'} "
-                          f"from the project's params.yaml ({PROJECT_PARAMS})")
-    kwargs = {k: _convert(hints[k], v, f"{prefix}.{k}".lstrip(".")) for k, v in data.items()}
-    return cls(**kwargs)
 
 
 # Sections that name what runs: a partial mapping's `tasks` or `methods` replaces the default's list of

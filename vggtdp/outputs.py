@@ -81,7 +81,7 @@ def write_text_atomic(path: str | Path, text: str) -> Path:
 
 
 def write_json(path: str | Path, data, indent: int = 2) -> Path:
-    return write_text_atomic(path, json.dumps(data, indent=indent) + "\n")
+    return write_text_atomic(path, json.dumps(data, indent=indent, default=float) + "\n")  # numpy scalars too
 
 
 def save_atomic(obj, path: str | Path) -> None:
@@ -99,3 +99,46 @@ def save_atomic(obj, path: str | Path) -> None:
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def settings_hash(settings: dict) -> str:
+    """What makes two training runs the same run, as 16 hex digits of the settings' sorted JSON."""
+    import hashlib
+
+    return hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def resume_state(path: str | Path, fingerprint: str, *, map_location="cpu", writer: bool = True,
+                 on_other_run=None) -> dict | None:
+    """The state a killed run of the same settings saved at `path`, to resume from; else None, to start over.
+
+    A damaged file (a torn write of an older version, a bad disk) and one saved by a run of other settings
+    are moved aside (`<stem>.damaged-<time>`, `<stem>.stale-<fingerprint>`) with a warning, rather than
+    failing on every rerun; `on_other_run()` then drops what belonged to that run. Only the `writer` (rank
+    0 under data parallel) moves files."""
+    import logging
+    import time
+
+    import torch
+
+    path, log = Path(path), logging.getLogger(__name__)
+    if not path.exists():
+        return None
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as err:  # noqa: BLE001  whatever torch.load makes of the bytes (KeyError, EOFError, ...)
+        if writer:
+            damaged = path.with_name(f"{path.stem}.damaged-{int(time.time())}{path.suffix}")
+            os.replace(path, damaged)
+            log.warning("%s is damaged (%s): moved to %s, training starts over", path, err, damaged.name)
+        return None
+    if state.get("fingerprint") == fingerprint:
+        return state
+    if writer:
+        stale = path.with_name(f"{path.stem}.stale-{state.get('fingerprint')}{path.suffix}")
+        os.replace(path, stale)
+        if on_other_run:
+            on_other_run()
+        log.warning("%s was trained with other settings (%s, now %s): moved to %s, starting over",
+                    path, state.get("fingerprint"), fingerprint, stale.name)
+    return None

@@ -1,5 +1,4 @@
-"""Where a stage runs: device and precision choice, shared by every stage. (`save_atomic` lives in
-vggtdp.outputs with the writer locks; it is imported here for the modules that still look for it.)"""
+"""Where a stage runs: device and precision choice, shared by every stage."""
 
 from __future__ import annotations
 
@@ -11,8 +10,6 @@ import sys
 import warnings
 
 import torch
-
-from vggtdp.outputs import save_atomic  # noqa: F401  (vggtdp.pretraining imports it from here)
 
 PR_SET_PDEATHSIG = 1  # prctl option, <linux/prctl.h>
 

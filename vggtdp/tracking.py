@@ -3,7 +3,7 @@
 The tracking URI is, in order: $MLFLOW_TRACKING_URI, `tracking.uri` in params.yaml, or an embedded
 sqlite database `mlflow.db` in the project root (MLflow 3's file store is deprecated), also for the
 experiments DVC's queue runs in temporary copies; runs of `dvc exp run` carry the experiment's name. Browse with
-`mlflow ui --backend-store-uri sqlite:///mlflow.db`.
+`mlflow ui --backend-store-uri sqlite:///mlflow.db` and open `ui_url(experiment id)`.
 """
 
 from __future__ import annotations
@@ -27,6 +27,10 @@ PROJECT_ROOT = Path(__file__).resolve().parent.parent
 
 
 QUEUED_WORKSPACE = "/.dvc/tmp/exps/"  # DVC runs queued experiments in a copy of the repo under this
+
+# The experiment's kind as MLflow 3 records it (the tag its UI's kind selector writes): model training, not a
+# GenAI app. Which page MLflow 3.18's UI opens first follows its workflow switch instead (see ui_url).
+EXPERIMENT_KIND = ("mlflow.experimentKind", "custom_model_development")
 
 
 def project_root(path: Path) -> Path:
@@ -58,9 +62,28 @@ def ensure_experiment(cfg: TrackingConfig, root: Path | None = None) -> str:
     database = Path(uri.removeprefix("sqlite:///")) if uri.startswith("sqlite:///") else None
     with output_lock(database, "MLflow store", wait=True) if database else contextlib.nullcontext():
         experiment = mlflow.get_experiment_by_name(cfg.experiment)
-        if experiment is not None:
-            return experiment.experiment_id
-        return mlflow.create_experiment(cfg.experiment)
+        if experiment is None:
+            return mlflow.create_experiment(cfg.experiment, tags=dict([EXPERIMENT_KIND]))
+        if EXPERIMENT_KIND[0] not in experiment.tags:  # a store made before vggtdp set the kind
+            mlflow.MlflowClient(uri).set_experiment_tag(experiment.experiment_id, *EXPERIMENT_KIND)
+        return experiment.experiment_id
+
+
+def ui_url(experiment_id: str, server: str = "http://127.0.0.1:5000", page: str = "runs") -> str:
+    """A page of the experiment in `mlflow ui` (default: its runs; `runs/<run id>/artifacts`: a run's files).
+    MLflow 3.18's UI takes its GenAI or model-training view from the sidebar's switch (kept in the browser,
+    GenAI by default), not from the kind tag, and in the GenAI view opens an experiment on its overview;
+    `workflowType=machine_learning` picks model training."""
+    return f"{server}/#/experiments/{experiment_id}/{page}?workflowType=machine_learning"
+
+
+def log_rows(rows: list[dict], artifact_file: str) -> None:
+    """`rows` (keys may differ between rows: a missing one is empty) as an MLflow table in the active run:
+    a JSON artifact that the UI shows as a table and `mlflow.load_table` reads back."""
+    import mlflow
+
+    columns = list(dict.fromkeys(key for row in rows for key in row))
+    mlflow.log_table({column: [row.get(column) for row in rows] for column in columns}, artifact_file)
 
 
 def git_commit(root: Path) -> str:
@@ -171,5 +194,6 @@ if __name__ == "__main__":  # `python -m vggtdp.tracking`: create the experiment
     from vggtdp.config import load_params
 
     cfg = load_params(PROJECT_ROOT / "params.yaml").tracking
-    print(f"MLflow experiment {cfg.experiment!r} (id {ensure_experiment(cfg, PROJECT_ROOT)}) "
-          f"at {tracking_uri(cfg, PROJECT_ROOT)}")
+    experiment_id = ensure_experiment(cfg, PROJECT_ROOT)
+    print(f"MLflow experiment {cfg.experiment!r} (id {experiment_id}) at {tracking_uri(cfg, PROJECT_ROOT)}; "
+          f"its runs in `mlflow ui`: {ui_url(experiment_id)}")

@@ -1,7 +1,7 @@
 """How many pixels does each task's goal marker cover in the views the policies see?
 
 For each episode seed (the curve seeds 400000..): the first frame, per camera, with and without the goal
-site drawn (`vggtdp.evaluation.diagnostics.marker_pixels`), at env.image_size and larger sizes. A goal no
+site drawn (`vggtdp.evaluation.first_frames.marker_pixels`), at env.image_size and larger sizes. A goal no
 pixel shows cannot be known by a visual method.  Run:  python goal_pixels.py [--sizes 112 168 224]
 """
 import argparse
@@ -17,7 +17,7 @@ sys.path.insert(0, str(ROOT))
 import vggtdp.envs  # noqa: F401,E402  (headless GL before mujoco)
 from vggtdp.config import load_params  # noqa: E402
 from vggtdp.envs.metaworld_env import MetaWorldEnv  # noqa: E402
-from vggtdp.evaluation.diagnostics import marker_pixels  # noqa: E402
+from vggtdp.evaluation.first_frames import marker_pixels  # noqa: E402
 
 
 def main():

@@ -18,7 +18,7 @@ sys.path.insert(0, str(ROOT))
 import vggtdp.envs  # noqa: F401,E402  (headless GL before mujoco)
 from vggtdp.config import load_params  # noqa: E402
 from vggtdp.envs.metaworld_env import MetaWorldEnv  # noqa: E402
-from vggtdp.evaluation.diagnostics import changed_pixels  # noqa: E402
+from vggtdp.evaluation.first_frames import changed_pixels  # noqa: E402
 import mujoco  # noqa: E402
 
 

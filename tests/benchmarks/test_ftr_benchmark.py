@@ -15,6 +15,7 @@ import time
 import pytest
 import torch
 
+from tests.benchmarks import gate
 from vggtdp.encoders.tokens import FrameTokenCache, build_frozen_encoder, encode_windows
 
 VIEWS, SIZE, BATCH, ROUNDS = 3, 112, 1, 5
@@ -64,5 +65,4 @@ def test_window_latency_with_and_without_ftr(benchmark, encoder, n_obs_steps):
     benchmark.pedantic(cache.push, args=(newest,), rounds=ROUNDS, warmup_rounds=1)  # the FTR path
 
     assert cache.push(newest).shape == (BATCH, n_obs_steps, VIEWS, encoder.num_tokens, encoder.token_dim)
-    if n_obs_steps == 4:
-        assert ratio > 1.0, f"FTR encodes 4x fewer frames yet was not faster: {benchmark.extra_info}"
+    gate.check(benchmark, f"ftr_speedup_T{n_obs_steps}", ratio)  # FTR encodes 1 frame of T

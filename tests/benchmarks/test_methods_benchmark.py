@@ -10,6 +10,7 @@ includes encoding the newest frame with FTR; DP runs its ResNets on the window, 
 import pytest
 import torch
 
+from tests.benchmarks import gate
 from tests.benchmarks.timing import median_seconds
 from tests.conftest import PROJECT_ROOT
 from vggtdp.config import load_params
@@ -53,20 +54,25 @@ def encoder():
 
 @pytest.mark.benchmark(group="methods")
 @pytest.mark.parametrize("method", sorted(PARAMS.methods))
-def test_method_speed_at_the_default_params(benchmark, method, encoder, monkeypatch):
-    torch.set_num_threads(PARAMS.train.threads)
+def _policy(method, encoder):
     views = len(METHODS[method].cameras(PARAMS))
     policy = build_policy(method, PARAMS, _Shapes(method, encoder))
     policy.fit_normalizer({"action": torch.rand(100, 4) * 2 - 1, "proprio": torch.randn(100, 10),
                            "gripper": torch.rand(100, 1), "state": torch.randn(100, 39),
                            "tokens": torch.randn(100, views, encoder.num_tokens, encoder.token_dim).half()})
-    batch = PARAMS.train.batch_size
-    train_obs = _obs(method, encoder, batch, views)
+    train_obs = _obs(method, encoder, PARAMS.train.batch_size, views)
     if "tokens" in train_obs:
         train_obs["tokens"] = train_obs["tokens"].half()  # as the dataset gives them (fp16, as stored)
+    return policy, train_obs, views
+
+
+def test_method_speed_at_the_default_params(benchmark, method, encoder, monkeypatch):
+    torch.set_num_threads(PARAMS.train.threads)
+    policy, train_obs, views = _policy(method, encoder)
+    batch = PARAMS.train.batch_size
     action = torch.rand(batch, P.horizon, 4) * 2 - 1
 
-    def train_step_seconds(precision, fused, fused_attention=False):
+    def train_step_seconds(precision, fused, fused_attention=False, policy=policy, train_obs=train_obs):
         if fused_attention:  # the projector's attention as it was: nn.TransformerEncoderLayer's own
             monkeypatch.setattr(_TransformerLayer, "_sa_block", torch.nn.TransformerEncoderLayer._sa_block)
         else:
@@ -86,6 +92,10 @@ def test_method_speed_at_the_default_params(benchmark, method, encoder, monkeypa
     # one run, side by side: the previous path (fp32, per-parameter AdamW, PyTorch attention), fused AdamW, bf16 with it
     step_s = {"fp32": train_step_seconds("fp32", False, fused_attention=True), "fp32_fused": train_step_seconds("fp32", True),
               "bf16_fused": train_step_seconds("bf16", True)}
+    if method != "state":  # the state method's step beside it: the ratio holds on any machine
+        state, state_obs, _ = _policy("state", encoder)
+        state.train()
+        state_s = train_step_seconds("fp32", True, policy=state, train_obs=state_obs)
     policy.eval()
     call_obs = _obs(method, encoder, 1, views)
     cache = FrameTokenCache(encoder, n_obs_steps=P.n_obs_steps, batch_size=1)
@@ -111,3 +121,5 @@ def test_method_speed_at_the_default_params(benchmark, method, encoder, monkeypa
           f"training samples/s at batch {batch}: " + ", ".join(f"{k} {v:.1f}" for k, v in samples_per_s.items())
           + f" (bf16 {step_s['fp32'] / step_s['bf16_fused']:.2f}x fp32), policy call {1000 * call_s:.1f} ms at batch 1")
     assert call().shape == (1, P.n_action_steps, 4)
+    if method != "state":
+        gate.check(benchmark, f"train_speed_vs_state.{method}", state_s / step_s["fp32_fused"])

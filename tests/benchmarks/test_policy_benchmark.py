@@ -8,6 +8,7 @@ from vggtdp.config import load_params
 from vggtdp.encoders.tokens import FrameTokenCache, build_frozen_encoder
 from vggtdp.policies.diffusion import DiffusionPolicy
 from vggtdp.policies.methods import METHODS
+from tests.benchmarks import gate
 from tests.benchmarks.timing import median_seconds
 from tests.conftest import PROJECT_ROOT
 
@@ -57,6 +58,15 @@ def test_policy_call_latency_at_batch_1(benchmark, encoder, policy):
     benchmark.extra_info.update(preset=PARAMS.encoder.arch, views=VIEWS, image_size=SIZE,
                                 ddim_steps=p.num_inference_steps, parameters=policy.parameter_counts())
     assert action.shape == (1, p.n_action_steps, 4)
+    # The share of the call in its DDIM steps' U-Net forwards, measured side by side: overhead added
+    # around the U-Net (encoding, scheduler, normaliser) lowers it.
+    cond = policy.obs_encoder(policy._prepare_obs({"tokens": cache.push(frame), **state}))
+    traj, t = torch.randn(1, p.horizon, 4), policy.noise_scheduler.timesteps[0]
+    with torch.no_grad():
+        unet_s = median_seconds(lambda: policy.unet(traj, t, cond), rounds=9)
+    call_s = median_seconds(call, rounds=5)
+    benchmark.extra_info.update(unet_forward_ms=1000 * unet_s, call_ms=1000 * call_s)
+    gate.check(benchmark, "unet_share_of_policy_call", p.num_inference_steps * unet_s / call_s)
 
 
 @pytest.mark.benchmark(group="training-step")
@@ -82,4 +92,4 @@ def test_training_on_cached_tokens_against_encoding_on_the_fly(benchmark, encode
     benchmark.pedantic(step, args=(cached,), rounds=3, warmup_rounds=1)
     print(f"\ntraining samples/s: cached tokens {batch / on_cached:.1f}, encoder on the fly {batch / on_the_fly:.1f} "
           f"({on_the_fly / on_cached:.1f}x)")
-    assert on_the_fly > on_cached  # the frozen encoder costs more than the whole policy step
+    gate.check(benchmark, "cached_tokens_speedup", on_the_fly / on_cached)  # the frozen encoder off the step

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import vggtdp.envs  # noqa: F401
+from tests.benchmarks import gate
 from vggtdp.config import EnvConfig
 from vggtdp.envs.cameras import CameraRig
 from vggtdp.envs.metaworld_env import default_render_env
@@ -72,4 +73,4 @@ def test_fast_render_speedup_over_default(benchmark, fast_rig, default_env):
     benchmark.pedantic(lambda: rig.render(data, depth=True), rounds=5)
     print(f"\nrender per {SIZE}px frame: default {default_ms:.1f} ms, fast {fast_ms:.1f} ms "
           f"({default_ms / fast_ms:.1f}x), fast rgb+depth {fast_with_depth_ms:.1f} ms")
-    assert default_ms / fast_ms > 2.0  # measured about 8x on a 2-core CPU; 2x leaves room for noise
+    gate.check(benchmark, "fast_render_speedup", default_ms / fast_ms)

@@ -66,3 +66,23 @@ def test_running_out_of_attempts_is_a_clear_error_and_leaves_no_store(tmp_path):
     with pytest.raises(DemoGenerationError, match=r"only 0 of 2 .* in 3 attempts .*max_attempts"):
         generate_demos("reach-v3", path, demos=impossible, env_cfg=ENV, point_cloud=CLOUD, progress=False)
     assert not path.exists() and not partial_paths(path)
+
+
+def test_a_stopped_recording_does_not_wait_for_the_queued_episodes():
+    """The consumer stopping (SIGTERM's exception in the stage, or close()) cancels what the workers have not
+    started: closing returns in well under the time of the 14 episodes still queued."""
+    import time
+
+    from vggtdp.data.demos import _recordings
+
+    cfg = dataclasses.replace(TINY, workers=2, stop_after_success=20)
+    seeds = list(range(16))
+    names = [f"data/{k}" for k in ("state", "proprio", "gripper", "action", "success", "point_cloud")]
+    names += [f"data/{k}/{cam}" for cam in ENV.cameras for k in ("rgb", "depth", "extrinsics")]
+    recordings = _recordings("reach-v3", seeds, cfg, ENV, CLOUD, names, env=None)
+    started = time.perf_counter()
+    next(recordings), next(recordings)
+    two_episodes = time.perf_counter() - started  # on two workers: with worker start-up; the 14 left take longer
+    started = time.perf_counter()
+    recordings.close()
+    assert time.perf_counter() - started < max(two_episodes, 1.0)

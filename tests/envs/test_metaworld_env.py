@@ -6,7 +6,7 @@ from vggtdp.config import EnvConfig, PointCloudConfig
 from vggtdp.envs.cameras import UPSIDE_DOWN_CAMERAS
 from vggtdp.envs.metaworld_env import MetaWorldEnv
 from vggtdp.envs.pointcloud import backproject, farthest_point_sample, project
-from vggtdp.evaluation.diagnostics import marker_pixels
+from vggtdp.evaluation.first_frames import marker_pixels
 
 ALL_CAMERAS = ["topview", "corner", "corner2", "corner3", "corner4", "behindGripper", "gripperPOV"]
 SIZE = 64

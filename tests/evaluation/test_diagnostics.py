@@ -6,16 +6,9 @@ import pytest
 import torch
 
 from tests.training.test_trainer import _setup
-from vggtdp.evaluation.diagnostics import (
-    condition_vectors,
-    episode_targets,
-    hidden,
-    marker_pixels,
-    open_loop,
-    projector_r2,
-    ridge_r2,
-    token_ridge_features,
-)
+from vggtdp.evaluation.first_frames import hidden, marker_pixels
+from vggtdp.evaluation.policy_checks import condition_vectors, open_loop
+from vggtdp.evaluation.probes import episode_targets, projector_r2, ridge_r2, token_ridge_features
 from vggtdp.config import EnvConfig
 from vggtdp.envs.metaworld_env import MetaWorldEnv
 from vggtdp.policies.methods import build_policy

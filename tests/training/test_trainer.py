@@ -146,9 +146,9 @@ def _train_stage(tmp_path, demos_path, tokens_dir, params, nproc=1):
     return subprocess.run(
         [*(launcher if nproc > 1 else [sys.executable]), str(PROJECT_ROOT / "stages" / "train.py"),
          "--method", "vggt_dp", "--task", "reach-v3",
-         "--params", str(tmp_path / "params.yaml"), "--demos-dir", str(demos_path.parent),
-         "--tokens-dir", str(tokens_dir), "--out-dir", str(tmp_path / "models"),
-         "--metrics-dir", str(tmp_path / "metrics")],
+         "--params", str(tmp_path / "params.yaml"), "--demos", str(demos_path),
+         "--tokens", str(tokens_dir / demos_path.name), "--models", str(tmp_path / "models" / "vggt_dp" / "reach-v3"),
+         "--details", str(tmp_path / "details.json"), "--metrics", str(tmp_path / "metrics.json")],
         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
 
 
@@ -168,7 +168,7 @@ def test_two_process_torchrun_completes_on_cpu(synthetic_task, tmp_path):
     params = {**STAGE, "train": {**SMALL["train"], "epochs": 2, "device": "cpu"}}
     result = _train_stage(tmp_path, demos_path, tokens, params, nproc=2)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
-    metrics = yaml.safe_load((tmp_path / "metrics" / "vggt_dp" / "reach-v3.json").read_text())
+    metrics = yaml.safe_load((tmp_path / "details.json").read_text())
     assert metrics["world_size"] == 2 and metrics["seeds"]["0"]["epochs"] == 2
     policy = load_policy(tmp_path / "models" / "vggt_dp" / "reach-v3" / "seed_0" / FINAL_POLICY)
     assert policy.hparams["horizon"] == 8

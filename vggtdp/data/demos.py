@@ -119,11 +119,17 @@ def _recordings(task, seeds, demos, env_cfg, point_cloud, names, env):
         return
     # One GL context per process: each worker owns an env and renders whole episodes in parallel.
     context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(min(demos.workers, len(seeds)), mp_context=context, initializer=_start_worker,
-                             initargs=(task, env_cfg, point_cloud)) as pool:
+    pool = ProcessPoolExecutor(min(demos.workers, len(seeds)), mp_context=context, initializer=_start_worker,
+                               initargs=(task, env_cfg, point_cloud))
+    finished = False
+    try:
         futures = [pool.submit(_record_in_worker, seed, demos, names) for seed in seeds]
         for seed, future in zip(seeds, futures):
             yield (seed, *future.result())
+        finished = True
+    finally:
+        # A stopped stage (SIGTERM, an error, the consumer closing us) does not wait for the queued episodes.
+        pool.shutdown(wait=finished, cancel_futures=not finished)
 
 
 def generate_demos(task: str, out: str | Path, *, demos: DemosConfig, env_cfg: EnvConfig,

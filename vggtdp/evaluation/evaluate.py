@@ -95,6 +95,13 @@ def phase_table(episodes) -> dict:
             "successes": summary([e for e in episodes if e.success])}
 
 
+def episode_rows(summary: RolloutSummary, **columns) -> list[dict]:
+    """One row per episode of `summary` for the eval run's episode table: `columns` (which policy, which
+    seed set), then the episode's seed, outcome, length and phase measures."""
+    return [{**columns, "seed": e.seed, "success": e.success, "success_step": e.success_step, "length": e.length,
+             **e.phases} for e in summary.episodes]
+
+
 def write_videos(summary: RolloutSummary, folder: Path, prefix: str, every: int = 2) -> list[Path]:
     """The summary's recorded episodes as GIFs `<prefix>_seed<s>_<success|failure>.gif` (every `every`-th
     frame, 10 frames/s), the policy's views side by side."""
@@ -111,14 +118,15 @@ def write_videos(summary: RolloutSummary, folder: Path, prefix: str, every: int 
 
 
 def run_protocol(params: Params, method: str, task: str, *, models: Path, demos, tokens_path: Path | None,
-                 probe_frames: dict | None, videos: Path | None, log=print, log_metric=None) -> dict:
+                 probe_frames: dict | None, videos: Path | None, log=print, log_metric=None,
+                 log_episodes=None) -> dict:
     """The eval stage's protocol: every EMA snapshot of every training seed on the protocol seeds, the
     paper's top-k score per seed, then each seed's best snapshot from its demo seeds and from check seeds
     nothing was chosen on; each set's phase table; the first `eval.video_episodes` episodes of every
     snapshot recorded as GIFs under `videos`; with `eval.diagnostics`, the best snapshot's open loop and
-    condition probe. Returns the eval JSON."""
+    condition probe; `log_episodes` gets each evaluation's `episode_rows`. Returns the eval JSON."""
     from vggtdp.data.sequence import WindowDataset
-    from vggtdp.evaluation.diagnostics import policy_diagnostics
+    from vggtdp.evaluation.policy_checks import policy_diagnostics
     from vggtdp.evaluation.protocol import aggregate_seeds, rate_summary, seed_score
     from vggtdp.tracking import git_commit
 
@@ -143,6 +151,8 @@ def run_protocol(params: Params, method: str, task: str, *, models: Path, demos,
                     write_videos(summary, videos, f"trainseed{seed}_epoch{epoch:05d}")
                 if log_metric:
                     log_metric(f"seed{seed}/success", summary.success_rate, epoch)
+                if log_episodes:
+                    log_episodes(episode_rows(summary, train_seed=seed, epoch=epoch, seeds="protocol"))
                 log(f"{name} seed {seed} epoch {epoch}: success {summary.success_rate:.2f} "
                     f"({summary.env_steps_per_s:.1f} env steps/s, {summary.frames_encoded} frames encoded)")
             per_seed[seed] = seed_score(success, cfg.top_k, cfg.n_episodes)
@@ -154,6 +164,8 @@ def run_protocol(params: Params, method: str, task: str, *, models: Path, demos,
                     summary = evaluator.evaluate(best, seeds)
                     per_seed[seed][kind] = rate_summary(sum(e.success for e in summary.episodes), len(seeds))
                     per_seed[seed]["phases"][kind] = phase_table(summary.episodes)
+                    if log_episodes:
+                        log_episodes(episode_rows(summary, train_seed=seed, epoch=best_epoch, seeds=kind))
                     log(f"{name} seed {seed} epoch {best_epoch} from its {kind}: "
                         f"success {per_seed[seed][kind]['rate']:.2f} of {len(seeds)}")
             if cfg.diagnostics:  # where the episode's information goes: open loop on its demos, its condition

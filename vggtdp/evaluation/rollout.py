@@ -139,6 +139,139 @@ def _select(obs: dict, env: int) -> dict:
     return {k: v[env] for k, v in obs.items()}
 
 
+@dataclass
+class _Slot:
+    """One env's episode in progress: its seed (None: idle), step, first success, the actions left of its
+    chunk, its phases and, when recorded, its frames."""
+    seed: int | None = None
+    t: int = 0
+    first_success: int | None = None
+    actions: deque = dataclasses.field(default_factory=deque)
+    phases: _Phases | None = None
+    frames: list | None = None
+
+    def result(self) -> EpisodeResult:
+        return EpisodeResult(self.seed, self.first_success is not None, self.first_success, self.t,
+                             phases=self.phases.out)
+
+    def video(self) -> np.ndarray:
+        clip = np.stack(self.frames)  # [T, V, H, W, 3] -> [T, H, V * W, 3]
+        return clip.transpose(0, 2, 1, 3, 4).reshape(clip.shape[0], clip.shape[2], -1, 3)
+
+
+class _Rollout:
+    """The lockstep loop of `run_episodes`, one named step at a time: start episodes on free envs, plan
+    the envs whose chunk ran out, step every env, finish the episodes that ended."""
+
+    def __init__(self, policy, obs_keys, vec_env, seeds, encoder, sample_seed, render_every_step, on_step, record):
+        self.policy, self.vec_env, self.seeds, self.record = policy, vec_env, seeds, record
+        self.render_every_step, self.on_step = render_every_step, on_step
+        self.n_envs = vec_env.num_envs
+        self.windows = ObservationWindows(obs_keys, self.n_envs, policy.n_obs_steps, encoder)
+        self.generator = torch.Generator(device=policy.device).manual_seed(sample_seed)
+        self.pending = deque(seeds)
+        self.slots = [_Slot() for _ in range(self.n_envs)]
+        self.results, self.videos, self.steps, self.calls = [], {}, 0, 0
+        self.rendering = [True] * self.n_envs
+        vec_env.set_attr("render_next", self.rendering)
+
+    def start_episodes(self, envs: list[int], idle: list[int] = ()) -> dict:
+        """Reset `envs` to the next pending seeds; `idle` envs (no seed left) are reset too, because a
+        vector env without autoreset refuses to step a finished env, but their frames are ignored."""
+        mask = np.zeros(self.n_envs, dtype=bool)
+        reset_seeds = [0] * self.n_envs
+        for env in envs:
+            self.slots[env] = _Slot(seed=self.pending.popleft())
+            mask[env], reset_seeds[env] = True, self.slots[env].seed
+            self.windows.reset(env)
+        for env in idle:
+            mask[env], reset_seeds[env] = True, self.seeds[0]
+        obs, _ = self.vec_env.reset(seed=reset_seeds, options={"reset_mask": mask})
+        return obs
+
+    def begin(self, envs: list[int], obs: dict) -> None:
+        for env in envs:
+            slot = self.slots[env]
+            slot.phases = _Phases(obs["state"][env] if "state" in obs else None)
+            slot.frames = [obs["rgb"][env]] if slot.seed in self.record else None
+
+    def active(self) -> list[int]:
+        return [e for e in range(self.n_envs) if self.slots[e].seed is not None]
+
+    def plan(self, active: list[int], obs: dict) -> None:
+        """Observe, encode only the frames the next queries read, and query the envs whose chunk ran out."""
+        T, n_act = self.policy.n_obs_steps, self.policy.n_action_steps
+        for env in active:
+            self.windows.append(env, _select(obs, env))
+            if self.on_step:
+                self.on_step(env, _select(obs, env))
+        needs_frame = [e for e in active if len(self.slots[e].actions) < T]
+        self.windows.encode(needs_frame, obs["rgb"][needs_frame] if needs_frame else None)
+        query = [e for e in active if not self.slots[e].actions]
+        if query:
+            chunk = self.policy.predict_action(self.windows.batch(query, self.policy.device),
+                                               generator=self.generator)["action"]
+            self.calls += 1
+            for env, plan in zip(query, chunk.cpu().numpy()):
+                self.slots[env].actions.extend(plan[:n_act])
+
+    def step(self, active: list[int]):
+        """Each active env's next action; the envs render the next frame only where a query or video reads it."""
+        step_actions = np.zeros((self.n_envs, 4), dtype=np.float32)
+        render_next = [False] * self.n_envs
+        for env in active:
+            slot = self.slots[env]
+            step_actions[env] = slot.actions.popleft()
+            render_next[env] = (self.render_every_step or slot.frames is not None
+                                or len(slot.actions) < self.policy.n_obs_steps)
+        if render_next != self.rendering:
+            self.vec_env.set_attr("render_next", render_next)
+            self.rendering[:] = render_next
+        return self.vec_env.step(step_actions)
+
+    def finish(self, active: list[int], obs: dict, terminated, truncated, info) -> list[int]:
+        """Count the step on every active env; the envs whose episode ended are returned."""
+        finished = []
+        for env in active:
+            slot = self.slots[env]
+            slot.t += 1
+            self.steps += 1
+            slot.phases.update(obs["state"][env] if "state" in obs else None, info, env)
+            if slot.frames is not None:
+                slot.frames.append(obs["rgb"][env])
+            if terminated[env] and slot.first_success is None:
+                slot.first_success = slot.t
+            if terminated[env] or truncated[env]:
+                self.results.append(slot.result())
+                if slot.frames is not None:
+                    self.videos[slot.seed] = slot.video()
+                slot.seed = None
+                finished.append(env)
+        return finished
+
+    def run(self) -> RolloutSummary:
+        start = time.perf_counter()
+        first = list(range(min(self.n_envs, len(self.pending))))
+        obs = self.start_episodes(first, idle=[e for e in range(self.n_envs) if e not in first])
+        self.begin(first, obs)
+        while active := self.active():
+            self.plan(active, obs)
+            obs, _, terminated, truncated, info = self.step(active)
+            finished = self.finish(active, obs, terminated, truncated, info)
+            restart, idle = finished[:len(self.pending)], finished[len(self.pending):]
+            idle += [e for e in range(self.n_envs) if e not in active and (terminated[e] or truncated[e])]
+            if restart or (idle and self.active()):
+                fresh = self.start_episodes(restart, idle)
+                for key in obs:
+                    obs[key][restart] = fresh[key][restart]
+                self.begin(restart, obs)
+        wall = time.perf_counter() - start
+        results = sorted(self.results, key=lambda r: self.seeds.index(r.seed))
+        return RolloutSummary(episodes=results, success_rate=float(np.mean([r.success for r in results])),
+                              env_steps=self.steps, wall_s=wall, env_steps_per_s=self.steps / max(wall, 1e-9),
+                              policy_calls=self.calls, frames_encoded=self.windows.frames_encoded, videos=self.videos)
+
+
 @torch.no_grad()
 def run_episodes(policy: DiffusionPolicy, obs_keys: tuple[str, ...], vec_env: gym.vector.VectorEnv,
                  seeds: list[int], *, encoder: FrozenVGGTEncoder | None = None, sample_seed: int = 0,
@@ -149,101 +282,5 @@ def run_episodes(policy: DiffusionPolicy, obs_keys: tuple[str, ...], vec_env: gy
     encoded; the other steps run the simulator alone (rendering never changes the physics).
     `render_every_step` renders all frames, e.g. for `on_step(env, obs)`; the episodes of the seeds in
     `record` render every frame and come back as videos."""
-    n_envs = vec_env.num_envs
     policy.eval()
-    device = policy.device
-    T, n_act = policy.n_obs_steps, policy.n_action_steps
-    windows = ObservationWindows(obs_keys, n_envs, T, encoder)
-    generator = torch.Generator(device=device).manual_seed(sample_seed)
-    pending = deque(seeds)
-    seed_of: list[int | None] = [None] * n_envs
-    t = [0] * n_envs
-    first_success: list[int | None] = [None] * n_envs
-    actions: list[deque] = [deque() for _ in range(n_envs)]
-    results, steps, calls = [], 0, 0
-    phases: list[_Phases | None] = [None] * n_envs
-    frames: list[list | None] = [None] * n_envs
-    videos = {}
-    rendering = [True] * n_envs
-    vec_env.set_attr("render_next", rendering)
-    start = time.perf_counter()
-
-    def start_episodes(envs: list[int], idle: list[int] = ()):
-        """Reset `envs` to the next pending seeds; `idle` envs (no seed left) are reset too, because a
-        vector env without autoreset refuses to step a finished env, but their frames are ignored."""
-        mask = np.zeros(n_envs, dtype=bool)
-        reset_seeds = [0] * n_envs
-        for env in envs:
-            seed_of[env] = pending.popleft()
-            mask[env], reset_seeds[env] = True, seed_of[env]
-            t[env], first_success[env] = 0, None
-            actions[env].clear()
-            windows.reset(env)
-        for env in idle:
-            mask[env], reset_seeds[env] = True, seeds[0]
-        obs, _ = vec_env.reset(seed=reset_seeds, options={"reset_mask": mask})
-        return obs
-
-    def begin(envs: list[int], obs: dict) -> None:
-        for env in envs:
-            phases[env] = _Phases(obs["state"][env] if "state" in obs else None)
-            frames[env] = [obs["rgb"][env]] if seed_of[env] in record else None
-
-    first = list(range(min(n_envs, len(pending))))
-    obs = start_episodes(first, idle=[e for e in range(n_envs) if e not in first])
-    begin(first, obs)
-    while any(s is not None for s in seed_of):
-        active = [e for e in range(n_envs) if seed_of[e] is not None]
-        for env in active:
-            windows.append(env, _select(obs, env))
-            if on_step:
-                on_step(env, _select(obs, env))
-        # steps until each env replans: encode only the frames its next query will read
-        needs_frame = [e for e in active if len(actions[e]) < T]
-        windows.encode(needs_frame, obs["rgb"][needs_frame] if needs_frame else None)
-        query = [e for e in active if not actions[e]]
-        if query:
-            chunk = policy.predict_action(windows.batch(query, device), generator=generator)["action"]
-            calls += 1
-            for env, plan in zip(query, chunk.cpu().numpy()):
-                actions[env].extend(plan[:n_act])
-        step_actions = np.zeros((n_envs, 4), dtype=np.float32)
-        render_next = [False] * n_envs
-        for env in active:
-            step_actions[env] = actions[env].popleft()
-            # the next frame feeds the next query (or a video)
-            render_next[env] = render_every_step or frames[env] is not None or len(actions[env]) < T
-        if render_next != rendering:
-            vec_env.set_attr("render_next", render_next)
-            rendering[:] = render_next
-        obs, _, terminated, truncated, info = vec_env.step(step_actions)
-        finished = []
-        for env in active:
-            t[env] += 1
-            steps += 1
-            phases[env].update(obs["state"][env] if "state" in obs else None, info, env)
-            if frames[env] is not None:
-                frames[env].append(obs["rgb"][env])
-            if terminated[env] and first_success[env] is None:
-                first_success[env] = t[env]
-            if terminated[env] or truncated[env]:
-                results.append(EpisodeResult(seed_of[env], first_success[env] is not None, first_success[env], t[env],
-                                             phases=phases[env].out))
-                if frames[env] is not None:  # [T, V, H, W, 3] -> [T, H, V * W, 3]
-                    clip = np.stack(frames[env])
-                    videos[seed_of[env]] = clip.transpose(0, 2, 1, 3, 4).reshape(
-                        clip.shape[0], clip.shape[2], -1, 3)
-                seed_of[env] = None
-                finished.append(env)
-        restart, idle = finished[:len(pending)], finished[len(pending):]
-        idle += [e for e in range(n_envs) if e not in active and (terminated[e] or truncated[e])]
-        if restart or (idle and any(s is not None for s in seed_of)):
-            fresh = start_episodes(restart, idle)
-            for key in obs:
-                obs[key][restart] = fresh[key][restart]
-            begin(restart, obs)
-    wall = time.perf_counter() - start
-    results.sort(key=lambda r: seeds.index(r.seed))
-    return RolloutSummary(episodes=results, success_rate=float(np.mean([r.success for r in results])),
-                          env_steps=steps, wall_s=wall, env_steps_per_s=steps / max(wall, 1e-9), policy_calls=calls,
-                          frames_encoded=windows.frames_encoded, videos=videos)
+    return _Rollout(policy, obs_keys, vec_env, seeds, encoder, sample_seed, render_every_step, on_step, record).run()

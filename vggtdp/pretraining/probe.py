@@ -72,7 +72,7 @@ def pixel_features(images: np.ndarray, size: int) -> np.ndarray:
     return small.reshape(len(x), -1).numpy()
 
 
-def _ridge_fit(X: np.ndarray, Y: np.ndarray, lam: float):
+def ridge_fit(X: np.ndarray, Y: np.ndarray, lam: float):
     """Ridge in dual form (few frames, many features), lambda scaled by the feature count: a predictor."""
     mean_x, std_x = X.mean(0), X.std(0) + 1e-6
     mean_y = Y.mean(0)
@@ -114,10 +114,10 @@ def ridge_probe(feature_sets: dict[str, np.ndarray], targets: dict, episodes: np
 
         def cv_error(choice):
             X = sets[choice[0]]
-            return float(np.mean([((_ridge_fit(X[f], Y[f], choice[1])(X[v]) - Y[v]) ** 2).mean() for f, v in folds]))
+            return float(np.mean([((ridge_fit(X[f], Y[f], choice[1])(X[v]) - Y[v]) ** 2).mean() for f, v in folds]))
 
         setting, lam = min(((k, lam) for k in sets for lam in RIDGE_LAMBDAS), key=cv_error)
-        predict = _ridge_fit(sets[setting][train], Y[train], lam)
+        predict = ridge_fit(sets[setting][train], Y[train], lam)
         results[name] = {"r2": r2_score(Y[test], predict(sets[setting][test])), "lambda": lam, "setting": setting}
     results["mean_r2"] = float(np.mean([results[k]["r2"] for k in targets]))
     results["train_frames"], results["test_frames"] = int(train.sum()), int(test.sum())

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import logging
 import time
 from pathlib import Path
@@ -147,8 +146,3 @@ def format_summary(report: dict) -> str:
         probe["task"], probe["pretrained"]["mean_r2"], probe["random_weights"]["mean_r2"],
         probe["raw_pixels"]["mean_r2"]))
     return "\n".join(lines)
-
-
-def write_json(data: dict, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(data, indent=2, default=float) + "\n")

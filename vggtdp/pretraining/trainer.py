@@ -9,8 +9,6 @@ cheaper early steps, then the full resolution the encoder is used at).
 
 from __future__ import annotations
 
-import hashlib
-import json
 import logging
 import time
 from dataclasses import dataclass
@@ -35,7 +33,7 @@ from vggtdp.pretraining.geometry import (
 )
 from vggtdp.pretraining.model import FORMAT as MODEL_FORMAT, GeometryModel
 from vggtdp.pretraining.scenes import SceneSet, resize_batch
-from vggtdp.runtime import save_atomic
+from vggtdp.outputs import resume_state, save_atomic, settings_hash
 
 logger = logging.getLogger(__name__)
 TRAIN_KEYS = ("arch", "steps", "batch_size", "lr", "weight_decay", "warmup_steps", "camera_weight", "rotation_weight",
@@ -96,9 +94,8 @@ def set_priors(model: GeometryModel, scenes: SceneSet) -> None:
 def settings_fingerprint(cfg: PretrainConfig, data_fingerprint: str, heads_only: bool) -> str:
     settings = {k: getattr(cfg, k) for k in TRAIN_KEYS}
     # the model format too: a state saved by another design of the heads starts over instead of failing to load
-    blob = json.dumps({"train": settings, "data": data_fingerprint, "heads_only": heads_only,
-                       "model_format": MODEL_FORMAT}, sort_keys=True)
-    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+    return settings_hash({"train": settings, "data": data_fingerprint, "heads_only": heads_only,
+                          "model_format": MODEL_FORMAT})
 
 
 def pretrain(model: GeometryModel, scenes: SceneSet, cfg: PretrainConfig, state_path: str | Path, *,
@@ -122,17 +119,13 @@ def pretrain(model: GeometryModel, scenes: SceneSet, cfg: PretrainConfig, state_
     low_res_steps = 0 if heads_only else int(cfg.low_res_fraction * steps)
 
     start, train_s = 0, 0.0
-    if state_path.exists():
-        state = torch.load(state_path, map_location="cpu", weights_only=True)
-        if state.get("fingerprint") == fingerprint:
-            model.load_state_dict(state["model"])
-            optimizer.load_state_dict(state["optimizer"])
-            scheduler.load_state_dict(state["scheduler"])
-            start, train_s = state["step"], state["train_s"]
-            logger.info("resuming %s from %s at step %d", desc, state_path, start)
-        else:
-            logger.warning("%s holds another run (%s, now %s): starting over", state_path,
-                           state.get("fingerprint"), fingerprint)
+    state = resume_state(state_path, fingerprint)  # one of other settings or a damaged one is set aside
+    if state is not None:
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        start, train_s = state["step"], state["train_s"]
+        logger.info("resuming %s from %s at step %d", desc, state_path, start)
     if start == 0:
         set_priors(model, scenes)
 

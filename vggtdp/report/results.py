@@ -14,6 +14,7 @@ import numpy as np  # noqa: E402
 
 from vggtdp.evaluation.protocol import intervals_overlap  # noqa: E402
 from vggtdp.pretraining.run import rotation_summary  # noqa: E402
+from vggtdp.tracking import ui_url  # noqa: E402
 
 PAPER = json.loads((Path(__file__).with_name("paper_results.json")).read_text())
 
@@ -27,10 +28,11 @@ SEED_SETS = {"eval": "evaluation seeds (protocol)", "demo_seeds": "its demo seed
 
 def results_table(tasks: list[str], methods: list[str], eval_dir: Path) -> dict:
     """{"rows": [{task, ours: {method: [mean, std] %}, ci95: {method: [low, high] %}, episodes: {...},
-    seed_sets: {method: {set: [successes, episodes]}}, paper: {...}}], "average": {...}}; missing -> None."""
+    seed_sets: {method: {set: [successes, episodes]}}, runs: {method: MLflow run}, paper: {...}}],
+    "average": {...}}; missing -> None."""
     rows = []
     for task in tasks:
-        ours, ci95, episodes, seed_sets = {}, {}, {}, {}
+        ours, ci95, episodes, seed_sets, runs = {}, {}, {}, {}, {}
         for method in methods:
             path = eval_dir / method / f"{task}.json"
             if path.exists():
@@ -40,11 +42,12 @@ def results_table(tasks: list[str], methods: list[str], eval_dir: Path) -> dict:
                 episodes[method] = m["episodes"]
                 seed_sets[method] = {"eval": [m["successes"], m["episodes"]],
                                      **{k: [m[k]["successes"], m[k]["episodes"]] for k in SEED_SETS if k in m}}
+                runs[method] = m.get("mlflow_run")
             else:
-                ours[method] = ci95[method] = episodes[method] = seed_sets[method] = None
+                ours[method] = ci95[method] = episodes[method] = seed_sets[method] = runs[method] = None
         paper = {m: PAPER["success"].get(task, {}).get(m) for m in methods}
         rows.append({"task": task, "ours": ours, "ci95": ci95, "episodes": episodes, "seed_sets": seed_sets,
-                     "paper": paper})
+                     "runs": runs, "paper": paper})
     average = {}
     for method in methods:
         values = [r["ours"][method][0] for r in rows if r["ours"][method] is not None]
@@ -86,6 +89,12 @@ def _count(pair) -> str:
     return "n/a" if pair is None else f"{pair[0]}/{pair[1]} ({100 * pair[0] / pair[1]:.0f} %)"
 
 
+def _run_link(run: dict | None) -> str:
+    if not run:
+        return "n/a"
+    return f"[{run['run_id'][:8]}]({ui_url(run['experiment_id'], page='runs/' + run['run_id'])})"
+
+
 def markdown(table: dict, methods: list[str], notes: list[str], labels: dict[str, str] | None = None,
              geometry: dict | None = None, diagnostics: list[str] | None = None) -> str:
     """`labels`: extra text for a method's column (VGGT-DP: the encoder weights it used);
@@ -108,12 +117,15 @@ def markdown(table: dict, methods: list[str], notes: list[str], labels: dict[str
     lines += ["", *[f"- {n}" for n in notes + comparisons(table, methods)], ""]
     lines += ["## Beyond the protocol: the best snapshot from other seeds", "",
               "Successes / episodes. Demo seeds: the episodes it was trained on (does it replay them?); "
-              "check seeds: episodes no choice was made on (was the snapshot picked by luck?).", "",
-              "| task | method | " + " | ".join(SEED_SETS.values()) + " |", "|---|---|" + "---|" * len(SEED_SETS)]
+              "check seeds: episodes no choice was made on (was the snapshot picked by luck?). "
+              "The eval stage's MLflow run (with `mlflow ui` serving the project's store).", "",
+              "| task | method | " + " | ".join(SEED_SETS.values()) + " | MLflow run |",
+              "|---|---|" + "---|" * (len(SEED_SETS) + 1)]
     for row in table["rows"]:
         for m in methods:
             sets = row["seed_sets"][m] or {}
-            lines.append(f"| {row['task']} | {method_label(m)} | " + " | ".join(_count(sets.get(k)) for k in SEED_SETS) + " |")
+            lines.append(f"| {row['task']} | {method_label(m)} | " + " | ".join(_count(sets.get(k)) for k in SEED_SETS)
+                         + f" | {_run_link(row.get('runs', {}).get(m))} |")
     lines.append("")
     lines += diagnostics or []
     if geometry:

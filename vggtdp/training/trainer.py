@@ -15,12 +15,8 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import hashlib
-import json
 import logging
 import math
-import os
-import pickle
 import shutil
 import time
 from dataclasses import asdict, dataclass
@@ -37,7 +33,7 @@ from tqdm import tqdm
 from vggtdp.config import TrainConfig
 from vggtdp.data.sequence import WindowDataset
 from vggtdp.policies.diffusion import DiffusionPolicy, save_policy
-from vggtdp.outputs import output_lock, remove_scratch, save_atomic
+from vggtdp.outputs import output_lock, remove_scratch, resume_state, save_atomic, settings_hash
 from vggtdp.runtime import resolve_device, resolve_dtype
 
 logger = logging.getLogger(__name__)
@@ -73,22 +69,8 @@ def settings_fingerprint(cfg: TrainConfig, seed: int, policy: DiffusionPolicy, d
     schedule would lack some); knobs that only change logging or placement are left out."""
     ignored = ("log_every", "checkpoint_every", "threads", "device", "seeds")
     train = {k: v for k, v in asdict(cfg).items() if k not in ignored}
-    blob = json.dumps({"train": train, "seed": seed, "policy": policy.hparams, "data": data_identity,
-                       **({"snapshots": list(snapshot_epochs)} if snapshot_epochs else {})},
-                      sort_keys=True, default=str)
-    return hashlib.sha256(blob.encode()).hexdigest()[:16]
-
-
-def _load_checkpoint(path: Path, device) -> dict | None:
-    """The checkpoint, or None when it is damaged (a torn write of an older version, a bad disk): it is
-    moved aside with a warning and training starts over, rather than failing on every rerun."""
-    try:
-        return torch.load(path, map_location=device, weights_only=True)
-    except (RuntimeError, EOFError, pickle.UnpicklingError) as err:
-        damaged = path.with_name(f"{path.stem}.damaged-{int(time.time())}{path.suffix}")
-        os.replace(path, damaged)
-        logger.warning("%s is damaged (%s): moved to %s, training starts over", path, err, damaged.name)
-        return None
+    return settings_hash({"train": train, "seed": seed, "policy": policy.hparams, "data": data_identity,
+                          **({"snapshots": list(snapshot_epochs)} if snapshot_epochs else {})})
 
 
 def _to(batch, device):
@@ -120,6 +102,92 @@ def train_policy(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig,
                       progress=progress)
 
 
+@dataclass
+class _Run:
+    """A training run's state between steps: what the checkpoint saves and the result reports."""
+    optimizer: torch.optim.Optimizer
+    scheduler: torch.optim.lr_scheduler.LRScheduler
+    ema: EMAModel
+    epoch: int = 0  # epochs done
+    step: int = 0
+    samples: int = 0
+    train_s: float = 0.0
+    losses: dict = None  # the last epoch's mean losses
+
+
+def _optimisation(policy: DiffusionPolicy, cfg: TrainConfig, total_steps: int) -> _Run:
+    # fused: one kernel for every parameter instead of a loop of small ones (same update)
+    optimizer = torch.optim.AdamW(policy.parameters(), lr=cfg.lr, betas=tuple(cfg.betas), eps=cfg.eps,
+                                  weight_decay=cfg.weight_decay, fused=True)
+    scheduler = get_cosine_schedule_with_warmup(optimizer, cfg.warmup_steps, total_steps)
+    ema = EMAModel(policy.parameters(), decay=cfg.ema_max_decay, min_decay=0.0, use_ema_warmup=True,
+                   inv_gamma=1.0, power=cfg.ema_power)
+    return _Run(optimizer, scheduler, ema, losses={})
+
+
+def _resume(run: _Run, policy: DiffusionPolicy, path: Path, fingerprint: str, device, rank: int) -> None:
+    """Continue a killed run of the same settings from its checkpoint (its snapshots are dropped with
+    the checkpoint of a run of other settings)."""
+    state = resume_state(path, fingerprint, map_location=device, writer=rank == 0,
+                         on_other_run=lambda: shutil.rmtree(path.parent / SNAPSHOTS, ignore_errors=True))
+    if state is None:
+        return
+    policy.load_state_dict(state["model"])
+    run.ema.load_state_dict(state["ema"])
+    run.optimizer.load_state_dict(state["optimizer"])
+    run.scheduler.load_state_dict(state["scheduler"])
+    torch.set_rng_state(state["rng"][min(rank, len(state["rng"]) - 1)])
+    run.epoch, run.step = state["epoch"], state["step"]
+    trained = state.get("trained", {"samples": 0, "train_s": 0.0, "losses": {}})
+    run.samples, run.train_s, run.losses = trained["samples"], trained["train_s"], dict(trained["losses"])
+    logger.info("resuming from %s after epoch %d (step %d)", path, run.epoch, run.step)
+
+
+def _checkpoint(run: _Run, policy: DiffusionPolicy, path: Path, fingerprint: str, rng: list) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_atomic({"fingerprint": fingerprint, "epoch": run.epoch, "step": run.step, "model": policy.state_dict(),
+                 "ema": run.ema.state_dict(), "optimizer": run.optimizer.state_dict(),
+                 "scheduler": run.scheduler.state_dict(), "rng": rng,
+                 "trained": {"samples": run.samples, "train_s": run.train_s, "losses": run.losses}}, path)
+
+
+def _epoch(run: _Run, model: nn.Module, policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig, *,
+           seed: int, rank: int, world: int, device, autocast, log_metrics, bar) -> None:
+    """One pass over the epoch's permutation (seeded by seed and epoch: a resumed run sees the same batches)."""
+    steps_per_epoch = math.ceil(len(data) / cfg.batch_size)
+    local_batch = cfg.batch_size // world
+    order = torch.randperm(len(data), generator=torch.Generator().manual_seed(seed * 1_000_003 + run.epoch))
+    sums, count, started = {}, 0, time.perf_counter()
+    for i in range(steps_per_epoch):
+        indices = order[i * cfg.batch_size:(i + 1) * cfg.batch_size][rank::world][:local_batch]
+        batch = _to(data.batch(indices), device)
+        with autocast():
+            losses = model(batch)
+        run.optimizer.zero_grad(set_to_none=True)
+        losses["total"].backward()
+        run.optimizer.step()
+        run.scheduler.step()
+        run.ema.step(policy.parameters())
+        run.step += 1
+        run.samples += len(indices) * world
+        count += 1
+        for name, value in losses.items():
+            sums[name] = sums.get(name, 0.0) + float(value.detach())
+        if log_metrics and rank == 0 and run.step % cfg.log_every == 0:
+            log_metrics({f"step/{k}": float(v.detach()) for k, v in losses.items()}
+                        | {"step/lr": run.scheduler.get_last_lr()[0]}, run.step)
+        bar.update(1)
+        bar.set_postfix(epoch=run.epoch + 1, loss=f"{float(losses['total'].detach()):.4f}")
+    elapsed = time.perf_counter() - started
+    run.train_s += elapsed
+    run.losses = {k: v / count for k, v in sums.items()}
+    run.epoch += 1
+    if log_metrics and rank == 0:
+        log_metrics({f"epoch/{k}": v for k, v in run.losses.items()}
+                    | {"epoch/lr": run.scheduler.get_last_lr()[0], "epoch/samples_per_s": count * cfg.batch_size / elapsed,
+                       "epoch": run.epoch}, run.step)
+
+
 def _train(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig, out_dir: Path, *,
            data_identity: dict, seed: int, snapshot_epochs: list[int],
            log_metrics: Callable[[dict, int], None] | None,
@@ -128,50 +196,25 @@ def _train(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig, out_d
     rank, world = (dist.get_rank(), dist.get_world_size()) if distributed else (0, 1)
     if cfg.batch_size % world:
         raise ValueError(f"train.batch_size {cfg.batch_size} must be divisible by the {world} processes")
-    local_batch = cfg.batch_size // world
     device = resolve_device(cfg.device, rank)
     torch.set_num_threads(cfg.threads)
 
     policy.fit_normalizer(data.normalizer_arrays())
     policy.to(device)
-    # fused: one kernel for every parameter instead of a loop of small ones (same update)
-    optimizer = torch.optim.AdamW(policy.parameters(), lr=cfg.lr, betas=tuple(cfg.betas), eps=cfg.eps,
-                                  weight_decay=cfg.weight_decay, fused=True)
+    steps_per_epoch = math.ceil(len(data) / cfg.batch_size)
+    run = _optimisation(policy, cfg, cfg.epochs * steps_per_epoch)
     bf16 = resolve_dtype(cfg.precision, device, key="train.precision") == "bf16"
     autocast = lambda: torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16)  # noqa: E731
-    steps_per_epoch = math.ceil(len(data) / cfg.batch_size)
-    scheduler = get_cosine_schedule_with_warmup(optimizer, cfg.warmup_steps, cfg.epochs * steps_per_epoch)
-    ema = EMAModel(policy.parameters(), decay=cfg.ema_max_decay, min_decay=0.0, use_ema_warmup=True,
-                   inv_gamma=1.0, power=cfg.ema_power)
     fingerprint = settings_fingerprint(cfg, seed, policy, data_identity, snapshot_epochs)
     policy.provenance = {"data": data_identity, "train_fingerprint": fingerprint}
 
-    start_epoch, step = 0, 0
-    # what the run measured so far, kept in the checkpoint so a resumed (or already finished) run reports it
-    trained = {"samples": 0, "train_s": 0.0, "losses": {}}
     checkpoint_path = out_dir / CHECKPOINT
     torch.manual_seed(seed + rank)  # noise, diffusion steps and token pruning
-    state = _load_checkpoint(checkpoint_path, device) if checkpoint_path.exists() else None
-    if state is not None:
-        if state.get("fingerprint") == fingerprint:
-            policy.load_state_dict(state["model"])
-            ema.load_state_dict(state["ema"])
-            optimizer.load_state_dict(state["optimizer"])
-            scheduler.load_state_dict(state["scheduler"])
-            torch.set_rng_state(state["rng"][min(rank, len(state["rng"]) - 1)])
-            start_epoch, step = state["epoch"], state["step"]
-            trained = state.get("trained", trained)
-            logger.info("resuming from %s after epoch %d (step %d)", checkpoint_path, start_epoch, step)
-        elif rank == 0:
-            stale = checkpoint_path.with_name(f"checkpoint.stale-{state.get('fingerprint')}.pt")
-            os.replace(checkpoint_path, stale)
-            shutil.rmtree(out_dir / SNAPSHOTS, ignore_errors=True)  # they belong to the other run
-            logger.warning("%s was trained with other settings (%s, now %s): moved to %s, starting over",
-                           checkpoint_path, state.get("fingerprint"), fingerprint, stale.name)
+    _resume(run, policy, checkpoint_path, fingerprint, device, rank)
     if distributed:
         dist.barrier()  # nobody reads the checkpoint after rank 0 moved it
     model = nn.parallel.DistributedDataParallel(_Loss(policy)) if distributed else _Loss(policy)
-    resumed_from = start_epoch
+    resumed_from = run.epoch
 
     def rng_states():
         states = [torch.get_rng_state()]
@@ -181,64 +224,29 @@ def _train(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig, out_d
             states = gathered
         return states
 
-    samples, train_time, losses = trained["samples"], trained["train_s"], dict(trained["losses"])
     started = time.perf_counter()
-    bar = tqdm(total=(cfg.epochs - start_epoch) * steps_per_epoch, desc="train", unit="step",
+    bar = tqdm(total=(cfg.epochs - run.epoch) * steps_per_epoch, desc="train", unit="step",
                disable=not progress or rank != 0)
     policy.train()
-    for epoch in range(start_epoch, cfg.epochs):
-        order = torch.randperm(len(data), generator=torch.Generator().manual_seed(seed * 1_000_003 + epoch))
-        sums, count, epoch_start = {}, 0, time.perf_counter()
-        for i in range(steps_per_epoch):
-            indices = order[i * cfg.batch_size:(i + 1) * cfg.batch_size][rank::world][:local_batch]
-            batch = _to(data.batch(indices), device)
-            with autocast():
-                losses = model(batch)
-            optimizer.zero_grad(set_to_none=True)
-            losses["total"].backward()
-            optimizer.step()
-            scheduler.step()
-            ema.step(policy.parameters())
-            step += 1
-            samples += len(indices) * world
-            count += 1
-            for name, value in losses.items():
-                sums[name] = sums.get(name, 0.0) + float(value.detach())
-            if log_metrics and rank == 0 and step % cfg.log_every == 0:
-                log_metrics({f"step/{k}": float(v.detach()) for k, v in losses.items()}
-                            | {"step/lr": scheduler.get_last_lr()[0]}, step)
-            bar.update(1)
-            bar.set_postfix(epoch=epoch + 1, loss=f"{float(losses['total'].detach()):.4f}")
-        elapsed = time.perf_counter() - epoch_start
-        train_time += elapsed
-        epoch_means = {k: v / count for k, v in sums.items()}
-        losses = epoch_means
-        if log_metrics and rank == 0:
-            log_metrics({f"epoch/{k}": v for k, v in epoch_means.items()}
-                        | {"epoch/lr": scheduler.get_last_lr()[0], "epoch/samples_per_s": count * cfg.batch_size / elapsed,
-                           "epoch": epoch + 1}, step)
-        done = epoch + 1
-        if rank == 0 and done in snapshot_epochs:
+    while run.epoch < cfg.epochs:
+        _epoch(run, model, policy, data, cfg, seed=seed, rank=rank, world=world, device=device, autocast=autocast,
+               log_metrics=log_metrics, bar=bar)
+        if rank == 0 and run.epoch in snapshot_epochs:
             (out_dir / SNAPSHOTS).mkdir(parents=True, exist_ok=True)
-            save_policy(_ema_policy(policy, ema), out_dir / SNAPSHOTS / f"epoch_{done:05d}.pt")
-        if done % cfg.checkpoint_every == 0 or done == cfg.epochs:
+            save_policy(_ema_policy(policy, run.ema), out_dir / SNAPSHOTS / f"epoch_{run.epoch:05d}.pt")
+        if run.epoch % cfg.checkpoint_every == 0 or run.epoch == cfg.epochs:
             states = rng_states()
             if rank == 0:
-                out_dir.mkdir(parents=True, exist_ok=True)
-                save_atomic({"fingerprint": fingerprint, "epoch": done, "step": step, "model": policy.state_dict(),
-                              "ema": ema.state_dict(), "optimizer": optimizer.state_dict(),
-                              "scheduler": scheduler.state_dict(), "rng": states,
-                              "trained": {"samples": samples, "train_s": train_time, "losses": losses}},
-                             checkpoint_path)
+                _checkpoint(run, policy, checkpoint_path, fingerprint, states)
         if on_epoch_end:
-            on_epoch_end(done)
+            on_epoch_end(run.epoch)
     bar.close()
 
     if rank == 0:
         out_dir.mkdir(parents=True, exist_ok=True)
-        save_policy(_ema_policy(policy, ema), out_dir / FINAL_POLICY)
+        save_policy(_ema_policy(policy, run.ema), out_dir / FINAL_POLICY)
     if distributed:
         dist.barrier()
-    return TrainResult(epochs=cfg.epochs, steps=step, resumed_from_epoch=resumed_from,
-                       wall_s=time.perf_counter() - started, samples_per_s=samples / max(train_time, 1e-9),
-                       final_losses={k: float(v) for k, v in losses.items()})
+    return TrainResult(epochs=cfg.epochs, steps=run.step, resumed_from_epoch=resumed_from,
+                       wall_s=time.perf_counter() - started, samples_per_s=run.samples / max(run.train_s, 1e-9),
+                       final_losses={k: float(v) for k, v in run.losses.items()})

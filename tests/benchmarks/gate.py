@@ -1,0 +1,126 @@
+"""The benchmark gate: figures that do not depend on the machine, compared with a committed reference.
+
+Each figure is a ratio of two measurements made side by side in one run (FTR's speed-up, cached tokens
+against encoding on the fly, fast against default rendering, a method's training samples/s against the
+state method's, the share of a batch-1 policy call spent in the U-Net), so a faster or slower machine
+moves both sides; higher is better for every one. A benchmark calls `check(benchmark, name, value)`: the
+figure goes into its pytest-benchmark record (`extra_info["gate"]`) and the test fails when the figure
+is under its limit, printing figure / reference / now / limit.
+
+The reference (tests/benchmarks/reference.json) holds, per CPU kind (`torch.backends.cpu.get_cpu_capability()`:
+AVX512 on the AMX machines, AVX2 on the others), each figure's clean runs, their median (the reference) and
+the limit: median x (1 - margin), margin = max(MIN_MARGIN, 2 x (max - min) / median) of the runs, i.e.
+twice the spread seen on clean reruns. A CPU kind with no runs of its own is held to another kind's
+reference with twice the margin (and the table says so). Rebuild it from saved runs (each a
+pytest-benchmark JSON under .benchmarks/) with
+
+    .venv/bin/python -m tests.benchmarks.gate .benchmarks/<cpu>/<run>.json ...
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+REFERENCE = Path(__file__).with_name("reference.json")
+MIN_MARGIN = 0.15  # no limit closer to the reference than this, however quiet the clean runs were
+
+
+def cpu_kind() -> str:
+    import torch
+
+    return torch.backends.cpu.get_cpu_capability()
+
+
+def cpu_name() -> str:
+    """`lscpu`'s model name, with AMX when the CPU has it (bf16 speed differs 12-35x between the kinds)."""
+    info = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else ""
+    model = next((line.split(":", 1)[1].strip() for line in info.splitlines() if line.startswith("model name")), "?")
+    return f"{model}{' with AMX' if ' amx_bf16' in info else ''}"
+
+
+def _reference() -> dict:
+    return json.loads(REFERENCE.read_text()) if REFERENCE.exists() else {"cpu_kinds": {}}
+
+
+def limit_for(name: str, kind: str | None = None, reference: dict | None = None) -> tuple[float, float, str] | None:
+    """(reference value, limit, where they come from) of a figure on this CPU kind; None if never measured."""
+    kinds = (reference or _reference())["cpu_kinds"]
+    kind = kind or cpu_kind()
+    if name in kinds.get(kind, {}).get("figures", {}):
+        figure = kinds[kind]["figures"][name]
+        return figure["reference"], figure["limit"], kind
+    for other, entry in kinds.items():  # no clean runs on this kind: another kind's, with twice the margin
+        if name in entry.get("figures", {}):
+            figure = entry["figures"][name]
+            margin = 2 * (1 - figure["limit"] / figure["reference"])
+            return figure["reference"], figure["reference"] * (1 - margin), f"{other} (none on {kind}: margin x2)"
+    return None
+
+
+ROWS: list[dict] = []  # this session's figures, for the summary table (conftest.py prints it)
+
+
+def table(rows: list[dict]) -> str:
+    lines = [f"{'figure':40} {'reference':>10} {'now':>8} {'limit':>8}  result  (reference from)"]
+    for r in rows:
+        ref = "-" if r["reference"] is None else f"{r['reference']:.3f}"
+        limit = "-" if r["limit"] is None else f"{r['limit']:.3f}"
+        lines.append(f"{r['figure']:40} {ref:>10} {r['now']:8.3f} {limit:>8}  {r['result']:6}  ({r['source']})")
+    return "\n".join(lines)
+
+
+def check(benchmark, name: str, value: float) -> None:
+    """Record a figure of this run and fail if it fell under its limit."""
+    benchmark.extra_info.setdefault("gate", {})[name] = round(float(value), 4)
+    benchmark.extra_info["cpu_kind"], benchmark.extra_info["cpu"] = cpu_kind(), cpu_name()
+    found = limit_for(name)
+    reference, limit, source = found if found else (None, None, "no reference yet")
+    row = {"figure": name, "reference": reference, "now": float(value), "limit": limit, "source": source,
+           "result": "ok" if limit is None or value >= limit else "FAIL"}
+    ROWS.append(row)
+    assert row["result"] == "ok", f"benchmark gate: {name} regressed beyond the noise of clean runs\n{table([row])}"
+
+
+def build_reference(runs: list[Path]) -> dict:
+    """The reference from saved pytest-benchmark runs: per CPU kind, each figure's values, median and limit."""
+    values: dict[str, dict[str, list[float]]] = {}
+    about: dict[str, dict] = {}
+    for path in runs:
+        saved = json.loads(path.read_text())
+        for bench in saved["benchmarks"]:
+            info = bench.get("extra_info", {})
+            if "gate" not in info:
+                continue
+            kind = info["cpu_kind"]
+            about.setdefault(kind, {"cpu": info["cpu"], "commits": set(), "runs": set()})
+            about[kind]["commits"].add(saved.get("commit_info", {}).get("id", "?"))
+            about[kind]["runs"].add(path.name)
+            for name, value in info["gate"].items():
+                values.setdefault(kind, {}).setdefault(name, []).append(value)
+    kinds = {}
+    for kind, figures in values.items():
+        entry = {"cpu": about[kind]["cpu"], "commits": sorted(about[kind]["commits"]),
+                 "runs": sorted(about[kind]["runs"]), "figures": {}}
+        for name, vals in sorted(figures.items()):
+            median = statistics.median(vals)
+            margin = max(MIN_MARGIN, 2 * (max(vals) - min(vals)) / median)
+            entry["figures"][name] = {"runs": vals, "reference": round(median, 4),
+                                      "limit": round(median * (1 - margin), 4)}
+        kinds[kind] = entry
+    return {"about": __doc__.split("\n\n")[0], "min_margin": MIN_MARGIN, "cpu_kinds": kinds}
+
+
+if __name__ == "__main__":
+    if len(sys.argv) < 2:
+        sys.exit(__doc__)
+    reference = _reference()
+    built = build_reference([Path(p) for p in sys.argv[1:]])
+    reference["cpu_kinds"].update(built["cpu_kinds"])  # a rebuild on one kind keeps the other kind's reference
+    reference.update({k: v for k, v in built.items() if k != "cpu_kinds"})
+    REFERENCE.write_text(json.dumps(reference, indent=2) + "\n")
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    print(f"{REFERENCE} rebuilt from {len(sys.argv) - 1} runs (HEAD {head}): {sorted(built['cpu_kinds'])}")

@@ -1,0 +1,68 @@
+"""First frames of new episodes, and what a marker (the goal) covers in them: the scenes the probes read.
+
+The `probe` stage renders the first frame of `diagnose.n_episodes` new episodes (seeds nothing else
+uses) once per task; vggtdp.evaluation.probes fits regressions on them and the eval stage probes each
+policy's condition on the same frames (vggtdp.evaluation.policy_checks).
+"""
+
+from __future__ import annotations
+
+import contextlib
+
+import numpy as np
+from tqdm import tqdm
+
+from vggtdp.config import EnvConfig, PointCloudConfig
+
+
+def first_frames(task: str, env_cfg: EnvConfig, seeds: list[int], point_cloud: PointCloudConfig | None = None,
+                 progress: bool = True) -> dict[str, np.ndarray]:
+    """Reset to each seed and observe once: {"rgb": [N, V, H, W, 3] (env_cfg.cameras), "state",
+    "proprio", "gripper", ("point_cloud")}, one row per episode."""
+    from vggtdp.envs.metaworld_env import MetaWorldEnv
+
+    env = MetaWorldEnv(task, env_cfg, point_cloud, depth=False)
+    rows: dict[str, list] = {"rgb": [], "state": [], "proprio": [], "gripper": []}
+    if point_cloud is not None:
+        rows["point_cloud"] = []
+    try:
+        for seed in tqdm(seeds, desc=f"first frames {task}", unit="episode", disable=not progress):
+            obs = env.reset(seed)
+            rows["rgb"].append(np.stack([obs.rgb[c] for c in env_cfg.cameras]))
+            for key in ("state", "proprio", "gripper"):
+                rows[key].append(getattr(obs, key))
+            if point_cloud is not None:
+                rows["point_cloud"].append(obs.point_cloud)
+    finally:
+        env.close()
+    return {k: np.stack(v) for k, v in rows.items()}
+
+
+def marker_pixels(env, site: str = "goal", threshold: int = 8) -> dict[str, int]:
+    """Pixels per camera that the `site` marker (MetaWorld draws the goal as a small sphere) covers in the
+    env's current frame: the pixels whose colour changes by more than `threshold` (of 255) when the
+    marker is hidden. A goal no pixel shows cannot be known by a visual method; one of a few pixels can,
+    but a probe on pooled features will not find it."""
+    names = [env.model.site(i).name for i in range(env.model.nsite)]
+    if site not in names:
+        raise KeyError(f"{env.task} has no site {site!r}; its sites: {names}")
+    shown = env.rig.render(env.data, depth=False)
+    with hidden(env.model.site(site).rgba):
+        without = env.rig.render(env.data, depth=False)
+    return {c: changed_pixels(shown[c].rgb, without[c].rgb, threshold) for c in shown}
+
+
+@contextlib.contextmanager
+def hidden(rgba: np.ndarray):
+    """A site or geom drawn invisible inside the block (alpha 0), given its model rgba array, e.g.
+    `env.model.site("goal").rgba`; the alpha comes back however the block ends."""
+    alpha, rgba[3] = float(rgba[3]), 0.0
+    try:
+        yield
+    finally:
+        rgba[3] = alpha
+
+
+def changed_pixels(rgb: np.ndarray, other: np.ndarray, threshold: int = 8) -> int:
+    """Pixels of two uint8 [H, W, 3] images whose colour differs by more than `threshold` (of 255) in a channel."""
+    return int((np.abs(rgb.astype(np.int16) - other).max(-1) > threshold).sum())

@@ -1,0 +1,79 @@
+"""What a trained policy does with the episode, beyond closed-loop success.
+
+- **Condition probe**: the episode probe (vggtdp.evaluation.probes) on each policy's condition vector,
+  the U-Net's whole input besides the noisy actions, from the probe stage's first frames.
+- **Open loop** (`open_loop`): the policy on its demos' recorded observations, replanning every
+  n_action_steps as in the closed loop, against the demo's actions: per episode, the error of the
+  predicted chunks, and whether the first predicted action changes with the episode as the demos' does
+  (a policy that ignores the episode predicts the same first action for all of them).
+- Closed-loop success from the demo seeds is the eval stage's `demo_seeds`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from vggtdp.evaluation.probes import encode_frames, episode_targets, ridge_r2
+
+
+@torch.no_grad()
+def condition_vectors(policy, obs: dict[str, torch.Tensor], batch_size: int = 64) -> np.ndarray:
+    """The policy's condition (the U-Net's global cond) for single-frame observations {key: [N, ...]},
+    each repeated over the n_obs_steps window as the closed loop pads an episode's start."""
+    policy.eval()
+    n = len(next(iter(obs.values())))
+    out = []
+    for start in range(0, n, batch_size):
+        window = {k: v[start:start + batch_size, None].expand(-1, policy.n_obs_steps, *v.shape[1:]).to(policy.device)
+                  for k, v in obs.items()}
+        out.append(policy.obs_encoder(policy._prepare_obs(window)).float().cpu().numpy())
+    return np.concatenate(out)
+
+
+@torch.no_grad()
+def open_loop(policy, data, episode_ends: np.ndarray, sample_seed: int = 0) -> dict:
+    """The policy on each demo's recorded observations at its replanning steps (0, n_action_steps, ...),
+    against the demo's next n_action_steps actions. Per episode: mean absolute error of the chunks (action
+    units, [-1, 1]); over episodes: the spread (std across episodes) of the first predicted action against
+    the demos' own first-action spread."""
+    policy.eval()
+    n_act, start = policy.n_action_steps, policy.n_obs_steps - 1
+    generator = torch.Generator(device=policy.device).manual_seed(sample_seed)
+    errors, first_pred, first_demo = [], [], []
+    window_at: dict[int, int] = {}  # frame t -> a window whose first executed action is t's
+    for i, t in enumerate(data.windows[:, start].tolist()):
+        window_at.setdefault(t, i)
+    begin = 0
+    for end in episode_ends.tolist():
+        plan = [window_at[t] for t in range(begin, end, n_act) if t in window_at]  # not the last few steps
+        batch = data.batch(torch.tensor(plan))
+        pred = policy.predict_action({k: v.to(policy.device) for k, v in batch["obs"].items()},
+                                     generator=generator)["action"].cpu()
+        demo = batch["action"][:, start:start + n_act]
+        errors.append(float((pred - demo).abs().mean()))
+        first_pred.append(pred[0, 0].numpy())
+        first_demo.append(demo[0, 0].numpy())
+        begin = end
+    first_pred, first_demo = np.stack(first_pred), np.stack(first_demo)
+    return {"chunk_mae_per_episode": [round(e, 4) for e in errors], "chunk_mae": round(float(np.mean(errors)), 4),
+            "first_action_spread": round(float(first_pred.std(0).mean()), 4),
+            "demo_first_action_spread": round(float(first_demo.std(0).mean()), 4),
+            "first_actions": np.round(first_pred, 3).tolist()}
+
+
+def policy_diagnostics(policy, obs_keys: tuple[str, ...], data, episode_ends: np.ndarray, frames: dict[str, np.ndarray],
+                       n_train: int, *, env_cameras: list[str], cameras: list[str], encoder=None) -> dict:
+    """Open loop on the policy's demos (`data`, a WindowDataset) and the episode probe of its condition on
+    the probe stage's first frames (rgb of `env_cameras`; the method sees `cameras`)."""
+    views = [env_cameras.index(c) for c in cameras]
+    obs = {"proprio": frames["proprio"], "gripper": frames["gripper"], "state": frames["state"],
+           "rgb": frames["rgb"][:, views]}
+    if "point_cloud" in frames:
+        obs["point_cloud"] = frames["point_cloud"]
+    if "tokens" in obs_keys:
+        obs["tokens"] = encode_frames(encoder, obs["rgb"])
+    obs = {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in obs.items() if k in obs_keys}
+    condition = condition_vectors(policy, obs)
+    return {"open_loop": open_loop(policy, data, episode_ends),
+            "condition_probe": ridge_r2({"condition": condition}, episode_targets(frames["state"]), n_train)}

@@ -1,0 +1,75 @@
+"""The rules between params sections (each section checks its own keys in its dataclass): the methods and
+the pipeline's stage families, cameras against the recorded views, tasks that exist, and seed sets that
+must not overlap. Each broken rule is a ConfigError naming the key to change."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import TYPE_CHECKING
+
+from vggtdp.checks import check as _check
+from vggtdp.checks import check_cameras as _check_cameras
+from vggtdp.methods import METHODS
+from vggtdp.params_convert import convert
+
+if TYPE_CHECKING:
+    from vggtdp.config import Params
+
+
+def check_params(params: Params) -> None:
+    """Check `params` across sections (the method sections are built into their dataclasses here)."""
+    from vggtdp.config import metaworld_task_names
+
+    _check(len(params.tasks) > 0, "tasks", params.tasks, "list at least one MetaWorld v3 task")
+    _check(len(params.methods) > 0, "methods", params.methods, f"list at least one of {sorted(METHODS)}")
+    for name, raw in list(params.methods.items()):
+        _check(name in METHODS, f"methods.{name}", name, f"unknown method; choose from {sorted(METHODS)}")
+        if not dataclasses.is_dataclass(raw):
+            params.methods[name] = convert(METHODS[name].config, raw, f"methods.{name}")
+    for name in params.methods:
+        reads_tokens = METHODS[name].reads_tokens
+        group, other = ("token_methods", "demo_methods") if reads_tokens else ("demo_methods", "token_methods")
+        _check(name in getattr(params.pipeline, group) and name not in getattr(params.pipeline, other),
+               f"pipeline.{group}", getattr(params.pipeline, group),
+               f"must list {name} (it {'reads' if reads_tokens else 'does not read'} the token store), "
+               f"and pipeline.{other} must not")
+    for group in ("token_methods", "demo_methods"):
+        for name in getattr(params.pipeline, group):
+            _check(name in params.methods, f"pipeline.{group}", name, f"is not under `methods` {sorted(params.methods)}")
+    if params.encoder.cameras is not None:
+        _check_cameras("encoder.cameras", params.encoder.cameras, params.env.cameras, "the recorded env.cameras")
+    known = set(metaworld_task_names())
+    for task in params.tasks:
+        _check(task in known, f"tasks.{task}", task,
+               f"not a MetaWorld v3 env; choose from {sorted(known)}")
+    for task in params.pretrain.tasks + [params.pretrain.probe.task]:
+        _check(task in known, "pretrain.tasks" if task in params.pretrain.tasks else "pretrain.probe.task", task,
+               f"not a MetaWorld v3 env; choose from {sorted(known)}")
+    _check(params.viewpoint.task in params.tasks, "viewpoint.task", params.viewpoint.task,
+           f"must be one of the pipeline's tasks {sorted(params.tasks)}")
+    _check(params.viewpoint.method in params.methods, "viewpoint.method", params.viewpoint.method,
+           f"must be one of the pipeline's methods {sorted(params.methods)}")
+    if "dp" in params.methods and params.method("dp").cameras is not None:
+        _check_cameras("methods.dp.cameras", params.method("dp").cameras, params.env.cameras,
+                       "the recorded env.cameras")
+    if "dp3" in params.methods and params.method("dp3").use_rgb:
+        _check(params.point_cloud.use_rgb, "methods.dp3.use_rgb", True, "needs point_cloud.use_rgb: true")
+    if params.viewpoint.cameras is not None:
+        _check_cameras("viewpoint.cameras", params.viewpoint.cameras, params.encoder_cameras,
+                       "the encoder's views")
+    for task in params.tasks:
+        budget = params.tasks[task].train_steps
+        _check(budget is None or budget >= 1, f"tasks.{task}.train_steps", budget, "must be >= 1 or null")
+        demos = params.demos_for(task)
+        # the evaluator replays the first demo_episodes demos: more would silently replay fewer
+        _check(params.eval.demo_episodes <= demos.n_episodes, "eval.demo_episodes", params.eval.demo_episodes,
+               f"must be <= {task}'s demos ({demos.n_episodes})")
+        demo_seeds = range(demos.seed, demos.seed + demos.max_attempts)
+        overlap = set(demo_seeds) & set(range(params.eval.seed, params.eval.seed + max(params.eval.n_episodes,
+                                                                                  params.viewpoint.n_episodes)))
+        _check(not overlap, "eval.seed", params.eval.seed,
+               f"evaluation seeds must differ from {task}'s demo seeds {demo_seeds.start}..{demo_seeds.stop - 1}")
+        for name, first, count in (("eval.check_seed", params.eval.check_seed, params.eval.check_episodes),
+                                   ("diagnose.seed", params.diagnose.seed, params.diagnose.n_episodes)):
+            _check(not set(demo_seeds) & set(range(first, first + count)), name, first,
+                   f"these seeds must differ from {task}'s demo seeds {demo_seeds.start}..{demo_seeds.stop - 1}")

@@ -1,0 +1,39 @@
+"""The command line every stage script shares: the params file, the method and task a stage is for, where
+its record and headline figures go (vggtdp.headlines) and, for training and evaluation, the stores and
+models folder. dvc.yaml's cmd passes every path; only --params has a default (DVC's params.yaml)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from vggtdp.methods import METHODS
+
+
+def stage_parser(doc: str, *, method: bool = False, task: bool = False, record: str | None = None,
+                 policy_inputs: bool = False) -> argparse.ArgumentParser:
+    """record: what the --details JSON holds (with --metrics, its headline figures);
+    policy_inputs: --demos, --tokens (methods that read tokens) and --models, for train and eval."""
+    parser = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--params", default="params.yaml", help="the params file (default: params.yaml)")
+    if method:
+        parser.add_argument("--method", required=True, choices=sorted(METHODS))
+    if task:
+        parser.add_argument("--task", required=True, help="a MetaWorld v3 task under `tasks` in the params")
+    if record:
+        parser.add_argument("--details", required=True, help=f"{record} (JSON)")
+        parser.add_argument("--metrics", required=True, help="its headline figures (DVC metrics JSON)")
+    if policy_inputs:
+        parser.add_argument("--demos", required=True, type=Path, help="the task's demo store")
+        parser.add_argument("--tokens", type=Path, help="the task's token store (methods that read tokens)")
+        parser.add_argument("--models", required=True, type=Path, help="the method's models folder for the task")
+    return parser
+
+
+def token_store(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path | None:
+    """--tokens for a method that reads tokens (an error naming the flag when it is missing), else None."""
+    if not METHODS[args.method].reads_tokens:
+        return None
+    if args.tokens is None:
+        parser.error(f"method {args.method} reads tokens: pass its token store with --tokens")
+    return args.tokens
