@@ -16,6 +16,11 @@ bytes; the chunk files differ on purpose since issue 25 added a crc32c codec and
 tensor of each method's models/<method>/reach-v3/seed_*/policy.pt (state_dict, normaliser included, with
 torch.equal). --also-same runs AFTER twice and compares the two runs: the determinism check.
 Writes <out>/comparison.json.
+
+--pretrain compares a tiny pretraining instead (TINY's `pretrain` section kept, `dvc repro -f pretrain`):
+every tensor and the metadata of the weights file, the depth figure's bytes, and the report (the old
+commits' metrics/pretrain.json, details/pretrain.json since the headline split) less its timings; writes
+<out>/pretrain_comparison.json.
 """
 
 from __future__ import annotations
@@ -49,8 +54,9 @@ def git(*args: str, cwd: Path = ROOT) -> str:
     return subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True, check=True).stdout.strip()
 
 
-def tiny_overrides() -> tuple[dict, object]:
-    """TINY and _merged of tests/test_pipeline.py at TINY_SOURCE, with TASKS = [TASK]."""
+def tiny_overrides(pretrain: bool = False) -> tuple[dict, object]:
+    """TINY and _merged of tests/test_pipeline.py at TINY_SOURCE, with TASKS = [TASK]; without its pretrain
+    section unless `pretrain`."""
     tree = ast.parse(git("show", f"{TINY_SOURCE}:tests/test_pipeline.py"))
     wanted = [node for node in tree.body
               if isinstance(node, ast.FunctionDef) and node.name == "_merged"
@@ -58,7 +64,8 @@ def tiny_overrides() -> tuple[dict, object]:
     namespace = {"TASKS": [TASK]}
     exec(compile(ast.Module(body=wanted, type_ignores=[]), "test_pipeline.py", "exec"), namespace)
     tiny = namespace["TINY"]
-    del tiny["pretrain"]  # the shipped weights, not a tiny pretraining
+    if not pretrain:
+        del tiny["pretrain"]  # the shipped weights, not a tiny pretraining
     return tiny, namespace["_merged"]
 
 
@@ -83,9 +90,9 @@ def worktree(commit: str):
         shutil.rmtree(scratch, ignore_errors=True)
 
 
-def repro(path: Path) -> dict:
-    """Tiny params into the worktree, then `dvc repro` of its training stages; what ran and how long."""
-    tiny, merged = tiny_overrides()
+def prepare(path: Path, pretrain: bool = False) -> dict:
+    """Tiny params into the worktree; the environment that imports the worktree's own vggtdp."""
+    tiny, merged = tiny_overrides(pretrain)
     params = yaml.safe_load((path / "params.yaml").read_text())
     params["tasks"] = {}
     params = merged(merged(params, tiny), ONE_THREAD)
@@ -96,6 +103,12 @@ def repro(path: Path) -> dict:
     imported = run(["python", "-c", "import vggtdp; print(vggtdp.__file__)"], path, env).strip()
     if not Path(imported).resolve().is_relative_to(path.resolve()):
         raise RuntimeError(f"the worktree imports vggtdp from {imported}")
+    return env
+
+
+def repro(path: Path) -> dict:
+    """`dvc repro` of the worktree's training stages on tiny params; what ran and how long."""
+    env = prepare(path)
     if "up to date" not in run(["dvc", "status", "pretrain"], path, env).lower():
         raise RuntimeError(f"pretrain is not up to date in {path}: dvc repro would rerun it")
     names = run(["dvc", "stage", "list", "--name-only"], path, env).split()
@@ -107,7 +120,8 @@ def repro(path: Path) -> dict:
         raise RuntimeError("the pretrain stage ran")
     trained = {p.parent.name: {seed: {k: r[k] for k in ("steps", "final_losses")}
                                for seed, r in json.loads(p.read_text())["seeds"].items()}
-               for p in sorted(path.glob(f"metrics/train/*/{TASK}.json"))}
+               for p in sorted(list(path.glob(f"details/train/*/{TASK}.json"))  # the full record since the split
+                               or list(path.glob(f"metrics/train/*/{TASK}.json")))}
     return {"targets": targets, "stages_ran": ran, "wall_s": round(time.monotonic() - start, 1), "trained": trained}
 
 
@@ -169,6 +183,42 @@ def compare(a: Path, b: Path) -> dict:
     return {"all_equal": all_equal, "stores": stores, "policies": models, **only}
 
 
+CHECKPOINT = "models/pretrained/cpu-small-geometry.safetensors"
+TIMINGS = re.compile(r"(_s|_minutes|_per_s|store_mb)$")  # measured times and the scene store's size
+
+
+def pretrain_outputs(path: Path) -> dict:
+    """The tiny pretraining's weights, metadata, figure and report (timings left out)."""
+    from safetensors import safe_open
+
+    env = prepare(path, pretrain=True)
+    start = time.monotonic()
+    run(["dvc", "repro", "-f", "pretrain"], path, env)
+    with safe_open(str(path / CHECKPOINT), "pt") as f:
+        tensors, metadata = {k: f.get_tensor(k) for k in f.keys()}, f.metadata()
+    report_file = path / "details" / "pretrain.json"
+    report = json.loads((report_file if report_file.exists() else path / "metrics" / "pretrain.json").read_text())
+
+    def untimed(x):
+        return {k: untimed(v) for k, v in x.items() if not TIMINGS.search(k)} if isinstance(x, dict) else x
+
+    return {"tensors": tensors, "metadata": metadata, "figure": (path / "plots" / "pretrain_depth.png").read_bytes(),
+            "report": untimed(report), "wall_s": round(time.monotonic() - start, 1)}
+
+
+def compare_pretraining(a: dict, b: dict) -> dict:
+    tensors = keyed(a["tensors"], b["tensors"], same_tensor)
+    report_differs = sorted(k for k in a["report"].keys() | b["report"].keys() if a["report"].get(k) != b["report"].get(k))
+    result = {"tensors": {"count": len(tensors["equal"]), "equal": sum(tensors["equal"].values()),
+                          "only_in_a": tensors["only_in_a"], "only_in_b": tensors["only_in_b"]},
+              "metadata_equal": a["metadata"] == b["metadata"], "figure_equal": a["figure"] == b["figure"],
+              "report_sections_differ": report_differs, "wall_s": [a["wall_s"], b["wall_s"]]}
+    result["all_equal"] = (result["tensors"]["equal"] == result["tensors"]["count"] > 0 and not tensors["only_in_a"]
+                           and not tensors["only_in_b"] and result["metadata_equal"] and result["figure_equal"]
+                           and not report_differs)
+    return result
+
+
 def machine() -> dict:
     lscpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
     model = re.search(r"Model name:\s*(.+)", lscpu)
@@ -184,9 +234,21 @@ def main() -> int:
     parser.add_argument("after")
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--also-same", action="store_true", help="run AFTER twice and compare the runs")
+    parser.add_argument("--pretrain", action="store_true", help="compare a tiny pretraining instead")
     args = parser.parse_args()
     commits = {"before": git("rev-parse", f"{args.before}^{{commit}}"),
                "after": git("rev-parse", f"{args.after}^{{commit}}")}
+    if args.pretrain:
+        outputs = {}
+        for label in ("before", "after"):
+            with worktree(commits[label]) as path:
+                print(f"pretrain at {label}: {commits[label]} ...", flush=True)
+                outputs[label] = pretrain_outputs(path)
+        result = {"commits": commits, "machine": machine(), **compare_pretraining(outputs["before"], outputs["after"])}
+        print(f"pretraining: {'equal' if result['all_equal'] else 'NOT equal'}: {result}")
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "pretrain_comparison.json").write_text(json.dumps(result, indent=1) + "\n")
+        return 0 if result["all_equal"] else 1
     runs = [("before", "before"), ("after", "after")] + ([("after_again", "after")] if args.also_same else [])
     start = time.monotonic()
     with contextlib.ExitStack() as stack:
