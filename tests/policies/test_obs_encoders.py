@@ -177,3 +177,88 @@ class TestRegistry:
         cond, aux = enc.encode(observation())
         assert cond.shape == (B, TO * 8) and aux == {}
         assert enc.normalized_keys == ("proprio", "gripper")
+
+
+def reference_encode(enc: VGGTDPEncoder, obs: dict) -> tuple[torch.Tensor, torch.Tensor]:
+    """VGGT-DP's encoder written out plainly, with PyTorch's own transformer layers: every token centred,
+    then pruned with the encoder's random draw (the same torch.rand call, so the same seed gives the same
+    patches), projected, embedded, transformed, mean-pooled -> (condition, proprio loss)."""
+    tokens, batch = obs["tokens"], obs["tokens"].shape[0]
+    x = (tokens.float() - enc.token_mean) / enc.token_scale
+    if enc.training:
+        rows = batch * TO * V
+        keep = torch.rand(rows, NP).argsort(dim=1)[:, :enc.n_kept_patches].sort(dim=1).values + 1
+        slots = torch.cat([torch.zeros(rows, 1, dtype=torch.long), keep], dim=1)
+        x = x.reshape(rows, NP + 1, D)[torch.arange(rows)[:, None], slots].reshape(batch, TO, V, -1, D)
+    x = enc.input_proj(x)
+    x = x + enc.view_embed[:, None, :] + enc.type_embed[[0] + [1] * (x.shape[-2] - 1)]
+    x = x.reshape(batch * TO, -1, x.shape[-1])
+    for layer in enc.transformer.layers:
+        width = layer.linear1.in_features
+        plain = torch.nn.TransformerEncoderLayer(width, layer.self_attn.num_heads, dim_feedforward=4 * width,
+                                                 dropout=0.0, activation="gelu", batch_first=True, norm_first=True)
+        plain.train(enc.training)
+        x = torch.func.functional_call(plain, dict(layer.named_parameters()), (x,))  # the encoder's parameters
+    visual = enc.condition_mlp(enc.transformer.norm(x).mean(dim=1)).reshape(batch, TO, -1)
+    state = torch.cat([obs["proprio"], obs["gripper"]], dim=-1)
+    cond = torch.cat([visual, enc.proprio_mlp(state)], dim=-1).flatten(1)
+    return cond, torch.nn.functional.mse_loss(enc.proprio_decoder(visual), state)
+
+
+class TestCheaperStepComputesTheSame:
+    """The step's cheaper order (prune, then centre the kept tokens; one embedding add; fused attention in
+    float32) changes no forward value and no gradient beyond float rounding, and no state_dict key."""
+
+    @pytest.mark.parametrize("mode", ["train", "eval"])
+    def test_forward_and_backward_equal_the_plain_computation(self, mode):
+        enc = encoder(layers=2, token_norm="center")
+        generator = torch.Generator().manual_seed(1)
+        with torch.no_grad():  # a fitted centring: every slot's own mean, a scale other than 1
+            enc.token_mean.normal_(generator=generator)
+            enc.token_scale.fill_(1.7)
+        getattr(enc, mode)()
+        obs = observation(generator=generator)
+        obs["tokens"] = (3 * obs["tokens"] + 2).half()  # fp16, as the token store holds them
+        cotangent = torch.randn(B, enc.output_dim, generator=generator)
+        results = []
+        for reference in (False, True):
+            enc.zero_grad(set_to_none=True)
+            torch.manual_seed(7)  # the same pruning draw for both
+            if reference:
+                cond, proprio_loss = reference_encode(enc, obs)
+            else:
+                cond, aux = enc.encode(obs)
+                proprio_loss = aux["proprio"]
+            ((cond * cotangent).sum() + proprio_loss).backward()
+            results.append((cond, proprio_loss, {n: p.grad.clone() for n, p in enc.named_parameters()}))
+        (cond, loss, grads), (ref_cond, ref_loss, ref_grads) = results
+        torch.testing.assert_close(cond, ref_cond, rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(loss, ref_loss, rtol=1e-5, atol=1e-7)
+        assert grads.keys() == ref_grads.keys()
+        for name, grad in grads.items():  # each gradient against its own scale (sums of many terms)
+            torch.testing.assert_close(grad, ref_grads[name], rtol=1e-5, atol=1e-5 * float(ref_grads[name].abs().max()),
+                                       msg=name)
+
+    def test_the_pruned_tokens_are_the_centred_tokens_pruned_bit_for_bit(self):
+        enc = encoder(token_norm="center").train()
+        with torch.no_grad():
+            enc.token_mean.normal_()
+            enc.token_scale.fill_(0.3)
+        tokens = torch.randn(B, TO, V, NP + 1, D).half()
+        torch.manual_seed(3)
+        cheap = enc.projector_input(tokens)
+        torch.manual_seed(3)
+        assert torch.equal(cheap, enc.prune((tokens.float() - enc.token_mean) / enc.token_scale))
+        assert torch.equal(enc.eval().projector_input(tokens), (tokens.float() - enc.token_mean) / enc.token_scale)
+
+    def test_the_state_dict_keys_are_the_ones_saved_policies_hold(self):
+        enc = encoder(layers=2, token_norm="center")
+        layer_keys = ["self_attn.in_proj_weight", "self_attn.in_proj_bias", "self_attn.out_proj.weight",
+                      "self_attn.out_proj.bias", "linear1.weight", "linear1.bias", "linear2.weight", "linear2.bias",
+                      "norm1.weight", "norm1.bias", "norm2.weight", "norm2.bias"]
+        expected = (["token_mean", "token_scale", "view_embed", "type_embed", "input_proj.weight", "input_proj.bias"]
+                    + [f"transformer.layers.{i}.{k}" for i in range(2) for k in layer_keys]
+                    + ["transformer.norm.weight", "transformer.norm.bias"]
+                    + [f"{m}.{i}.{p}" for m in ("condition_mlp", "proprio_mlp", "proprio_decoder")
+                       for i in (0, 2) for p in ("weight", "bias")])
+        assert sorted(enc.state_dict()) == sorted(expected)

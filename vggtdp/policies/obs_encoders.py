@@ -76,12 +76,21 @@ def _state(obs: Mapping[str, Tensor], keys: tuple[str, ...], n_obs_steps: int, d
     return state
 
 
+def _take(table: Tensor, rows: Tensor, slots: Tensor) -> Tensor:
+    """table [M, T, D], rows [R], slots [R, n] -> [R, n, D]: out[r, j] = table[rows[r], slots[r, j]]. One
+    index_select of whole D-vectors (a row copy), several times faster than advanced indexing."""
+    n_slots, dim = table.shape[-2:]
+    flat = (rows[:, None] * n_slots + slots).flatten()
+    return table.reshape(-1, dim).index_select(0, flat).view(*slots.shape, dim)
+
+
 class _TransformerLayer(nn.TransformerEncoderLayer):
-    """nn.TransformerEncoderLayer with its self-attention written out as matmuls, so that under bf16
-    autocast the projections and both attention products run on the CPU's bf16 units while the
-    softmax stays in float32. PyTorch's fused CPU attention is slower here: in float32 it kept the
-    projections out of bf16, and its bf16 backward is several times slower than the float32 one
-    (docs/diagnostics.md, "Cheaper steps"). Same parameters and, in float32, the same outputs."""
+    """nn.TransformerEncoderLayer with its self-attention written out, so that under bf16 autocast the
+    projections and both attention products run on the CPU's bf16 units while the softmax stays in
+    float32. PyTorch's fused CPU attention is slower there: nn.MultiheadAttention kept the projections out
+    of bf16, and the fused bf16 backward is several times slower than the float32 one (docs/diagnostics.md,
+    "Cheaper steps"). In float32 the fused attention (scaled_dot_product_attention) is the faster one.
+    Same parameters and, in float32, the same outputs."""
 
     def _sa_block(self, x, attn_mask, key_padding_mask, is_causal=False):
         if attn_mask is not None or key_padding_mask is not None:  # the projector never masks
@@ -89,8 +98,11 @@ class _TransformerLayer(nn.TransformerEncoderLayer):
         attention, (batch, length, width) = self.self_attn, x.shape
         qkv = F.linear(x, attention.in_proj_weight, attention.in_proj_bias)
         q, k, v = qkv.view(batch, length, 3, attention.num_heads, -1).permute(2, 0, 3, 1, 4)
-        scores = (q * q.shape[-1] ** -0.5) @ k.transpose(-2, -1)
-        mixed = scores.float().softmax(dim=-1).to(v.dtype) @ v  # [B, heads, L, head_dim]
+        if torch.is_autocast_enabled(x.device.type):
+            scores = (q * q.shape[-1] ** -0.5) @ k.transpose(-2, -1)
+            mixed = scores.float().softmax(dim=-1).to(v.dtype) @ v  # [B, heads, L, head_dim]
+        else:  # the same values (1e-7) without materialising the [L, L] scores and their softmax
+            mixed = F.scaled_dot_product_attention(q, k, v)
         return self.dropout1(attention.out_proj(mixed.transpose(1, 2).reshape(batch, length, width)))
 
 
@@ -208,21 +220,60 @@ class VGGTDPEncoder(ObservationEncoder):
         """N_in: tokens per view that reach the transformer in training (camera token included)."""
         return self.n_kept_patches + 1
 
+    def kept_slots(self, n_rows: int, n_patches: int, device: torch.device) -> Tensor | None:
+        """[n_rows, 1 + N_kept] token slots each row (sample, frame, view) keeps: the camera token (slot 0), then
+        a random subset of the n_patches patches, in their original order. None when pruning is off
+        (prune_ratio 0, or eval mode without prune_at_inference)."""
+        if not (self.prune_ratio > 0 and (self.training or self.prune_at_inference)):
+            return None
+        # A random permutation per row: argsort of uniform noise; keep the first n, in original order.
+        noise = torch.rand(n_rows, n_patches, device=device)
+        patches = noise.argsort(dim=1)[:, :self.n_kept_patches].sort(dim=1).values + 1
+        return torch.cat([patches.new_zeros(n_rows, 1), patches], dim=1)
+
     def prune(self, tokens: Tensor) -> Tensor:
         """[..., 1 + N_p, D] -> [..., 1 + N_kept, D]: keep the camera token and a random subset of
         patches, drawn independently for every leading index (sample, frame, view). Identity when
         pruning is off (prune_ratio 0, or eval mode without prune_at_inference)."""
-        active = self.prune_ratio > 0 and (self.training or self.prune_at_inference)
-        if not active:
+        lead, (n_slots, dim) = tokens.shape[:-2], tokens.shape[-2:]
+        slots = self.kept_slots(lead.numel(), n_slots - 1, tokens.device)
+        if slots is None:
             return tokens
-        lead, n_patches, dim = tokens.shape[:-2], tokens.shape[-2] - 1, tokens.shape[-1]
-        patches = tokens[..., 1:, :].reshape(-1, n_patches, dim)
-        # A random permutation per row: argsort of uniform noise; keep the first n, in original order.
-        noise = torch.rand(patches.shape[:2], device=tokens.device)
-        keep = noise.argsort(dim=1)[:, :self.n_kept_patches].sort(dim=1).values
-        rows = torch.arange(patches.shape[0], device=tokens.device)[:, None]
-        kept = patches[rows, keep].reshape(*lead, self.n_kept_patches, dim)  # small index, no [.., D] expand
-        return torch.cat([tokens[..., :1, :], kept], dim=-2)
+        rows = torch.arange(len(slots), device=tokens.device)
+        return _take(tokens.reshape(-1, n_slots, dim), rows, slots).view(*lead, -1, dim)
+
+    def projector_input(self, tokens: Tensor) -> Tensor:
+        """tokens [B, To, V, 1 + N_p, D] (fp16, as stored) -> the input projection's input [B, To, V, N_in, D]:
+        pruned (training), then centred (token_norm center, in float32). Bit for bit the values of centring every
+        token and then pruning, at a fraction of the cost: only the kept tokens are converted from fp16 and centred."""
+        lead, (n_slots, dim) = tokens.shape[:-2], tokens.shape[-2:]
+        center = self.token_norm == "center"
+        with torch.autocast(tokens.device.type, enabled=False):  # gathers and centring: nothing to autocast
+            slots = self.kept_slots(lead.numel(), n_slots - 1, tokens.device)
+            if slots is None:
+                kept, mean = tokens, self.token_mean if center else None
+            else:
+                rows = torch.arange(len(slots), device=tokens.device)
+                kept = _take(tokens.reshape(-1, n_slots, dim), rows, slots).view(*lead, -1, dim)
+                # each kept token against its own slot's mean: row r is view r % V (V is the last leading dim)
+                mean = _take(self.token_mean, rows % self.n_views, slots).view(*lead, -1, dim) if center else None
+            if not center:
+                return kept
+            # copy=True: a new float32 tensor even from float32 tokens, so centring in place never writes the caller's
+            return kept.to(torch.float32, copy=True).sub_(mean).div_(self.token_scale)
+
+    def embed(self, tokens: Tensor) -> Tensor:
+        """projector_input's [B, To, V, N_in, D] -> the transformer's input [B * To, V * N_in, width]:
+        the input projection plus the view and token-type embeddings."""
+        # one cast, to what the projection computes in (bf16 under autocast)
+        device = tokens.device.type
+        dtype = torch.get_autocast_dtype(device) if torch.is_autocast_enabled(device) else self.view_embed.dtype
+        x = self.input_proj(tokens.to(dtype))  # [B, To, V, N_in, W]
+        token_type = torch.ones(x.shape[-2], dtype=torch.long, device=x.device)
+        token_type[0] = 0
+        # both embeddings summed first ([V, N_in, W]): one pass over x, and one reduction of its gradient
+        x = x + (self.view_embed[:, None, :] + self.type_embed[token_type])
+        return x.flatten(2, 3).flatten(0, 1)  # one sequence of V * N_in tokens per frame
 
     def visual_condition(self, tokens: Tensor) -> Tensor:
         """tokens [B, To, V, 1 + N_p, D] -> C [B, To, condition_dim]."""
@@ -230,22 +281,9 @@ class VGGTDPEncoder(ObservationEncoder):
         if tokens.ndim != 5 or tuple(tokens.shape[1:]) != expected:
             raise ValueError(f"obs['tokens'] must be [B, {', '.join(map(str, expected))}] "
                              f"(B, To, V, 1 + N_p, D), got {tuple(tokens.shape)}")
-        batch = tokens.shape[0]
-        with torch.autocast(tokens.device.type, enabled=False):  # a gather: nothing to autocast (fp16 in)
-            if self.token_norm == "center":
-                tokens = (tokens.float() - self.token_mean) / self.token_scale
-            tokens = self.prune(tokens)
-        # one cast after pruning, to what the projection computes in (bf16 under autocast)
-        device = tokens.device.type
-        dtype = torch.get_autocast_dtype(device) if torch.is_autocast_enabled(device) else self.view_embed.dtype
-        x = self.input_proj(tokens.to(dtype))  # [B, To, V, N_in, W]
-        token_type = torch.ones(x.shape[-2], dtype=torch.long, device=x.device)
-        token_type[0] = 0
-        x = x + self.view_embed[:, None, :] + self.type_embed[token_type]
-        x = x.flatten(2, 3).flatten(0, 1)  # one sequence of V * N_in tokens per frame
-        x = self.transformer(x)
+        x = self.transformer(self.embed(self.projector_input(tokens)))
         pooled = x.mean(dim=1) if self.pool == "mean" else self.attention_pool(x)  # mean: camera tokens included (paper)
-        return self.condition_mlp(pooled).reshape(batch, self.n_obs_steps, -1)
+        return self.condition_mlp(pooled).reshape(tokens.shape[0], self.n_obs_steps, -1)
 
     def attention_pool(self, x: Tensor) -> Tensor:
         """[B, N, W] -> [B, W]: per head, a softmax over the N tokens of their keys' match with the head's query
