@@ -52,8 +52,6 @@ def encoder():
     return build_frozen_encoder(e.arch, None, e.seed, image_size=e.image_size, dtype=e.dtype, view_mode=e.view_mode)
 
 
-@pytest.mark.benchmark(group="methods")
-@pytest.mark.parametrize("method", sorted(PARAMS.methods))
 def _policy(method, encoder):
     views = len(METHODS[method].cameras(PARAMS))
     policy = build_policy(method, PARAMS, _Shapes(method, encoder))
@@ -66,6 +64,8 @@ def _policy(method, encoder):
     return policy, train_obs, views
 
 
+@pytest.mark.benchmark(group="methods")
+@pytest.mark.parametrize("method", sorted(PARAMS.methods))
 def test_method_speed_at_the_default_params(benchmark, method, encoder, monkeypatch):
     torch.set_num_threads(PARAMS.train.threads)
     policy, train_obs, views = _policy(method, encoder)
