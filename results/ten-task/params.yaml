@@ -14,6 +14,10 @@ tasks:
     train_steps: 1000
   soccer-v3:
     train_steps: 2000
+  sweep-into-v3:
+    train_steps: 1750
+  hand-insert-v3:
+    train_steps: 1000
 env:
   cameras:
   - corner

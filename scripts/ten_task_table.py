@@ -1,0 +1,137 @@
+"""The ten-task table from the campaign's committed cells (results/ten-task/cells/<method>/<task>.json, written
+by scripts/campaign.py): results.json, results.md and success.png beside them.
+
+    .venv/bin/python scripts/ten_task_table.py results/ten-task
+
+Per task and method: the unbiased score (the snapshot the protocol ships, rolled out on check seeds no choice
+was made on) with its 95 % Wilson interval and episodes, the paper's top-5 protocol figure on the protocol
+seeds (`protocol_mean`), and the paper's number. Per task, which pairs of methods lie outside each other's
+intervals; the average over the tasks where every method has a cell. Reads nothing but the cells (and the
+paper's numbers in vggtdp/report/paper_results.json), so the table can be rebuilt from what is committed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from vggtdp.config import PAPER_TASKS  # noqa: E402
+from vggtdp.evaluation.protocol import intervals_overlap  # noqa: E402
+from vggtdp.report.results import PAPER, method_label  # noqa: E402
+
+METHODS = ("vggt_dp", "dp", "dp3", "state")  # params.yaml's names, in the table's column order
+
+
+def cell(record: dict) -> dict:
+    check = record["check_seeds"]
+    return {"steps": record["train"]["seeds"]["0"]["steps"], "successes": check["successes"],
+            "episodes": check["episodes"], "ci95": [round(v, 4) for v in check["ci95"]],
+            "protocol_mean": round(record["success_mean"], 4), "commit": record["commit"],
+            "cell_wall_min": round(record["cell_wall_s"] / 60, 1)}
+
+
+def table(folder: Path) -> dict:
+    tasks = {}
+    for task in PAPER_TASKS:
+        cells = {m: cell(json.loads(p.read_text())) for m in METHODS if (p := folder / "cells" / m / f"{task}.json").exists()}
+        if cells:
+            tasks[task] = cells
+    complete = [t for t in tasks if set(tasks[t]) == set(METHODS)]
+    average = {m: round(100 * sum(tasks[t][m]["successes"] / tasks[t][m]["episodes"] for t in complete) / len(complete), 1)
+               if complete else None for m in METHODS}
+    return {"tasks": tasks, "average_over_complete_tasks": average, "complete_tasks": complete,
+            "cells_done": sum(len(c) for c in tasks.values()), "cells_total": len(PAPER_TASKS) * len(METHODS)}
+
+
+def _apart(cells: dict) -> list[str]:
+    """Pairs outside each other's 95 % intervals, the higher first."""
+    names, out = sorted(cells), []
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            if not intervals_overlap(cells[a]["ci95"], cells[b]["ci95"]):
+                hi, lo = (a, b) if cells[a]["successes"] / cells[a]["episodes"] > cells[b]["successes"] / cells[b]["episodes"] else (b, a)
+                out.append(f"{method_label(hi)} > {method_label(lo)}")
+    return out
+
+
+def markdown(result: dict) -> str:
+    head = "| task | steps | " + " | ".join(f"{method_label(m)} (ours) | (paper)" for m in METHODS) + " | outside the intervals |"
+    lines = ["# The ten-task table at CPU scale", "",
+             f"{result['cells_done']} of {result['cells_total']} cells. Ours: the shipped snapshot (the best of five EMA "
+             "snapshots on the 20 protocol seeds) on check seeds nothing was chosen on: successes/episodes, rate and 95 % "
+             "Wilson interval; in brackets, in %, the paper's protocol on the same training run (the mean of its "
+             "top-5 EMA snapshots on the protocol seeds). Paper: its Table 1 "
+             "(MetaWorld v2, GPU scale; the state policy is ours only, the ceiling). Written by scripts/ten_task_table.py "
+             "from cells/.", "", head, "|---|---|" + "---|---|" * len(METHODS) + "---|"]
+    for task, cells in result["tasks"].items():
+        steps = sorted({c["steps"] for c in cells.values()})
+        row = [task, "/".join(str(s) for s in steps)]
+        for m in METHODS:
+            c = cells.get(m)
+            row.append("not run" if c is None else
+                       f"{c['successes']}/{c['episodes']} {100 * c['successes'] / c['episodes']:.0f} % "
+                       f"[{100 * c['ci95'][0]:.0f}-{100 * c['ci95'][1]:.0f}] ({100 * c['protocol_mean']:.0f})")
+            paper = PAPER["success"].get(task, {}).get(m)
+            row.append("-" if paper is None else f"{paper[0]:g} ± {paper[1]:g}")
+        row.append("; ".join(_apart(cells)) or "none")
+        lines.append("| " + " | ".join(row) + " |")
+    avg = result["average_over_complete_tasks"]
+    lines += ["", f"Average over the {len(result['complete_tasks'])} tasks every method has run: "
+              + (", ".join(f"{method_label(m)} {avg[m]} %" for m in METHODS) if result["complete_tasks"] else "none yet")
+              + f" (the paper's over ten: {', '.join(f'{method_label(m)} {v}' for m, v in PAPER['average'].items())}).",
+              "", "Commits and wall times per cell: results.json.", "", "![success](success.png)", ""]
+    return "\n".join(lines)
+
+
+def figure(result: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = list(result["tasks"]) or ["(none yet)"]
+    fig, ax = plt.subplots(figsize=(max(6, 1.4 * len(tasks)), 3.6))
+    width = 0.8 / len(METHODS)
+    for i, m in enumerate(METHODS):
+        xs, rates, errs = [], [], [[], []]
+        for j, task in enumerate(result["tasks"]):
+            c = result["tasks"][task].get(m)
+            if c is None:
+                continue
+            rate = c["successes"] / c["episodes"]
+            xs.append(j + (i - (len(METHODS) - 1) / 2) * width)
+            rates.append(100 * rate)
+            errs[0].append(100 * (rate - c["ci95"][0]))
+            errs[1].append(100 * (c["ci95"][1] - rate))
+        ax.bar(xs, rates, width, yerr=errs, capsize=2, label=method_label(m))
+    ax.set_xticks(range(len(tasks)), [t.removesuffix("-v3") for t in tasks], rotation=20, fontsize=8)
+    ax.set_ylabel("success on check seeds (%)")
+    ax.set_ylim(0, 100)
+    ax.set_title(f"Ten-task table at CPU scale ({result['cells_done']}/{result['cells_total']} cells), 95 % intervals",
+                 fontsize=9)
+    ax.legend(fontsize=7, ncol=len(METHODS))
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("folder", type=Path, help="the campaign's folder (holding cells/)")
+    parser.add_argument("--no-figure", action="store_true", help="results.json and results.md only")
+    args = parser.parse_args()
+    result = table(args.folder)
+    (args.folder / "results.json").write_text(json.dumps(result, indent=2) + "\n")
+    (args.folder / "results.md").write_text(markdown(result))
+    if not args.no_figure:
+        figure(result, args.folder / "success.png")
+    print(f"{result['cells_done']}/{result['cells_total']} cells -> {args.folder}/results.md")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,27 @@
+"""The committed ten-task table is what its committed cells give: results.md and results.json rebuild from
+results/ten-task/cells alone."""
+
+import importlib.util
+import json
+
+from tests.conftest import PROJECT_ROOT
+
+FOLDER = PROJECT_ROOT / "results" / "ten-task"
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location("ten_task_table", PROJECT_ROOT / "scripts" / "ten_task_table.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_table_rebuilds_from_the_committed_cells():
+    script = _script()
+    result = script.table(FOLDER)
+    assert script.markdown(result) == (FOLDER / "results.md").read_text()
+    assert result == json.loads((FOLDER / "results.json").read_text())
+    for task, cells in result["tasks"].items():
+        for method, cell in cells.items():
+            assert {"steps", "successes", "episodes", "ci95", "protocol_mean", "commit"} <= set(cell), (task, method)
+            assert cell["episodes"] >= 50 and cell["ci95"][0] <= cell["successes"] / cell["episodes"] <= cell["ci95"][1]
