@@ -3,7 +3,6 @@ features carry it -> data/probe/<task>.npz (first frames of new episodes, which 
 policy's condition on) and metrics/probe/<task>.json (R^2 of ridge and projector-shaped probes)."""
 
 import argparse
-import json
 import sys
 import time
 from dataclasses import asdict
@@ -13,8 +12,9 @@ import numpy as np
 import torch
 
 from vggtdp.config import load_params
-from vggtdp.encoders.tokens import build_frozen_encoder
+from vggtdp.encoders.tokens import encoder_from_config
 from vggtdp.evaluation import diagnostics
+from vggtdp.outputs import write_json
 from vggtdp.tracking import stage_run
 
 
@@ -33,7 +33,7 @@ def main() -> int:
     import mlflow
 
     with stage_run(name, params.tracking, params={"task": args.task, "diagnose": asdict(cfg)},
-                   inputs=[args.params, "stages/probe.py", "vggtdp/evaluation/diagnostics.py"]):
+                   inputs=[args.params]):
         start = time.perf_counter()
         frames = diagnostics.first_frames(args.task, params.env, cfg.seeds, params.point_cloud)
         out = Path(args.out_dir) / f"{args.task}.npz"
@@ -43,10 +43,8 @@ def main() -> int:
         views = [params.env.cameras.index(c) for c in params.encoder_cameras]
         result = {"task": args.task, "episodes": cfg.n_episodes, "train_episodes": cfg.n_train,
                   "targets": {k: v.shape[1] for k, v in targets.items()}, "ridge": {}, "projector": {}}
-        for label, checkpoint in (("tokens", e.checkpoint), ("random_tokens", None)):
-            encoder = build_frozen_encoder(e.arch, checkpoint, e.seed, layer=e.layer, view_mode=e.view_mode,
-                                           keep_register_tokens=e.keep_register_tokens, image_size=e.image_size,
-                                           dtype=e.dtype)
+        for label, random_weights in (("tokens", False), ("random_tokens", True)):
+            encoder = encoder_from_config(e, random_weights=random_weights)
             tokens = diagnostics.encode_frames(encoder, frames["rgb"][:, views])
             result["ridge"][label] = diagnostics.ridge_r2(diagnostics.token_ridge_features(tokens), targets, cfg.n_train)
             if label == "tokens" and cfg.projector_steps:
@@ -61,7 +59,7 @@ def main() -> int:
                             for feature, scores in result[kind].items() for target, r2 in scores.items()})
         metrics = Path(args.metrics_dir) / f"{args.task}.json"
         metrics.parent.mkdir(parents=True, exist_ok=True)
-        metrics.write_text(json.dumps(result, indent=2) + "\n")
+        write_json(metrics, result)
     print(f"{name}: R^2 on {cfg.n_episodes - cfg.n_train} held-out episodes: "
           + "; ".join(f"{kind} {feature} {scores}" for kind in ("ridge", "projector")
                       for feature, scores in result[kind].items()))

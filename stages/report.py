@@ -8,8 +8,9 @@ import sys
 from pathlib import Path
 
 from vggtdp.config import load_params
-from vggtdp.report.results import (diagnostics_table, learning_curve_figure, learning_curves, markdown, results_table,
-                                   success_figure, viewpoint_figure)
+from vggtdp.report.results import (diagnostics_table, learning_curve_figure, learning_curves, markdown, phase_lines,
+                                   results_table, success_figure, viewpoint_figure)
+from vggtdp.outputs import write_json, write_text_atomic
 from vggtdp.tracking import stage_run
 
 
@@ -21,6 +22,7 @@ def main() -> int:
     parser.add_argument("--latency", default="bench/latency.png")
     parser.add_argument("--geometry", default="metrics/pretrain.json")
     parser.add_argument("--probe-dir", default="metrics/probe")
+    parser.add_argument("--videos-dir", default="videos")
     parser.add_argument("--train-dir", default="metrics/train")
     parser.add_argument("--curves", default="plots/learning_curves.json")
     parser.add_argument("--out-dir", default="report")
@@ -46,14 +48,15 @@ def main() -> int:
              f"training seeds {params.train.seeds}; U-Net down_dims {params.policy.down_dims}.",
              "The paper's numbers come from MetaWorld v2 (mujoco-py) and its GPU-scale training; ours from v3 at "
              "the scale in params.yaml."]
-    (out / "results.json").write_text(json.dumps({"table": table, "viewpoint": viewpoint, "notes": notes,
-                                                  "column_labels": labels, "geometry": geometry}, indent=2) + "\n")
-    diagnostics = diagnostics_table(tasks, methods, Path(args.eval_dir), Path(args.probe_dir))
-    (out / "results.md").write_text(markdown(table, methods, notes, labels, geometry, diagnostics))
+    write_json(out / "results.json", {"table": table, "viewpoint": viewpoint, "notes": notes, "column_labels": labels,
+                                      "geometry": geometry})
+    diagnostics = (phase_lines(tasks, methods, Path(args.eval_dir), Path(args.videos_dir), out)
+                   + diagnostics_table(tasks, methods, Path(args.eval_dir), Path(args.probe_dir)))
+    write_text_atomic(out / "results.md", markdown(table, methods, notes, labels, geometry, diagnostics))
     success_figure(table, methods, out / "success.png")
     curves = learning_curves(tasks, methods, Path(args.eval_dir), Path(args.train_dir))
     Path(args.curves).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.curves).write_text(json.dumps(curves, indent=1) + "\n")  # the DVC plot
+    write_json(args.curves, curves, indent=1)  # the DVC plot
     learning_curve_figure(curves, tasks, methods, out / "learning_curves.png")
     viewpoint_figure(viewpoint["curve"] if viewpoint else None, out / "viewpoint.png")
     if Path(args.latency).exists():
@@ -62,7 +65,7 @@ def main() -> int:
     import mlflow
 
     with stage_run("report", params.tracking, params={"tasks": tasks, "methods": methods},
-                   inputs=[args.params, args.eval_dir, "stages/report.py", "vggtdp/report"]):
+                   inputs=[args.params, args.eval_dir]):
         for name in ("results.md", "results.json", "success.png", "learning_curves.png", "viewpoint.png"):
             mlflow.log_artifact(str(out / name))
         for row in curves:

@@ -74,6 +74,10 @@ methods:
   state:
     feature_dim: 64
 
+pipeline:
+  token_methods: []
+  demo_methods: [state]
+
 train:                       # paper: 3000 epochs, batch 128, lr 1e-4, 500 warm-up steps
   epochs: 20
   batch_size: 64
@@ -104,6 +108,7 @@ eval:                        # the paper's protocol (every 200 epochs, 20 episod
   check_episodes: 0
   check_seed: 200000
   diagnostics: false
+  video_episodes: 0
   device: auto
   threads: 1
 

@@ -13,6 +13,7 @@ that evaluation needs.
 from __future__ import annotations
 
 import copy
+import pickle
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -22,21 +23,26 @@ import torch.nn.functional as F
 from diffusers import DDIMScheduler
 from torch import Tensor, nn
 
+from vggtdp.config import PolicyConfig
+from vggtdp.outputs import save_atomic
 from vggtdp.policies.normalizer import NormalizerDict
 from vggtdp.policies.obs_encoders import ObservationEncoder, build_obs_encoder
 from vggtdp.policies.unet import ConditionalUnet1D
 
 CHECKPOINT_FORMAT = "vggtdp.diffusion_policy/1"
 PREDICTION_TYPES = ("epsilon", "sample")
+_P = PolicyConfig()
 
 
 class DiffusionPolicy(nn.Module):
-    def __init__(self, obs_encoder: ObservationEncoder, action_dim: int = 4, horizon: int = 16,
-                 n_obs_steps: int = 2, n_action_steps: int = 8, down_dims: tuple[int, ...] = (64, 128, 256),
-                 kernel_size: int = 5, n_groups: int = 8, diffusion_step_embed_dim: int = 128,
-                 num_train_timesteps: int = 100, num_inference_steps: int = 10,
-                 beta_schedule: str = "squaredcos_cap_v2", clip_sample: bool = True,
-                 prediction_type: str = "epsilon", proprio_loss_weight: float = 1.0):
+    # defaults: params.yaml's `policy` section's (vggtdp.config.PolicyConfig), the one source of them
+    def __init__(self, obs_encoder: ObservationEncoder, action_dim: int = 4, horizon: int = _P.horizon,
+                 n_obs_steps: int = _P.n_obs_steps, n_action_steps: int = _P.n_action_steps,
+                 down_dims: tuple[int, ...] = tuple(_P.down_dims), kernel_size: int = _P.kernel_size,
+                 n_groups: int = _P.n_groups, diffusion_step_embed_dim: int = _P.diffusion_step_embed_dim,
+                 num_train_timesteps: int = _P.num_train_timesteps, num_inference_steps: int = _P.num_inference_steps,
+                 beta_schedule: str = _P.beta_schedule, clip_sample: bool = _P.clip_sample,
+                 prediction_type: str = _P.prediction_type, proprio_loss_weight: float = 1.0):
         super().__init__()
         if prediction_type not in PREDICTION_TYPES:
             raise ValueError(f"prediction_type {prediction_type!r}; allowed: {list(PREDICTION_TYPES)}")
@@ -64,6 +70,9 @@ class DiffusionPolicy(nn.Module):
         self.n_obs_steps, self.n_action_steps = n_obs_steps, n_action_steps
         self.num_inference_steps, self.prediction_type = num_inference_steps, prediction_type
         self.proprio_loss_weight = proprio_loss_weight
+        # what it was trained on (the trainer sets it: the data identity, token-store fingerprint included),
+        # saved with the weights so evaluation can refuse observations from another encoder
+        self.provenance: dict[str, Any] = {}
 
         self.obs_encoder = obs_encoder
         self.unet = ConditionalUnet1D(action_dim, obs_encoder.output_dim, diffusion_step_embed_dim,
@@ -174,6 +183,7 @@ class DiffusionPolicy(nn.Module):
     def checkpoint_dict(self) -> dict[str, Any]:
         """Everything needed to rebuild the policy: `policy_from_checkpoint_dict(d)`."""
         return {"format": CHECKPOINT_FORMAT, "hparams": copy.deepcopy(self.hparams),
+                "provenance": copy.deepcopy(self.provenance),
                 "state_dict": {k: v.detach().cpu().clone() for k, v in self.state_dict().items()}}
 
 
@@ -190,14 +200,19 @@ def policy_from_checkpoint_dict(d: Mapping[str, Any],
         raise ValueError(f"not a policy checkpoint: format {d.get('format')!r}, expected {CHECKPOINT_FORMAT!r}")
     policy = policy_from_hparams(d["hparams"])
     policy.load_state_dict(d["state_dict"], strict=True)
+    policy.provenance = dict(d.get("provenance", {}))
     return policy.to(map_location)
 
 
 def save_policy(policy: DiffusionPolicy, path: str | Path) -> None:
-    torch.save(policy.checkpoint_dict(), path)
+    """Atomic: a kill mid-write leaves the previous file (or none), never a truncated one."""
+    save_atomic(policy.checkpoint_dict(), path)
 
 
 def load_policy(path: str | Path, map_location: str | torch.device = "cpu") -> DiffusionPolicy:
     """Rebuild a policy saved by save_policy, in eval mode."""
-    d = torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        d = torch.load(path, map_location="cpu", weights_only=True)
+    except (RuntimeError, EOFError, pickle.UnpicklingError) as err:  # truncated or not a torch file
+        raise ValueError(f"policy file {path} is damaged ({err}); delete it and rerun its train stage") from None
     return policy_from_checkpoint_dict(d, map_location).eval()

@@ -2,8 +2,8 @@
 
 An encoder turns a batch of observation windows (dict of [B, To, ...] tensors, To = n_obs_steps)
 into the U-Net's global condition [B, output_dim], and in the same pass any auxiliary losses
-(`encode`). Methods register under a name (`@register_obs_encoder`), so a checkpoint stores
-(name, hparams) and `build_obs_encoder(name, **hparams)` rebuilds the encoder.
+(`encode`). An encoder's `name` is its method's (vggtdp.methods declares which class each method
+uses), so a checkpoint stores (name, hparams) and `build_obs_encoder(name, **hparams)` rebuilds it.
 
 The policy min-max normalises the obs fields an encoder lists in `normalized_keys` before calling it.
 """
@@ -17,32 +17,27 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-OBS_ENCODERS: dict[str, type[ObservationEncoder]] = {}
+from vggtdp.methods.vggt_dp import VGGTDPMethodConfig
+
+_V = VGGTDPMethodConfig()
 TOKEN_NORMS = ("none", "center")  # how VGGT tokens enter the projector: as they are, or centred per slot
 POOLS = ("mean", "attention")  # how the projector's tokens become one vector: their mean (paper) or learned attention
 
 
-def register_obs_encoder(name: str):
-    def register(cls: type[ObservationEncoder]) -> type[ObservationEncoder]:
-        if name in OBS_ENCODERS:
-            raise ValueError(f"observation encoder {name!r} is already registered ({OBS_ENCODERS[name]})")
-        cls.name = name
-        OBS_ENCODERS[name] = cls
-        return cls
-    return register
-
-
 def build_obs_encoder(name: str, **kwargs: Any) -> ObservationEncoder:
-    if name not in OBS_ENCODERS:
-        raise ValueError(f"unknown observation encoder {name!r}; registered: {sorted(OBS_ENCODERS)}")
-    return OBS_ENCODERS[name](**kwargs)
+    """The encoder of method `name` (see vggtdp.methods) with the saved constructor arguments."""
+    from vggtdp.methods import METHODS
+
+    if name not in METHODS:
+        raise ValueError(f"unknown observation encoder {name!r}; the methods are {sorted(METHODS)}")
+    return METHODS[name].encoder_class()(**kwargs)
 
 
 class ObservationEncoder(nn.Module):
     """Base class. Subclasses set `output_dim`, `n_obs_steps`, `hparams` (their constructor kwargs,
     plain values) and implement `encode`."""
 
-    name: ClassVar[str] = ""  # set by @register_obs_encoder
+    name: ClassVar[str] = ""  # the method's name in vggtdp.methods
     normalized_keys: tuple[str, ...] = ()  # obs fields the policy normalises before encoding
     fit_keys: tuple[str, ...] = ()  # training arrays `fit` reads; DiffusionPolicy.fit_normalizer checks them
     fit_keys_reason: str = ""  # why, and the way out, for that check's error
@@ -99,9 +94,10 @@ class _TransformerLayer(nn.TransformerEncoderLayer):
         return self.dropout1(attention.out_proj(mixed.transpose(1, 2).reshape(batch, length, width)))
 
 
-@register_obs_encoder("state")
 class LowDimEncoder(ObservationEncoder):
     """Low-dimensional baseline: each frame's state (default proprio + gripper) through an MLP."""
+
+    name = "state"
 
     def __init__(self, n_obs_steps: int, state_dim: int = 11, feature_dim: int = 64,
                  keys: tuple[str, ...] = ("proprio", "gripper")):
@@ -118,7 +114,6 @@ class LowDimEncoder(ObservationEncoder):
         return self.state_mlp(state).flatten(1), {}
 
 
-@register_obs_encoder("vggt_dp")
 class VGGTDPEncoder(ObservationEncoder):
     """VGGT-DP's trainable visual projector over precomputed frozen VGGT tokens, plus proprioception.
 
@@ -133,14 +128,18 @@ class VGGTDPEncoder(ObservationEncoder):
     never from the state input (that would let it copy instead of shaping the visual feature).
     """
 
+    name = "vggt_dp"
+
     normalized_keys = ("proprio", "gripper")
     fit_keys_reason = ("token_norm 'center' fits each token slot's mean on the training tokens [N, V, T, D]; "
                        "or set methods.vggt_dp.token_norm: none")
 
+    # defaults: params.yaml's `methods.vggt_dp` section's (vggtdp.methods.vggt_dp), the one source of them
     def __init__(self, token_dim: int, n_views: int, n_obs_steps: int, n_patch_tokens: int,
-                 width: int = 128, layers: int = 2, heads: int = 4, condition_dim: int = 64,
-                 proprio_dim: int = 64, prune_ratio: float = 0.5, prune_at_inference: bool = False,
-                 proprio_input_dim: int = 11, token_norm: str = "none", pool: str = "mean"):
+                 width: int = _V.width, layers: int = _V.layers, heads: int = _V.heads,
+                 condition_dim: int = _V.condition_dim, proprio_dim: int = _V.proprio_dim,
+                 prune_ratio: float = _V.prune_ratio, prune_at_inference: bool = _V.prune_at_inference,
+                 proprio_input_dim: int = 11, token_norm: str = _V.token_norm, pool: str = _V.pool):
         super().__init__()
         if not 0.0 <= prune_ratio < 1.0:
             raise ValueError(f"prune_ratio must be in [0, 1), got {prune_ratio}")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import matplotlib
@@ -17,7 +18,7 @@ from vggtdp.pretraining.run import rotation_summary  # noqa: E402
 PAPER = json.loads((Path(__file__).with_name("paper_results.json")).read_text())
 
 
-def _name(method: str) -> str:
+def method_label(method: str) -> str:
     return PAPER["methods"].get(method, {"state": "state (39-d)"}.get(method, method))
 
 
@@ -62,10 +63,10 @@ def comparisons(table: dict, methods: list[str]) -> list[str]:
         for i, a in enumerate(done):
             for b in done[i + 1:]:
                 if intervals_overlap(row["ci95"][a], row["ci95"][b]):
-                    noise.append(f"{_name(a)} ~ {_name(b)}")
+                    noise.append(f"{method_label(a)} ~ {method_label(b)}")
                 else:
                     hi, lo = (a, b) if row["ours"][a][0] > row["ours"][b][0] else (b, a)
-                    apart.append(f"{_name(hi)} > {_name(lo)}")
+                    apart.append(f"{method_label(hi)} > {method_label(lo)}")
         if apart or noise:
             lines.append(f"{row['task']}: " + "; ".join(
                 ([f"outside the intervals: {', '.join(apart)}"] if apart else [])
@@ -90,7 +91,7 @@ def markdown(table: dict, methods: list[str], notes: list[str], labels: dict[str
     """`labels`: extra text for a method's column (VGGT-DP: the encoder weights it used);
     `geometry`: the pretrain stage's metrics, shown as a table; `diagnostics`: diagnostics_table's lines."""
     labels = labels or {}
-    head = "| task | " + " | ".join(f"{_name(m)}{' ' + labels[m] if m in labels else ''} (ours) | {_name(m)} (paper)"
+    head = "| task | " + " | ".join(f"{method_label(m)}{' ' + labels[m] if m in labels else ''} (ours) | {method_label(m)} (paper)"
                                     for m in methods) + " |"
     lines = ["# Results", "",
              "Success rate (%), mean ± std over training seeds of each seed's top-k evaluations, "
@@ -112,7 +113,7 @@ def markdown(table: dict, methods: list[str], notes: list[str], labels: dict[str
     for row in table["rows"]:
         for m in methods:
             sets = row["seed_sets"][m] or {}
-            lines.append(f"| {row['task']} | {_name(m)} | " + " | ".join(_count(sets.get(k)) for k in SEED_SETS) + " |")
+            lines.append(f"| {row['task']} | {method_label(m)} | " + " | ".join(_count(sets.get(k)) for k in SEED_SETS) + " |")
     lines.append("")
     lines += diagnostics or []
     if geometry:
@@ -120,6 +121,34 @@ def markdown(table: dict, methods: list[str], notes: list[str], labels: dict[str
     lines += ["![success](success.png)", "", "![learning curves](learning_curves.png)", "",
               "![viewpoint](viewpoint.png)", "", "![latency](latency.png)", ""]
     return "\n".join(lines)
+
+
+def phase_lines(tasks: list[str], methods: list[str], eval_dir: Path, videos_dir: Path, report_dir: Path) -> list[str]:
+    """How far the best snapshot's failing protocol episodes got (the eval JSON's `phases`), with links to
+    the GIFs of its recorded episodes."""
+    lines = ["## How far the failures got", "",
+             "The best snapshot's failing protocol episodes (of n): the share that came near the object and "
+             "that grasped it (MetaWorld's 0/1 flags; reach reports distances there, so `-`), and medians of how "
+             "far the object moved and of its final distance to the goal (reach: the hand's), in cm; videos: the "
+             "first episodes of each snapshot, rendered every step.", "",
+             "| task | method | failures (n) | near object | grasped | object moved | final distance to goal | videos |",
+             "|---|---|---|---|---|---|---|---|"]
+    share = lambda table, key: "-" if key not in table or table[key] > 1 else f"{100 * table[key]:.0f} %"  # noqa: E731
+    for task in tasks:
+        for method in methods:
+            path = eval_dir / method / f"{task}.json"
+            phases = json.loads(path.read_text()).get("phases") if path.exists() else None
+            if not phases:
+                continue
+            failures, everything = phases["best"]["failures"], phases["best"]["all"]
+            gifs = sorted((videos_dir / method / task).glob("*.gif"))
+            links = " ".join(f"[{'✓' if g.stem.endswith('success') else '✗'}]({os.path.relpath(g, report_dir)})"
+                             for g in gifs[-4:])
+            lines.append(f"| {task} | {method_label(method)} | {failures['episodes']} ({everything['episodes']}) | "
+                         f"{share(failures, 'near_object')} | {share(failures, 'grasp_success')} | "
+                         f"{failures.get('object_moved_cm', '-')} | {failures.get('final_to_goal_cm', '-')} | "
+                         f"{links or '-'} |")
+    return lines + [""]
 
 
 def diagnostics_table(tasks: list[str], methods: list[str], eval_dir: Path, probe_dir: Path) -> list[str]:
@@ -146,7 +175,7 @@ def diagnostics_table(tasks: list[str], methods: list[str], eval_dir: Path, prob
             d = json.loads(path.read_text()).get("diagnostics") if path.exists() else None
             if d:
                 ol = d["open_loop"]
-                lines.append(f"| {task} | {_name(method)} condition | {r2(d['condition_probe'], 'object')} | "
+                lines.append(f"| {task} | {method_label(method)} condition | {r2(d['condition_probe'], 'object')} | "
                              f"{r2(d['condition_probe'], 'goal')} | {ol['chunk_mae']:.3f} | "
                              f"{ol['first_action_spread']:.3f} ({ol['demo_first_action_spread']:.3f}) |")
     return lines + [""]
@@ -185,9 +214,9 @@ def success_figure(table: dict, methods: list[str], out: Path) -> Path:
         paper = [r["paper"][method] or [np.nan, 0] for r in table["rows"]]
         errors = [[o[0] - c[0] for o, c in zip(ours, ci)], [c[1] - o[0] for o, c in zip(ours, ci)]]
         ax.bar(x + (2 * i) * width, [o[0] for o in ours], width, yerr=errors, capsize=2, color=colors(i),
-               label=f"{_name(method)} (ours, 95 % interval)")
+               label=f"{method_label(method)} (ours, 95 % interval)")
         ax.bar(x + (2 * i + 1) * width, [p[0] for p in paper], width, color=colors(i), alpha=0.35,
-               label=f"{_name(method)} (paper)")
+               label=f"{method_label(method)} (paper)")
     ax.set_xticks(x + width * (len(methods) - 0.5), [t.replace("-v3", "") for t in tasks], rotation=20, fontsize=8)
     ax.set_ylabel("success (%)")
     ax.set_ylim(0, 100)
@@ -229,7 +258,7 @@ def learning_curve_figure(rows: list[dict], tasks: list[str], methods: list[str]
             points = sorted((r["step"], r["success"], r["ci95"]) for r in rows if r["task"] == task and r["method"] == method)
             if points:
                 steps = [p[0] for p in points]
-                ax.plot(steps, [100 * p[1] for p in points], "o-", color=colors(i), label=_name(method))
+                ax.plot(steps, [100 * p[1] for p in points], "o-", color=colors(i), label=method_label(method))
                 ax.fill_between(steps, [100 * p[2][0] for p in points], [100 * p[2][1] for p in points],
                                 color=colors(i), alpha=0.12)
         ax.set_title(task, fontsize=9)
