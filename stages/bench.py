@@ -1,7 +1,6 @@
 """DVC stage `bench`: encoder latency with and without frame-wise token reuse -> every record (--details), a
 figure, DVC plot data (--latency-plot, --speedup-plot) and the headline speed-ups (--metrics)."""
 
-import logging
 import sys
 from dataclasses import asdict
 from pathlib import Path
@@ -10,12 +9,11 @@ import torch
 
 from vggtdp.benchmarks.latency import latency_figure, latency_grid
 from vggtdp import headlines
-from vggtdp.config import load_params
 from vggtdp.encoders.tokens import encoder_from_config
 from vggtdp.runtime import resolve_device
 from vggtdp.outputs import write_json
 from vggtdp.tracking import stage_run
-from vggtdp.stage_cli import stage_parser
+from vggtdp.stage_cli import parse, stage_parser
 
 
 def main() -> int:
@@ -23,10 +21,7 @@ def main() -> int:
     parser.add_argument("--figure", required=True, help="latency against batch size (PNG)")
     parser.add_argument("--latency-plot", required=True, help="DVC plot data: latency per (T, batch) and mode")
     parser.add_argument("--speedup-plot", required=True, help="DVC plot data: FTR's speed-up per (T, batch)")
-    args = parser.parse_args()
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-
-    params = load_params(args.params)
+    args, params = parse(parser)
     cfg, enc = params.bench, params.encoder
     torch.set_num_threads(cfg.threads)
     device = resolve_device(enc.device)

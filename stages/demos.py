@@ -8,20 +8,17 @@ from pathlib import Path
 
 import vggtdp.envs  # noqa: F401  (headless GL settings, before mujoco loads)
 from vggtdp import headlines
-from vggtdp.config import load_params
 from vggtdp.data.demo_store import open_demo_store
 from vggtdp.data.demos import generate_demos
 from vggtdp.report.figures import demo_preview
 from vggtdp.tracking import stage_run
-from vggtdp.stage_cli import stage_parser
+from vggtdp.stage_cli import parse, stage_parser
 
 
 def main() -> int:
     parser = stage_parser(__doc__, task=True, record="the recording's summary")
     parser.add_argument("--store", required=True, type=Path, help="the demo store to write (<task>.zarr)")
-    args = parser.parse_args()
-
-    params = load_params(args.params)
+    args, params = parse(parser)
     if args.task not in params.tasks:
         sys.exit(f"task {args.task!r} is not under `tasks` in {args.params} ({sorted(params.tasks)})")
     demos = params.demos_for(args.task)

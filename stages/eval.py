@@ -3,7 +3,6 @@ seed in MetaWorld and score them with the paper's protocol (vggtdp.evaluation.ev
 record (--details: per seed, snapshot and episode), its headline figures (--metrics), and GIFs of the first
 episodes of each snapshot (--videos)."""
 
-import logging
 import shutil
 import sys
 from dataclasses import asdict
@@ -12,11 +11,10 @@ from pathlib import Path
 import numpy as np
 
 from vggtdp import headlines
-from vggtdp.config import load_params
 from vggtdp.data.demo_store import open_demo_store
 from vggtdp.evaluation.evaluate import run_protocol
 from vggtdp.policies.methods import METHODS
-from vggtdp.stage_cli import stage_parser, token_store
+from vggtdp.stage_cli import parse, stage_parser, token_store
 from vggtdp.tracking import log_rows, stage_run
 
 
@@ -24,10 +22,7 @@ def main() -> int:
     parser = stage_parser(__doc__, method=True, task=True, record="the evaluation's record", policy_inputs=True)
     parser.add_argument("--probe", type=Path, help="the probe stage's first frames (with eval.diagnostics)")
     parser.add_argument("--videos", required=True, type=Path, help="the GIFs' folder (emptied first)")
-    args = parser.parse_args()
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-
-    params = load_params(args.params)
+    args, params = parse(parser)
     models, videos = args.models, args.videos
     tokens = token_store(parser, args)
     demos = open_demo_store(args.demos)

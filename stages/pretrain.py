@@ -6,16 +6,14 @@ baselines, and the linear probe), its headline figures (--metrics) and a depth f
 training state live in --work-dir (not stage outputs): a killed stage resumes, a rerun reuses matching scenes.
 """
 
-import logging
 import sys
 from dataclasses import asdict
 from pathlib import Path
 
 from vggtdp import headlines
-from vggtdp.config import load_params
 from vggtdp.pretraining.run import format_summary, run_pretraining
 from vggtdp.tracking import stage_run
-from vggtdp.stage_cli import stage_parser
+from vggtdp.stage_cli import parse, stage_parser
 
 
 def main() -> int:
@@ -23,9 +21,7 @@ def main() -> int:
     parser.add_argument("--work-dir", required=True, help="rendered scenes and training state (kept for resuming)")
     parser.add_argument("--checkpoint", required=True, help="the encoder checkpoint to write (safetensors)")
     parser.add_argument("--figure", required=True, help="predicted against true depth (PNG)")
-    args = parser.parse_args()
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    params = load_params(args.params)
+    args, params = parse(parser)
     cfg = params.pretrain
     work = Path(args.work_dir)
 

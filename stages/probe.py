@@ -11,19 +11,17 @@ import numpy as np
 import torch
 
 from vggtdp import headlines
-from vggtdp.config import load_params
 from vggtdp.encoders.tokens import encoder_from_config
 from vggtdp.evaluation import probes
 from vggtdp.evaluation.first_frames import first_frames
 from vggtdp.tracking import stage_run
-from vggtdp.stage_cli import stage_parser
+from vggtdp.stage_cli import parse, stage_parser
 
 
 def main() -> int:
     parser = stage_parser(__doc__, task=True, record="every probe's R^2")
     parser.add_argument("--frames", required=True, type=Path, help="the first frames to write (<task>.npz)")
-    args = parser.parse_args()
-    params = load_params(args.params)
+    args, params = parse(parser)
     cfg, e = params.diagnose, params.encoder
     torch.set_num_threads(cfg.threads)
     name = f"probe@{args.task}"

@@ -6,12 +6,11 @@ import shutil
 import sys
 from pathlib import Path
 
-from vggtdp.config import load_params
 from vggtdp.report.results import (diagnostics_table, learning_curve_figure, learning_curves, markdown, phase_lines,
                                    results_table, success_figure, viewpoint_figure)
 from vggtdp.outputs import write_json, write_text_atomic
 from vggtdp.tracking import stage_run
-from vggtdp.stage_cli import stage_parser
+from vggtdp.stage_cli import parse, stage_parser
 
 
 def main() -> int:
@@ -25,9 +24,7 @@ def main() -> int:
     parser.add_argument("--latency", required=True, help="the bench stage's figure")
     parser.add_argument("--curves", required=True, help="the learning curves to write (DVC plot data)")
     parser.add_argument("--out-dir", required=True)
-    args = parser.parse_args()
-
-    params = load_params(args.params)
+    args, params = parse(parser)
     tasks, methods = list(params.tasks), list(params.methods)
     out = Path(args.out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -1,7 +1,6 @@
 """DVC stage `tokens@<task>`: the frozen VGGT encoder over every demo frame -> a token store (zarr), with the
 run's summary (--details) and its headline figure (--metrics)."""
 
-import logging
 import sys
 from dataclasses import asdict
 from pathlib import Path
@@ -9,22 +8,19 @@ from pathlib import Path
 import torch
 
 from vggtdp import headlines
-from vggtdp.config import load_params
 from vggtdp.data.demo_store import open_demo_store
 from vggtdp.data.token_store import precompute_tokens
 from vggtdp.encoders.tokens import encoder_from_config
 from vggtdp.runtime import resolve_device
 from vggtdp.tracking import stage_run
-from vggtdp.stage_cli import stage_parser
+from vggtdp.stage_cli import parse, stage_parser
 
 
 def main() -> int:
     parser = stage_parser(__doc__, task=True, record="the run's summary and the encoder's fingerprint")
     parser.add_argument("--demos", required=True, type=Path, help="the task's demo store")
     parser.add_argument("--store", required=True, type=Path, help="the token store to write (<task>.zarr)")
-    args = parser.parse_args()
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    params = load_params(args.params)
+    args, params = parse(parser)
     cfg = params.encoder
     torch.set_num_threads(cfg.threads)
     demos = open_demo_store(args.demos)

@@ -5,7 +5,6 @@ Multi-process data parallel: `torchrun --nproc_per_node N stages/train.py --meth
 """
 
 import contextlib
-import logging
 import os
 import sys
 from dataclasses import asdict
@@ -15,22 +14,18 @@ import torch
 import torch.distributed as dist
 
 from vggtdp import headlines
-from vggtdp.config import load_params
 from vggtdp.data.demo_store import open_demo_store
 from vggtdp.data.sequence import WindowDataset
 from vggtdp.encoders.tokens import encoder_from_config
 from vggtdp.policies.methods import METHODS, build_policy
-from vggtdp.stage_cli import stage_parser, token_store
+from vggtdp.stage_cli import parse, stage_parser, token_store
 from vggtdp.tracking import stage_run
 from vggtdp.training.trainer import FINAL_POLICY, SNAPSHOTS, train_policy
 
 
 def main() -> int:
     parser = stage_parser(__doc__, method=True, task=True, record="the training runs' summary", policy_inputs=True)
-    args = parser.parse_args()
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-
-    params = load_params(args.params)
+    args, params = parse(parser)
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world > 1:
         dist.init_process_group("nccl" if torch.cuda.is_available() and params.train.device != "cpu" else "gloo")

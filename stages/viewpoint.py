@@ -3,17 +3,15 @@ per-step camera orientation noise of +-d degrees -> the success curve (--details
 headline figures (--metrics)."""
 
 import json
-import logging
 import sys
 from dataclasses import asdict
 from pathlib import Path
 
 from vggtdp import headlines
-from vggtdp.config import load_params
 from vggtdp.evaluation.evaluate import Evaluator, snapshot_epochs
 from vggtdp.outputs import write_json
 from vggtdp.tracking import stage_run
-from vggtdp.stage_cli import stage_parser
+from vggtdp.stage_cli import parse, stage_parser
 
 
 def main() -> int:
@@ -22,10 +20,7 @@ def main() -> int:
                         help="the eval stage's record of viewpoint.method on viewpoint.task (its best snapshot)")
     parser.add_argument("--models", required=True, type=Path, help="that method's models folder for the task")
     parser.add_argument("--plot", required=True, help="the curve as DVC plot data (JSON)")
-    args = parser.parse_args()
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-
-    params = load_params(args.params)
+    args, params = parse(parser)
     cfg = params.viewpoint
     evaluation = json.loads(args.evaluation.read_text())
     seed = params.train.seeds[0]

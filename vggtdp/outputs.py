@@ -84,6 +84,23 @@ def write_json(path: str | Path, data, indent: int = 2) -> Path:
     return write_text_atomic(path, json.dumps(data, indent=indent, default=float) + "\n")  # numpy scalars too
 
 
+def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
+    """Lay out a matplotlib figure, write it atomically (with its folders) and close it."""
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    tmp = temporary_path(path)
+    try:
+        fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+        plt.close(fig)
+    return path
+
+
 def save_atomic(obj, path: str | Path) -> None:
     """torch.save to a name unique to this writer, flushed to disk, then renamed onto `path`."""
     import torch  # here, not at the top: the stores' writers (demos stage) use this module without torch

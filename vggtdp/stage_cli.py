@@ -5,8 +5,10 @@ models folder. dvc.yaml's cmd passes every path; only --params has a default (DV
 from __future__ import annotations
 
 import argparse
+import logging
 from pathlib import Path
 
+from vggtdp.config import Params, load_params
 from vggtdp.methods import METHODS
 
 
@@ -28,6 +30,13 @@ def stage_parser(doc: str, *, method: bool = False, task: bool = False, record: 
         parser.add_argument("--tokens", type=Path, help="the task's token store (methods that read tokens)")
         parser.add_argument("--models", required=True, type=Path, help="the method's models folder for the task")
     return parser
+
+
+def parse(parser: argparse.ArgumentParser) -> tuple[argparse.Namespace, Params]:
+    """The command line and its params file (validated); the library's progress and warnings on stderr."""
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    return args, load_params(args.params)
 
 
 def token_store(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path | None:

@@ -10,9 +10,10 @@ is under its limit, printing figure / reference / now / limit.
 The reference (tests/benchmarks/reference.json) holds, per CPU kind (`torch.backends.cpu.get_cpu_capability()`:
 AVX512 on the AMX machines, AVX2 on the others), each figure's clean runs, their median (the reference) and
 the limit: median x (1 - margin), margin = max(MIN_MARGIN, 2 x (max - min) / median) of the runs, i.e.
-twice the spread seen on clean reruns. A CPU kind with no runs of its own is held to another kind's
-reference with twice the margin (and the table says so). Rebuild it from saved runs (each a
-pytest-benchmark JSON under .benchmarks/) with
+twice the spread seen on clean reruns. A CPU kind with no clean runs of its own is not gated (its noise is
+unknown, and bf16 alone differs 12-35x between the kinds): the table shows another kind's reference beside
+the figure and says "not gated". Rebuild the reference from saved runs (each a pytest-benchmark JSON under
+.benchmarks/) with
 
     .venv/bin/python -m tests.benchmarks.gate .benchmarks/<cpu>/<run>.json ...
 """
@@ -46,18 +47,17 @@ def _reference() -> dict:
     return json.loads(REFERENCE.read_text()) if REFERENCE.exists() else {"cpu_kinds": {}}
 
 
-def limit_for(name: str, kind: str | None = None, reference: dict | None = None) -> tuple[float, float, str] | None:
-    """(reference value, limit, where they come from) of a figure on this CPU kind; None if never measured."""
+def limit_for(name: str, kind: str | None = None, reference: dict | None = None) -> tuple[float, float | None, str] | None:
+    """(reference value, limit, where they come from) of a figure on this CPU kind: with no clean runs on this
+    kind, another kind's reference and no limit; None if never measured."""
     kinds = (reference or _reference())["cpu_kinds"]
     kind = kind or cpu_kind()
     if name in kinds.get(kind, {}).get("figures", {}):
         figure = kinds[kind]["figures"][name]
         return figure["reference"], figure["limit"], kind
-    for other, entry in kinds.items():  # no clean runs on this kind: another kind's, with twice the margin
+    for other, entry in kinds.items():
         if name in entry.get("figures", {}):
-            figure = entry["figures"][name]
-            margin = 2 * (1 - figure["limit"] / figure["reference"])
-            return figure["reference"], figure["reference"] * (1 - margin), f"{other} (none on {kind}: margin x2)"
+            return entry["figures"][name]["reference"], None, f"{other}; none on {kind}: not gated"
     return None
 
 
@@ -80,9 +80,9 @@ def check(benchmark, name: str, value: float) -> None:
     found = limit_for(name)
     reference, limit, source = found if found else (None, None, "no reference yet")
     row = {"figure": name, "reference": reference, "now": float(value), "limit": limit, "source": source,
-           "result": "ok" if limit is None or value >= limit else "FAIL"}
+           "result": "-" if limit is None else "ok" if value >= limit else "FAIL"}
     ROWS.append(row)
-    assert row["result"] == "ok", f"benchmark gate: {name} regressed beyond the noise of clean runs\n{table([row])}"
+    assert row["result"] != "FAIL", f"benchmark gate: {name} regressed beyond the noise of clean runs\n{table([row])}"
 
 
 def build_reference(runs: list[Path]) -> dict:

@@ -15,6 +15,7 @@ import torch
 from tqdm import tqdm
 
 from vggtdp.encoders.tokens import FrameTokenCache, FrozenVGGTEncoder, encode_windows
+from vggtdp.outputs import save_figure
 
 
 def _median_ms(fn, device: torch.device, warmup: int, repeats: int) -> float:
@@ -81,9 +82,4 @@ def latency_figure(records: list[dict], out: str | Path, title: str) -> Path:
         ax.axis("off")
     axes[0, 0].legend(fontsize=8)
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out)

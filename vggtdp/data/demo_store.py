@@ -25,7 +25,8 @@ from pathlib import Path
 import numpy as np
 import zarr
 
-from vggtdp.data.zarr_io import AtomicZarrGroup, count_chunk_files, expected_chunks, hash_problem, partial_paths
+from vggtdp.data.zarr_io import (AtomicZarrGroup, count_chunk_files, expected_chunks, hash_problem,
+                                  open_readable_group, partial_paths)
 
 FORMAT = "vggtdp-demos"
 FORMAT_VERSION = 1
@@ -139,15 +140,10 @@ def open_demo_store(path: str | Path) -> DemoStore:
     """Open and validate a store; every problem is named with a hint on how to fix it."""
     path = Path(path)
     regenerate = f"delete it and rerun its stage (`dvc repro demos@{path.stem}`)"
-    if not path.exists():
-        leftovers = partial_paths(path)
-        hint = (f" ({leftovers[0].name} exists: its writer was interrupted, or is still running)"
-                if leftovers else "")
-        raise DemoStoreError(f"demo store {path} does not exist{hint}; run `dvc repro demos@{path.stem}`")
-    try:
-        root = zarr.open_group(path, mode="r")
-    except Exception as err:  # zarr raises several types for unreadable metadata
-        raise DemoStoreError(f"demo store {path} is not a readable zarr group ({err}); {regenerate}") from None
+    leftovers = [] if path.exists() else partial_paths(path)
+    hint = f" ({leftovers[0].name} exists: its writer was interrupted, or is still running)" if leftovers else ""
+    root = open_readable_group(path, DemoStoreError, "demo store", unreadable=regenerate,
+                               missing=f"{hint}; run `dvc repro demos@{path.stem}`")
     attrs = dict(root.attrs)
     if attrs.get("format") != FORMAT:
         raise DemoStoreError(f"{path} is not a vggtdp demo store (format={attrs.get('format')!r}); {regenerate}")

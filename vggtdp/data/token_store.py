@@ -24,7 +24,8 @@ import zarr
 from tqdm import tqdm
 
 from vggtdp.data.demo_store import DemoStore
-from vggtdp.data.zarr_io import AtomicZarrGroup, count_chunk_files, expected_chunks, hash_problem
+from vggtdp.data.zarr_io import (AtomicZarrGroup, count_chunk_files, expected_chunks, hash_problem,
+                                  open_readable_group)
 
 FORMAT = "vggtdp-tokens"
 FORMAT_VERSION = 1
@@ -87,12 +88,7 @@ def open_token_store(path: str | Path, *, demos: DemoStore | None = None,
     """Open and validate a token store, optionally against its demo store and the expected encoder."""
     path = Path(path)
     rerun = f"rerun `dvc repro tokens@{path.stem}`"
-    if not path.exists():
-        raise TokenStoreError(f"token store {path} does not exist; {rerun}")
-    try:
-        root = zarr.open_group(path, mode="r")
-    except Exception as err:
-        raise TokenStoreError(f"token store {path} is not a readable zarr group ({err}); {rerun}") from None
+    root = open_readable_group(path, TokenStoreError, "token store", missing=f"; {rerun}", unreadable=rerun)
     attrs = dict(root.attrs)
     if attrs.get("format") != FORMAT or not attrs.get("complete"):
         raise TokenStoreError(f"{path} is not a complete token store (format={attrs.get('format')!r}, "

@@ -87,6 +87,17 @@ class AtomicZarrGroup:
         return False
 
 
+def open_readable_group(path: Path, error: type[Exception], what: str, *, missing: str, unreadable: str) -> zarr.Group:
+    """The zarr group at `path` (read only), or `error` naming `what`, the path and the fix (`missing`: when
+    nothing is there; `unreadable`: when its metadata cannot be read)."""
+    if not path.exists():
+        raise error(f"{what} {path} does not exist{missing}")
+    try:
+        return zarr.open_group(path, mode="r")
+    except Exception as err:  # zarr raises several types for unreadable metadata
+        raise error(f"{what} {path} is not a readable zarr group ({err}); {unreadable}") from None
+
+
 def chunk_hashes(path: Path) -> dict[str, dict[str, str]]:
     """array name -> chunk file relative to the array (zarr v3 keys: "c/<i>/<j>...") -> sha256 of its bytes."""
     hashes: dict[str, dict[str, str]] = {}

@@ -26,7 +26,7 @@ import zarr
 from tqdm import tqdm
 
 from vggtdp.config import EnvConfig, PretrainConfig
-from vggtdp.data.zarr_io import AtomicZarrGroup, count_chunk_files, expected_chunks
+from vggtdp.data.zarr_io import AtomicZarrGroup, count_chunk_files, expected_chunks, open_readable_group
 
 FORMAT_VERSION = 1
 DATA_KEYS = ("tasks", "cameras", "views_per_scene", "image_size", "max_depth", "position_jitter", "rotation_jitter",
@@ -170,12 +170,8 @@ def generate_scenes(cfg: PretrainConfig, path: str | Path, *, progress: bool = T
 def open_scene_store(path: str | Path, cfg: PretrainConfig | None = None) -> zarr.Group:
     """Open and validate a scene store; with `cfg`, also check it was made with these settings."""
     path = Path(path)
-    if not path.exists():
-        raise SceneStoreError(f"scene store {path} does not exist (the pretrain stage renders it)")
-    try:
-        root = zarr.open_group(path, mode="r")
-    except Exception as err:
-        raise SceneStoreError(f"scene store {path} cannot be opened ({err}); delete it and rerun") from err
+    root = open_readable_group(path, SceneStoreError, "scene store", missing=" (the pretrain stage renders it)",
+                               unreadable="delete it and rerun")
     attrs = dict(root.attrs)
     if not attrs.get("complete"):
         raise SceneStoreError(f"scene store {path} is incomplete (a killed writer); delete it and rerun")

@@ -11,6 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from vggtdp.data.demo_store import DemoStore  # noqa: E402
+from vggtdp.outputs import save_figure  # noqa: E402
 
 
 def demo_preview(store: DemoStore, out: str | Path, n_frames: int = 3) -> Path:
@@ -36,9 +37,4 @@ def demo_preview(store: DemoStore, out: str | Path, n_frames: int = 3) -> Path:
         for ax in axes[row, :-1]:
             ax.set_xticks([]), ax.set_yticks([])
     fig.suptitle(f"{store.attrs['task']}: episode 0 (seed {int(store['meta/episode_seeds'][0])})", fontsize=10)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=90)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out, dpi=90)

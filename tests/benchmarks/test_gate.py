@@ -1,0 +1,25 @@
+"""The gate's own rules, on a reference of its own making (no timing here)."""
+
+from tests.benchmarks import gate
+
+REFERENCE = {"cpu_kinds": {"AVX512": {"figures": {"ftr_speedup_T4": {"reference": 2.0, "limit": 1.7}}}}}
+
+
+def test_a_figure_is_held_to_its_cpu_kinds_limit_and_only_there():
+    assert gate.limit_for("ftr_speedup_T4", kind="AVX512", reference=REFERENCE) == (2.0, 1.7, "AVX512")
+    reference, limit, source = gate.limit_for("ftr_speedup_T4", kind="AVX2", reference=REFERENCE)
+    assert (reference, limit) == (2.0, None) and "not gated" in source  # no clean runs on AVX2: reported only
+    assert gate.limit_for("unknown", kind="AVX512", reference=REFERENCE) is None
+
+
+def test_the_limit_is_the_median_less_twice_the_spread_of_clean_runs(tmp_path):
+    import json
+
+    runs = []
+    for i, value in enumerate([2.0, 2.2, 1.9, 2.1, 2.0]):
+        path = tmp_path / f"{i}.json"
+        path.write_text(json.dumps({"commit_info": {"id": "abc"}, "benchmarks": [
+            {"extra_info": {"gate": {"x": value}, "cpu_kind": "AVX512", "cpu": "test CPU"}}]}))
+        runs.append(path)
+    figure = gate.build_reference(runs)["cpu_kinds"]["AVX512"]["figures"]["x"]
+    assert figure["reference"] == 2.0 and abs(figure["limit"] - 2.0 * (1 - 2 * 0.3 / 2.0)) < 1e-9
