@@ -16,7 +16,29 @@ def test_an_evaluation_headline_is_success_with_its_interval_and_the_other_seeds
 def test_a_training_headline_averages_the_seeds():
     summary = {"seeds": {0: {"samples_per_s": 100.0, "final_losses": {"total": 0.2}},
                          1: {"samples_per_s": 200.0, "final_losses": {"total": 0.4}}}}
-    assert headlines.train(summary) == {"samples_per_s": 150.0, "final_loss": 0.3}
+    assert headlines.train(summary) == {"samples_per_s": 150.0}
+
+
+def test_the_default_pipelines_metrics_hold_at_most_60_values():
+    """Counted from params.yaml: one metrics file per stage instance, each with its headline's values."""
+    from tests.conftest import PROJECT_ROOT
+    from vggtdp.config import load_params
+
+    p = load_params(PROJECT_ROOT / "params.yaml")
+    pooled = {"successes": 1, "episodes": 10, "rate": 0.1}
+    evaluation = {"success_mean": 0.3, "ci95": [0.1, 0.5], "episodes": 20,
+                  **({"demo_seeds": pooled} if p.eval.demo_episodes else {}),
+                  **({"check_seeds": pooled} if p.eval.check_episodes else {})}
+    per_task = (len(headlines.demos({"expert_success_rate": 1.0})) + len(headlines.tokens({"frames_per_s": 1.0}))
+                + len(headlines.probe({"ridge": {"tokens": {"goal": 0.5, "object": 0.5}}})))
+    per_cell = len(headlines.train({"seeds": {0: {"samples_per_s": 1.0}}})) + len(headlines.evaluation(evaluation))
+    grid = [{"n_obs_steps": t, "batch_size": b, "speedup": 1.0} for t in p.bench.n_obs_steps for b in p.bench.batch_sizes]
+    report = {"pretrained": {"depth_abs_rel": 0.1, "rotation_error_deg_median": 1.0},
+              "probe": {"pretrained": {"mean_r2": 0.9}}}
+    total = (len(p.tasks) * per_task + len(p.tasks) * len(p.methods) * per_cell
+             + len(headlines.viewpoint([{"degrees": d, "success": 0.5} for d in p.viewpoint.degrees]))
+             + len(headlines.bench(grid, p.policy.n_obs_steps)) + len(headlines.pretrain(report)))
+    assert total <= 60, total
 
 
 def test_the_bench_headline_is_ftr_at_batch_one_for_the_policy_frames_and_the_most():

@@ -37,11 +37,10 @@ def probe(result: dict) -> dict:
 
 
 def train(summary: dict) -> dict:
-    """Samples/s and final loss, averaged over the training seeds."""
+    """Samples/s, averaged over the training seeds (the losses are in MLflow, per step, and in the record:
+    with them the default's metrics would hold 63 values)."""
     runs = list(summary["seeds"].values())
-    losses = [r["final_losses"]["total"] for r in runs if "total" in r["final_losses"]]
-    return {"samples_per_s": round(sum(r["samples_per_s"] for r in runs) / len(runs), 1),
-            "final_loss": round(sum(losses) / len(losses), 4) if losses else None}
+    return {"samples_per_s": round(sum(r["samples_per_s"] for r in runs) / len(runs), 1)}
 
 
 def evaluation(result: dict) -> dict:
