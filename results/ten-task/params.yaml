@@ -18,6 +18,8 @@ tasks:
     train_steps: 1750
   hand-insert-v3:
     train_steps: 1000
+  pick-place-v3:
+    train_steps: 1000
 env:
   cameras:
   - corner
