@@ -26,6 +26,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from vggtdp.evaluation.protocol import wilson_interval  # noqa: E402
+from vggtdp.outputs import save_figure  # noqa: E402
 
 REACH = 0.9  # of the smoothed maximum
 ROUND = 250  # steps
@@ -132,8 +133,7 @@ def main() -> int:
         ax.axis("off")
     axes[0][0].set_ylabel("success % (20 episodes)")
     axes[0][0].legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(args.folder / "budget.png", dpi=110)
+    save_figure(fig, args.folder / "budget.png")
     print(f"{len(result)} tasks -> {args.folder / 'budget.md'}")
     return 0
 

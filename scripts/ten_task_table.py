@@ -21,6 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from vggtdp.config import PAPER_TASKS  # noqa: E402
 from vggtdp.evaluation.protocol import intervals_overlap  # noqa: E402
+from vggtdp.outputs import save_figure  # noqa: E402
 from vggtdp.report.results import PAPER, method_label  # noqa: E402
 
 METHODS = ("vggt_dp", "dp", "dp3", "state")  # params.yaml's names, in the table's column order
@@ -114,9 +115,7 @@ def figure(result: dict, path: Path) -> None:
     ax.set_title(f"Ten-task table at CPU scale ({result['cells_done']}/{result['cells_total']} cells), 95 % intervals",
                  fontsize=9)
     ax.legend(fontsize=7, ncol=len(METHODS))
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def main() -> int:

@@ -3,7 +3,7 @@
 Every stage writes its whole record to details/<stage>/... (read by the report, the viewpoint stage and
 the campaign) and these headline figures to metrics/<stage>/..., so `dvc exp show` after the default run
 is a table a person reads in a terminal: the default pipeline's metrics hold at most 60 values
-(tests/test_pipeline.py counts them). Intervals and counts are strings ("15-52 %", "7/10"): DVC shows
+(tests/test_headlines.py counts them from params.yaml; the smoke run counts what `dvc metrics show` prints). Intervals and counts are strings ("15-52 %", "7/10"): DVC shows
 them as they read, and they count as one value each.
 """
 

@@ -84,8 +84,9 @@ def write_json(path: str | Path, data, indent: int = 2) -> Path:
     return write_text_atomic(path, json.dumps(data, indent=indent, default=float) + "\n")  # numpy scalars too
 
 
-def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
-    """Lay out a matplotlib figure, write it atomically (with its folders) and close it."""
+def save_figure(fig, path: str | Path, dpi: int = 110, **options) -> Path:
+    """Lay out a matplotlib figure, write it atomically (with its folders) and close it; `options` go to
+    savefig (e.g. bbox_inches="tight")."""
     import matplotlib.pyplot as plt
 
     path = Path(path)
@@ -93,7 +94,7 @@ def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
     fig.tight_layout()
     tmp = temporary_path(path)
     try:
-        fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png")
+        fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png", **options)
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)

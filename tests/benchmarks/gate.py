@@ -20,6 +20,7 @@ the figure and says "not gated". Rebuild the reference from saved runs (each a p
 
 from __future__ import annotations
 
+import functools
 import json
 import statistics
 import subprocess
@@ -30,12 +31,14 @@ REFERENCE = Path(__file__).with_name("reference.json")
 MIN_MARGIN = 0.15  # no limit closer to the reference than this, however quiet the clean runs were
 
 
+@functools.cache
 def cpu_kind() -> str:
     import torch
 
     return torch.backends.cpu.get_cpu_capability()
 
 
+@functools.cache
 def cpu_name() -> str:
     """`lscpu`'s model name, with AMX when the CPU has it (bf16 speed differs 12-35x between the kinds)."""
     info = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else ""

@@ -235,30 +235,31 @@ class VGGTDPEncoder(ObservationEncoder):
         """[..., 1 + N_p, D] -> [..., 1 + N_kept, D]: keep the camera token and a random subset of
         patches, drawn independently for every leading index (sample, frame, view). Identity when
         pruning is off (prune_ratio 0, or eval mode without prune_at_inference)."""
+        return self._pruned(tokens)[0]
+
+    def _pruned(self, tokens: Tensor) -> tuple[Tensor, Tensor | None]:
+        """`prune`'s tokens and the slots it kept ([rows, 1 + N_kept], None when pruning is off)."""
         lead, (n_slots, dim) = tokens.shape[:-2], tokens.shape[-2:]
         slots = self.kept_slots(lead.numel(), n_slots - 1, tokens.device)
         if slots is None:
-            return tokens
+            return tokens, None
         rows = torch.arange(len(slots), device=tokens.device)
-        return _take(tokens.reshape(-1, n_slots, dim), rows, slots).view(*lead, -1, dim)
+        return _take(tokens.reshape(-1, n_slots, dim), rows, slots).view(*lead, -1, dim), slots
 
     def projector_input(self, tokens: Tensor) -> Tensor:
         """tokens [B, To, V, 1 + N_p, D] (fp16, as stored) -> the input projection's input [B, To, V, N_in, D]:
         pruned (training), then centred (token_norm center, in float32). Bit for bit the values of centring every
         token and then pruning, at a fraction of the cost: only the kept tokens are converted from fp16 and centred."""
-        lead, (n_slots, dim) = tokens.shape[:-2], tokens.shape[-2:]
         center = self.token_norm == "center"
         with torch.autocast(tokens.device.type, enabled=False):  # gathers and centring: nothing to autocast
-            slots = self.kept_slots(lead.numel(), n_slots - 1, tokens.device)
-            if slots is None:
-                kept, mean = tokens, self.token_mean if center else None
-            else:
-                rows = torch.arange(len(slots), device=tokens.device)
-                kept = _take(tokens.reshape(-1, n_slots, dim), rows, slots).view(*lead, -1, dim)
-                # each kept token against its own slot's mean: row r is view r % V (V is the last leading dim)
-                mean = _take(self.token_mean, rows % self.n_views, slots).view(*lead, -1, dim) if center else None
+            kept, slots = self._pruned(tokens)
             if not center:
                 return kept
+            if slots is None:
+                mean = self.token_mean
+            else:  # each kept token against its own slot's mean: row r is view r % V (V is the last leading dim)
+                rows = torch.arange(len(slots), device=tokens.device)
+                mean = _take(self.token_mean, rows % self.n_views, slots).view(kept.shape)
             # copy=True: a new float32 tensor even from float32 tokens, so centring in place never writes the caller's
             return kept.to(torch.float32, copy=True).sub_(mean).div_(self.token_scale)
 

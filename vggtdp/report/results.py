@@ -13,6 +13,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from vggtdp.evaluation.protocol import intervals_overlap  # noqa: E402
+from vggtdp.outputs import save_figure  # noqa: E402
 from vggtdp.pretraining.run import rotation_summary  # noqa: E402
 from vggtdp.tracking import ui_url  # noqa: E402
 
@@ -234,10 +235,7 @@ def success_figure(table: dict, methods: list[str], out: Path) -> Path:
     ax.set_ylim(0, 100)
     ax.legend(fontsize=7, ncol=2)
     ax.grid(axis="y", alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out)
 
 
 def learning_curves(tasks: list[str], methods: list[str], eval_dir: Path, train_dir: Path) -> list[dict]:
@@ -284,10 +282,7 @@ def learning_curve_figure(rows: list[dict], tasks: list[str], methods: list[str]
             labelled.setdefault(label, handle)
     # beside the last panel, so that no curve is hidden however many methods there are
     axes[0][-1].legend(labelled.values(), labelled.keys(), fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1))
-    fig.tight_layout()
-    fig.savefig(out, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    return out
+    return save_figure(fig, out, bbox_inches="tight")
 
 
 def viewpoint_figure(curve: list[dict] | None, out: Path) -> Path:
@@ -302,7 +297,4 @@ def viewpoint_figure(curve: list[dict] | None, out: Path) -> Path:
     ax.set_title(f"viewpoint robustness, {PAPER['viewpoint']['task']}", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out)
