@@ -132,6 +132,7 @@ eval:                        # the paper's protocol (every 200 epochs, 20 episod
   check_seed: 200000
   diagnostics: true          # the best snapshot's condition probed and run open loop (needs probe@<task>)
   video_episodes: 4          # the first 4 episodes of every snapshot, rendered every step -> videos/<method>/<task>/*.gif
+  n_action_steps: null       # actions run per policy call in evaluation (null: policy.n_action_steps, as trained)
   device: auto
   threads: 1
 

@@ -136,6 +136,8 @@ BAD_INPUTS = [
     ("no groups", _with("policy.n_groups", 0), "policy.n_groups", ">= 1"),
     ("groups that do not divide the channels", _with("policy.n_groups", 12), "policy.n_groups", "must divide"),
     ("no action steps", _with("policy.n_action_steps", 0), "policy.n_action_steps", "[1, "),
+    ("evaluation running more actions than a chunk holds", _with("eval.n_action_steps", 16), "eval.n_action_steps",
+     "policy.horizon - policy.n_obs_steps + 1 = 15"),
     ("Adam eps of 0", _with("train.eps", 0.0), "train.eps", "> 0"),
     ("negative weight decay", _with("train.weight_decay", -1e-6), "train.weight_decay", ">= 0"),
     ("EMA power of 0", _with("train.ema_power", 0.0), "train.ema_power", "> 0"),

@@ -442,12 +442,17 @@ class EvalConfig:
     # the first this many protocol episodes of every snapshot render every frame and are saved as GIFs
     # (the eval stage's videos/<method>/<task>/, and MLflow), successes and failures named so
     video_episodes: int = 4
+    # actions executed of each predicted chunk before the policy is called again (null: policy.n_action_steps,
+    # as trained); fewer means more closed-loop correction and more policy calls, with the same weights
+    n_action_steps: int | None = None
     device: str = "auto"
     threads: int = 1
 
     def __post_init__(self):
         if self.snapshots is not None:
             _at_least("eval.snapshots", self.snapshots, 1)
+        if self.n_action_steps is not None:
+            _at_least("eval.n_action_steps", self.n_action_steps, 1)
         for name in ("n_episodes", "max_steps", "every_epochs", "top_k", "n_envs", "threads"):
             _at_least(f"eval.{name}", getattr(self, name), 1)
         for name in ("demo_episodes", "check_episodes", "video_episodes", "seed", "check_seed"):

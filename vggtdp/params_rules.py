@@ -54,6 +54,10 @@ def check_params(params: Params) -> None:
                        "the recorded env.cameras")
     if "dp3" in params.methods and params.method("dp3").use_rgb:
         _check(params.point_cloud.use_rgb, "methods.dp3.use_rgb", True, "needs point_cloud.use_rgb: true")
+    if params.eval.n_action_steps is not None:
+        limit = params.policy.horizon - params.policy.n_obs_steps + 1
+        _check(params.eval.n_action_steps <= limit, "eval.n_action_steps", params.eval.n_action_steps,
+               f"must be <= policy.horizon - policy.n_obs_steps + 1 = {limit}")
     if params.viewpoint.cameras is not None:
         _check_cameras("viewpoint.cameras", params.viewpoint.cameras, params.encoder_cameras,
                        "the encoder's views")

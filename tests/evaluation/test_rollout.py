@@ -56,6 +56,19 @@ def test_success_reached_mid_chunk_is_counted_at_that_step():
     assert summary.success_rate == 2 / 3 and summary.env_steps == 3 + 6 + 20
 
 
+def test_replanning_more_often_calls_the_policy_more_often_with_the_same_weights():
+    vec = gym.vector.SyncVectorEnv([lambda: SucceedsAtStep({})] * 2, autoreset_mode=gym.vector.AutoresetMode.DISABLED)
+    policy = _policy(LowDimEncoder(n_obs_steps=2), n_action_steps=4)
+    weights = {k: v.clone() for k, v in policy.state_dict().items()}
+    calls = {}
+    for every in (4, 2, 1):
+        calls[every] = run_episodes(policy.replan_every(every), ("proprio", "gripper"), vec, seeds=[1, 2]).policy_calls
+    assert calls == {4: 20 // 4, 2: 20 // 2, 1: 20}  # 20-step episodes, both envs in one batched call
+    assert all(torch.equal(v, policy.state_dict()[k]) for k, v in weights.items())
+    with pytest.raises(ValueError, match=r"n_action_steps 8 must be in \[1, horizon - n_obs_steps \+ 1 = 7\]"):
+        policy.replan_every(8)
+
+
 def test_a_short_real_rollout_through_the_eval_code_path():
     encoder = build_frozen_encoder(TINY_AGGREGATOR, None, seed=0, image_size=28, dtype="fp32")
     obs_encoder = VGGTDPEncoder(token_dim=encoder.token_dim, n_views=2, n_obs_steps=2,

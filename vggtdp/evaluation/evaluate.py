@@ -63,9 +63,16 @@ class Evaluator:
         """The evaluation seeds eval.seed ... of the paper's protocol (disjoint from the demo seeds)."""
         return list(range(self.params.eval.seed, self.params.eval.seed + n_episodes))
 
+    def load(self, checkpoint: Path) -> DiffusionPolicy:
+        """The policy at `checkpoint` as evaluation runs it (eval.n_action_steps, if set, per call)."""
+        policy = load_policy(checkpoint, map_location=resolve_device(self.params.eval.device))
+        if self.params.eval.n_action_steps is not None:
+            policy.replan_every(self.params.eval.n_action_steps)
+        return policy
+
     def evaluate(self, checkpoint: Path, seeds: list[int], record: set[int] = frozenset()) -> RolloutSummary:
         """Roll out `checkpoint` once from each of `seeds` (the episodes of `record` as videos)."""
-        policy = load_policy(checkpoint, map_location=resolve_device(self.params.eval.device))
+        policy = self.load(checkpoint)
         if self.encoder is not None:
             require_same_encoder(policy, self.encoder, checkpoint)
         return run_episodes(policy, self.method.obs_keys, self.vec_env, seeds, encoder=self.encoder, record=record)
@@ -173,7 +180,7 @@ def run_protocol(params: Params, method: str, task: str, *, models: Path, demos,
                                      n_action_steps=p.n_action_steps, tokens_path=tokens_path,
                                      cameras=spec.cameras(params))
                 per_seed[seed]["diagnostics"] = policy_diagnostics(
-                    load_policy(best), spec.obs_keys, data, demos.episode_ends, probe_frames,
+                    evaluator.load(best), spec.obs_keys, data, demos.episode_ends, probe_frames,
                     params.diagnose.n_train, env_cameras=params.env.cameras, cameras=spec.cameras(params),
                     encoder=evaluator.encoder)
     finally:
@@ -185,6 +192,7 @@ def run_protocol(params: Params, method: str, task: str, *, models: Path, demos,
     return {**aggregate_seeds(per_seed), **pooled, "phases": first["phases"],
             "diagnostics": first.get("diagnostics"), "per_seed": {str(k): v for k, v in per_seed.items()},
             "env_steps_per_s": steps / max(wall, 1e-9), "episodes_per_evaluation": cfg.n_episodes,
+            "actions_per_call": cfg.n_action_steps or p.n_action_steps,
             "encoder_weights": evaluator.encoder.weights if evaluator.encoder else None,
             "seed_ranges": {"protocol": [cfg.seed, cfg.seed + cfg.n_episodes - 1], **{
                 kind: [min(seeds), max(seeds)] for kind, seeds in other_seeds.items() if seeds}},

@@ -148,6 +148,15 @@ class DiffusionPolicy(nn.Module):
         losses["total"] = total
         return losses
 
+    def replan_every(self, n_action_steps: int) -> "DiffusionPolicy":
+        """Execute `n_action_steps` of each predicted chunk before the next call (fewer: more closed-loop
+        correction, more calls). A deployment choice: the weights do not change; returns self."""
+        limit = self.horizon - self.n_obs_steps + 1
+        if not 1 <= n_action_steps <= limit:
+            raise ValueError(f"n_action_steps {n_action_steps} must be in [1, horizon - n_obs_steps + 1 = {limit}]")
+        self.n_action_steps = n_action_steps
+        return self
+
     # ---- inference ------------------------------------------------------------------------------
     @torch.no_grad()
     def predict_action(self, obs: Mapping[str, Tensor],

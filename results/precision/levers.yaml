@@ -1,0 +1,20 @@
+# Levers on the precision gap (issue 26, item 2), each a set of overrides over params.yaml run through the
+# pipeline's own stages by scripts/campaign.py (scripts/precision.py writes the profiles and runs them):
+#   .venv/bin/python scripts/precision.py run paper --methods vggt_dp state --hours 2
+#   .venv/bin/python scripts/precision.py summary
+# Every lever trains each method for the task's ten-task budget (results/ten-task/budget/budget.json), on
+# two training seeds, and rolls the final EMA snapshot out (nothing is chosen, so nothing is biased) on the
+# 20 seeds 500000.. (no other protocol scores them) and on the first 10 demo seeds; pooled: 40 episodes and
+# 20 demo episodes a cell. A lever that changes only `eval` keys reuses the trained policies of `default`.
+default: paper               # the lever whose cells go to summary.json (the paper's design)
+tasks: [reach-v3, stick-pull-v3, pick-out-of-hole-v3]
+base:
+  train: {seeds: [0, 1], threads: 1}   # one thread each: two campaign processes share the two cores
+  encoder: {threads: 1}
+  eval: {snapshots: 1, top_k: 1, n_episodes: 20, seed: 500000, demo_episodes: 10, check_episodes: 0,
+         diagnostics: false, video_episodes: 2}
+levers:
+  paper: {}
+  # closed-loop correction: the same weights, replanning every 4 or 2 env steps instead of 8
+  replan_4: {eval: {n_action_steps: 4}}
+  replan_2: {eval: {n_action_steps: 2}}

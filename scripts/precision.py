@@ -1,0 +1,205 @@
+"""The levers on the precision gap (issue 26, item 2), through the campaign's own stage runs.
+
+results/precision/levers.yaml names each lever as overrides over params.yaml. `run LEVER` writes its
+profile (results/precision/profiles/LEVER.yaml: params.yaml, the file's `base`, the lever's overrides, the
+three tasks at their ten-task budgets) and runs its cells with scripts/campaign.py, committing each as it
+lands under results/precision/LEVER/<method>/<task>.json; a lever that overrides only `eval` keys shares
+the default lever's work folder, so it re-evaluates the default's trained policies instead of retraining.
+`summary` reads every finished cell and writes levers.{json,md,png} (success and demo replays with 95 %
+intervals, each lever against the default, and how far failing episodes got) and summary.json, the
+default lever's cells in the issue's shape.
+
+    .venv/bin/python scripts/precision.py run paper --methods vggt_dp state --hours 2
+    .venv/bin/python scripts/precision.py summary
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from vggtdp.evaluation.protocol import intervals_overlap, wilson_interval  # noqa: E402
+from vggtdp.outputs import save_figure  # noqa: E402
+
+FOLDER = Path("results/precision")
+BUDGETS = Path("results/ten-task/budget/budget.json")
+
+
+def levers(folder: Path = FOLDER) -> dict:
+    return yaml.safe_load((ROOT / folder / "levers.yaml").read_text())
+
+
+def _merge(into: dict, over: dict) -> None:
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(into.get(key), dict):
+            _merge(into[key], value)
+        else:
+            into[key] = copy.deepcopy(value)
+
+
+def eval_only(spec: dict, lever: str) -> bool:
+    """Whether `lever` changes evaluation alone (the default's trained policies serve it)."""
+    return set(spec["levers"][lever]) <= {"eval"}
+
+
+def write_profile(spec: dict, lever: str, budgets: dict, path: Path) -> None:
+    """params.yaml + base + the lever's overrides, the tasks at their budgets; validated before it is written."""
+    from vggtdp.config import PROJECT_PARAMS, parse_params
+
+    tasks = [t for t in spec["tasks"] if t in budgets]
+    if len(tasks) < len(spec["tasks"]):  # its cells wait; a later run, once the curve is in, adds them
+        print(f"precision: no ten-task budget yet for {sorted(set(spec['tasks']) - set(tasks))} in {BUDGETS}; "
+              "left out of this run", file=sys.stderr)
+    if not tasks:
+        sys.exit(f"precision: none of {spec['tasks']} has a budget in {BUDGETS}; run the budget curves first")
+    params = yaml.safe_load(PROJECT_PARAMS.read_text())
+    _merge(params, spec["base"])
+    _merge(params, spec["levers"][lever])
+    params["tasks"] = {t: {"train_steps": budgets[t]["steps"]} for t in tasks}
+    params["viewpoint"]["task"] = tasks[0]  # the viewpoint stage is not part of a lever
+    parse_params(copy.deepcopy(params))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(f"# Lever {lever!r} of {FOLDER.as_posix()}/levers.yaml, written by scripts/precision.py: params.yaml, "
+                    f"the file's base and {spec['levers'][lever]}; budgets from {BUDGETS.as_posix()}.\n"
+                    + yaml.safe_dump(params, sort_keys=False))
+
+
+def run(lever: str, methods: list[str], hours: float | None, commit: bool) -> int:
+    spec = levers()
+    if lever not in spec["levers"]:
+        sys.exit(f"precision: unknown lever {lever!r}; levers.yaml has {sorted(spec['levers'])}")
+    profile = FOLDER / "profiles" / f"{lever}.yaml"
+    write_profile(spec, lever, json.loads((ROOT / BUDGETS).read_text()), ROOT / profile)
+    work = Path("data/precision") / (spec["default"] if eval_only(spec, lever) else lever)
+    tasks = yaml.safe_load((ROOT / profile).read_text())["tasks"]
+    cells = [f"{m}:{t}" for t in tasks for m in methods]
+    argv = [sys.executable, "scripts/campaign.py", "--params", str(profile), "--out", str(FOLDER / lever),
+            "--work", str(work), "--cells", *cells, *(["--hours", str(hours)] if hours else []),
+            *(["--commit"] if commit else [])]
+    if commit:
+        subprocess.run(["git", "add", str(profile)], cwd=ROOT, check=True)
+        subprocess.run(["git", "commit", "-q", "-m", f"{FOLDER.as_posix()}: profile of lever {lever}", "--",
+                        str(profile)], cwd=ROOT)
+    return subprocess.run(argv, cwd=ROOT, env={**os.environ, "OMP_NUM_THREADS": "1"}).returncode
+
+
+def cell_summary(cell: dict) -> dict:
+    """One finished cell: final-snapshot successes and demo replays pooled over training seeds, and the
+    failing episodes' phases (shares pooled over seeds; per-seed medians in cm listed)."""
+    demo = cell.get("demo_seeds", {"successes": 0, "episodes": 0})
+    failures = [s["phases"]["best"]["failures"] for s in cell["per_seed"].values()]
+    n = sum(f["episodes"] for f in failures)
+    phases = {"episodes": n}
+    for key in ("near_object", "grasp_success"):
+        if n and all(key in f for f in failures if f["episodes"]):
+            phases[key] = sum(f[key] * f["episodes"] for f in failures if f["episodes"]) / n
+    for key in ("object_moved_cm", "final_to_goal_cm"):
+        phases[key] = [f.get(key) for f in failures if f["episodes"]]
+    return {"steps": cell["train"]["steps"], "successes": cell["successes"], "episodes": cell["episodes"],
+            "ci95": wilson_interval(cell["successes"], cell["episodes"]),
+            "demo_successes": demo["successes"], "demo_episodes": demo["episodes"],
+            "actions_per_call": cell.get("actions_per_call"), "training_seeds": cell["n_seeds"],
+            "failures": phases, "commit": cell["commit"]}
+
+
+def summary(folder: Path = FOLDER) -> dict:
+    spec = levers(folder)
+    table = {}
+    for lever in spec["levers"]:
+        for path in sorted((ROOT / folder / lever).glob("*/*.json")):
+            cell = cell_summary(json.loads(path.read_text()))
+            table.setdefault(lever, {}).setdefault(path.stem, {})[path.parent.name] = cell
+    default = table.get(spec["default"], {})
+    for lever, tasks in table.items():  # each lever's cell against the default's, same method and task
+        for task, methods in tasks.items():
+            for method, cell in methods.items():
+                base = default.get(task, {}).get(method)
+                if base and lever != spec["default"]:
+                    cell["against_default"] = ("inside the intervals" if intervals_overlap(cell["ci95"], base["ci95"])
+                                               else "above" if cell["successes"] / cell["episodes"] >
+                                               base["successes"] / base["episodes"] else "below")
+    out = ROOT / folder
+    (out / "levers.json").write_text(json.dumps(table, indent=2) + "\n")
+    keys = ("steps", "successes", "episodes", "demo_successes", "demo_episodes", "commit")
+    (out / "summary.json").write_text(json.dumps(
+        {"lever": spec["default"], "tasks": {t: {m: {k: c[k] for k in keys} for m, c in ms.items()}
+                                            for t, ms in default.items()}}, indent=2) + "\n")
+    write_markdown(spec, table, out / "levers.md")
+    write_figure(spec, table, out / "levers.png")
+    return table
+
+
+def _rate(c: dict) -> str:
+    lo, hi = c["ci95"]
+    return f"{c['successes']}/{c['episodes']} ({100 * c['successes'] / c['episodes']:.0f} % [{100 * lo:.0f}-{100 * hi:.0f}])"
+
+
+def write_markdown(spec: dict, table: dict, path: Path) -> None:
+    lines = ["# Levers on the precision gap", "",
+             "Written by `scripts/precision.py summary` from the committed cells; each cell: the final EMA snapshot "
+             "of each training seed on the 20 seeds 500000.. and on 10 demo seeds, pooled over seeds, 95 % Wilson "
+             "intervals. `vs default`: outside or inside the default lever's interval.", "",
+             "| lever | task | method | steps | replan every | success | demos | vs default | failures: near object, "
+             "grasped, object moved (cm, per seed) | commit |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for lever, tasks in table.items():
+        for task in spec["tasks"]:
+            for method, c in sorted(tasks.get(task, {}).items()):
+                f = c["failures"]
+                grasp = " / ".join(f"{100 * f[k]:.0f} %" if k in f else "-" for k in ("near_object", "grasp_success"))
+                moved = ", ".join("-" if v is None else f"{v}" for v in f["object_moved_cm"])
+                lines.append(f"| {lever} | {task} | {method} | {c['steps']} | {c['actions_per_call']} | {_rate(c)} | "
+                             f"{c['demo_successes']}/{c['demo_episodes']} | {c.get('against_default', '-')} | "
+                             f"{f['episodes']} failed: {grasp}, {moved} | {c['commit'][:10]} |")
+    path.write_text("\n".join(lines) + "\n")
+
+
+def write_figure(spec: dict, table: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(spec["tasks"]), figsize=(4.2 * len(spec["tasks"]), 3.2), squeeze=False, sharey=True)
+    rows = [(lever, m) for lever, tasks in table.items() for m in sorted({m for ms in tasks.values() for m in ms})]
+    for ax, task in zip(axes[0], spec["tasks"]):
+        for i, (lever, method) in enumerate(rows):
+            c = table[lever].get(task, {}).get(method)
+            if c:
+                rate = c["successes"] / c["episodes"]
+                ax.errorbar(i, 100 * rate, yerr=[[100 * (rate - c["ci95"][0])], [100 * (c["ci95"][1] - rate)]],
+                            fmt="o", capsize=3)
+        ax.set_xticks(range(len(rows)), [f"{m}\n{lever}" for lever, m in rows], fontsize=7, rotation=60)
+        ax.set_title(task, fontsize=9)
+        ax.set_ylim(0, 100)
+    axes[0][0].set_ylabel("success % (final snapshot, 95 % CI)")
+    save_figure(fig, path)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+    runner = sub.add_parser("run", help="write a lever's profile and run its cells")
+    runner.add_argument("lever")
+    runner.add_argument("--methods", nargs="+", default=["vggt_dp"], help="params.yaml method names")
+    runner.add_argument("--hours", type=float, help="start no new cell after this many hours")
+    runner.add_argument("--no-commit", action="store_true", help="keep finished cells uncommitted")
+    sub.add_parser("summary", help="levers.{json,md,png} and summary.json from the finished cells")
+    args = parser.parse_args()
+    if args.command == "run":
+        return run(args.lever, args.methods, args.hours, commit=not args.no_commit)
+    table = summary()
+    print(f"{sum(len(ms) for ts in table.values() for ms in ts.values())} cells -> {FOLDER / 'levers.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
