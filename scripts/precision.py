@@ -73,7 +73,7 @@ def write_profile(spec: dict, lever: str, budgets: dict, path: Path) -> None:
                     + yaml.safe_dump(params, sort_keys=False))
 
 
-def run(lever: str, methods: list[str], hours: float | None, commit: bool) -> int:
+def run(lever: str, methods: list[str], hours: float | None, commit: bool, only_tasks: list[str] | None = None) -> int:
     spec = levers()
     if lever not in spec["levers"]:
         sys.exit(f"precision: unknown lever {lever!r}; levers.yaml has {sorted(spec['levers'])}")
@@ -81,7 +81,7 @@ def run(lever: str, methods: list[str], hours: float | None, commit: bool) -> in
     write_profile(spec, lever, json.loads((ROOT / BUDGETS).read_text()), ROOT / profile)
     work = Path("data/precision") / (spec["default"] if eval_only(spec, lever) else lever)
     tasks = yaml.safe_load((ROOT / profile).read_text())["tasks"]
-    cells = [f"{m}:{t}" for t in tasks for m in methods]
+    cells = [f"{m}:{t}" for t in tasks if not only_tasks or t in only_tasks for m in methods]
     argv = [sys.executable, "scripts/campaign.py", "--params", str(profile), "--out", str(FOLDER / lever),
             "--work", str(work), "--cells", *cells, *(["--hours", str(hours)] if hours else []),
             *(["--commit"] if commit else [])]
@@ -190,12 +190,13 @@ def main() -> int:
     runner = sub.add_parser("run", help="write a lever's profile and run its cells")
     runner.add_argument("lever")
     runner.add_argument("--methods", nargs="+", default=["vggt_dp"], help="params.yaml method names")
+    runner.add_argument("--tasks", nargs="+", help="only these of the lever's tasks")
     runner.add_argument("--hours", type=float, help="start no new cell after this many hours")
     runner.add_argument("--no-commit", action="store_true", help="keep finished cells uncommitted")
     sub.add_parser("summary", help="levers.{json,md,png} and summary.json from the finished cells")
     args = parser.parse_args()
     if args.command == "run":
-        return run(args.lever, args.methods, args.hours, commit=not args.no_commit)
+        return run(args.lever, args.methods, args.hours, commit=not args.no_commit, only_tasks=args.tasks)
     table = summary()
     print(f"{sum(len(ms) for ts in table.values() for ms in ts.values())} cells -> {FOLDER / 'levers.md'}")
     return 0
