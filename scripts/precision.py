@@ -82,6 +82,9 @@ def run(lever: str, methods: list[str], hours: float | None, commit: bool, only_
     work = Path("data/precision") / (spec["default"] if eval_only(spec, lever) else lever)
     tasks = yaml.safe_load((ROOT / profile).read_text())["tasks"]
     cells = [f"{m}:{t}" for t in tasks if not only_tasks or t in only_tasks for m in methods]
+    if not cells:
+        print(f"precision: nothing to run for lever {lever} (tasks {only_tasks} not in its profile yet)", file=sys.stderr)
+        return 0
     argv = [sys.executable, "scripts/campaign.py", "--params", str(profile), "--out", str(FOLDER / lever),
             "--work", str(work), "--cells", *cells, *(["--hours", str(hours)] if hours else []),
             *(["--commit"] if commit else [])]
