@@ -114,15 +114,16 @@ def cell_summary(cell: dict) -> dict:
             "failures": phases, "commit": cell["commit"]}
 
 
-def summary(folder: Path = FOLDER) -> dict:
+def table(folder: Path = FOLDER) -> dict:
+    """{lever: {task: {method: cell_summary}}} from the finished cells, each against the default lever's."""
     spec = levers(folder)
-    table = {}
+    result = {}
     for lever in spec["levers"]:
         for path in sorted((ROOT / folder / lever).glob("*/*.json")):
             cell = cell_summary(json.loads(path.read_text()))
-            table.setdefault(lever, {}).setdefault(path.stem, {})[path.parent.name] = cell
-    default = table.get(spec["default"], {})
-    for lever, tasks in table.items():  # each lever's cell against the default's, same method and task
+            result.setdefault(lever, {}).setdefault(path.stem, {})[path.parent.name] = cell
+    default = result.get(spec["default"], {})
+    for lever, tasks in result.items():
         for task, methods in tasks.items():
             for method, cell in methods.items():
                 base = default.get(task, {}).get(method)
@@ -130,15 +131,14 @@ def summary(folder: Path = FOLDER) -> dict:
                     cell["against_default"] = ("inside the intervals" if intervals_overlap(cell["ci95"], base["ci95"])
                                                else "above" if cell["successes"] / cell["episodes"] >
                                                base["successes"] / base["episodes"] else "below")
-    out = ROOT / folder
-    (out / "levers.json").write_text(json.dumps(table, indent=2) + "\n")
+    return result
+
+
+def summary_of(spec: dict, result: dict) -> dict:
+    """The default lever's cells in the issue's shape: tasks.<task>.<method>."""
     keys = ("steps", "successes", "episodes", "demo_successes", "demo_episodes", "commit")
-    (out / "summary.json").write_text(json.dumps(
-        {"lever": spec["default"], "tasks": {t: {m: {k: c[k] for k in keys} for m, c in ms.items()}
-                                            for t, ms in default.items()}}, indent=2) + "\n")
-    write_markdown(spec, table, out / "levers.md")
-    write_figure(spec, table, out / "levers.png")
-    return table
+    return {"lever": spec["default"], "tasks": {t: {m: {k: c[k] for k in keys} for m, c in ms.items()}
+                                               for t, ms in result.get(spec["default"], {}).items()}}
 
 
 def _rate(c: dict) -> str:
@@ -146,7 +146,7 @@ def _rate(c: dict) -> str:
     return f"{c['successes']}/{c['episodes']} ({100 * c['successes'] / c['episodes']:.0f} % [{100 * lo:.0f}-{100 * hi:.0f}])"
 
 
-def write_markdown(spec: dict, table: dict, path: Path) -> None:
+def markdown(spec: dict, table: dict) -> str:
     lines = ["# Levers on the precision gap", "",
              "Written by `scripts/precision.py summary` from the committed cells; each cell: the final EMA snapshot "
              "of each training seed on the 20 seeds 500000.. and on 10 demo seeds, pooled over seeds, 95 % Wilson "
@@ -162,7 +162,7 @@ def write_markdown(spec: dict, table: dict, path: Path) -> None:
                 lines.append(f"| {lever} | {task} | {method} | {c['steps']} | {c['actions_per_call']} | {_rate(c)} | "
                              f"{c['demo_successes']}/{c['demo_episodes']} | {c.get('against_default', '-')} | "
                              f"{f['episodes']} failed: {grasp}, {moved} | {c['commit'][:10]} |")
-    path.write_text("\n".join(lines) + "\n")
+    return "\n".join(lines) + "\n"
 
 
 def write_figure(spec: dict, table: dict, path: Path) -> None:
@@ -200,8 +200,12 @@ def main() -> int:
     args = parser.parse_args()
     if args.command == "run":
         return run(args.lever, args.methods, args.hours, commit=not args.no_commit, only_tasks=args.tasks)
-    table = summary()
-    print(f"{sum(len(ms) for ts in table.values() for ms in ts.values())} cells -> {FOLDER / 'levers.md'}")
+    spec, result, out = levers(), table(), ROOT / FOLDER
+    (out / "levers.json").write_text(json.dumps(result, indent=2) + "\n")
+    (out / "summary.json").write_text(json.dumps(summary_of(spec, result), indent=2) + "\n")
+    (out / "levers.md").write_text(markdown(spec, result))
+    write_figure(spec, result, out / "levers.png")
+    print(f"{sum(len(ms) for ts in result.values() for ms in ts.values())} cells -> {FOLDER / 'levers.md'}")
     return 0
 
 

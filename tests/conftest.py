@@ -35,6 +35,16 @@ def _one_torch_thread():
         pass
 
 
+def load_script(path: Path):
+    """A script of scripts/ or results/ as a module (its main() does not run)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(f"script_{path.stem}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def write_synthetic_demos(path: Path, lengths=(20, 14), cameras=("corner2",), size=28, seed=0) -> Path:
     """A small but valid demo store whose actions follow the proprioception smoothly."""
     from vggtdp.data.demo_store import DemoStoreWriter

@@ -1,20 +1,17 @@
 """Every script kept under results/ still imports against today's library (none runs at import)."""
 
-import importlib.util
 from pathlib import Path
 
 import pytest
 
-from tests.conftest import PROJECT_ROOT
+from tests.conftest import PROJECT_ROOT, load_script
 
 SCRIPTS = sorted((PROJECT_ROOT / "results").rglob("*.py")) + sorted((PROJECT_ROOT / "scripts").glob("*.py"))
 
 
 @pytest.mark.parametrize("script", SCRIPTS, ids=lambda p: p.relative_to(PROJECT_ROOT).as_posix())
 def test_the_script_imports(script: Path):
-    spec = importlib.util.spec_from_file_location(f"script_{script.stem}", script)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)  # a script that ran its work here would be a defect: main() only
+    module = load_script(script)  # a script that ran its work here would be a defect: main() only
     assert hasattr(module, "main"), f"{script} has no main()"
 
 

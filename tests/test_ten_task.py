@@ -1,19 +1,15 @@
 """The committed ten-task table is what its committed cells give: results.md and results.json rebuild from
 results/ten-task/cells alone."""
 
-import importlib.util
 import json
 
-from tests.conftest import PROJECT_ROOT
+from tests.conftest import PROJECT_ROOT, load_script
 
 FOLDER = PROJECT_ROOT / "results" / "ten-task"
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location("ten_task_table", PROJECT_ROOT / "scripts" / "ten_task_table.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script(PROJECT_ROOT / "scripts" / "ten_task_table.py")
 
 
 def test_the_table_rebuilds_from_the_committed_cells():

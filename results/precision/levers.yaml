@@ -18,3 +18,15 @@ levers:
   # closed-loop correction: the same weights, replanning every 4 or 2 env steps instead of 8
   replan_4: {eval: {n_action_steps: 4}}
   replan_2: {eval: {n_action_steps: 2}}
+  # which aggregator layer feeds the projector: the middle one (VGGT's heads read intermediate layers too)
+  layer_1: {encoder: {layer: 1}}
+  # a fourth view from the gripper (the grasp happens there; DP keeps corner2, the state policy sees no image)
+  views_gripper: {env: {cameras: [corner, corner2, corner3, gripperPOV]}}
+  # token pruning at this scale: more dropped in training (also the cheaper step of item 3), and none
+  prune_875: {methods: {vggt_dp: {prune_ratio: 0.875}}}
+  prune_0: {methods: {vggt_dp: {prune_ratio: 0.0}}}
+  # the proprioception reconstruction loss: off, and ten times weaker
+  proprio_0: {methods: {vggt_dp: {proprio_loss_weight: 0.0}}}
+  proprio_01: {methods: {vggt_dp: {proprio_loss_weight: 0.1}}}
+  # the projector's size against its cost: half the width
+  width_64: {methods: {vggt_dp: {width: 64}}}
