@@ -20,6 +20,8 @@ tasks:
     train_steps: 1000
   pick-place-v3:
     train_steps: 1000
+  stick-pull-v3:
+    train_steps: 2250
 env:
   cameras:
   - corner
@@ -150,6 +152,7 @@ eval:
   check_seed: 200000
   diagnostics: false
   video_episodes: 0
+  n_action_steps: null
   device: auto
   threads: 1
 viewpoint:
