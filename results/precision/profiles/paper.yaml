@@ -2,6 +2,8 @@
 tasks:
   reach-v3:
     train_steps: 1000
+  stick-pull-v3:
+    train_steps: 2250
   pick-out-of-hole-v3:
     train_steps: 2250
 env:
