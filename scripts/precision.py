@@ -107,7 +107,10 @@ def cell_summary(cell: dict) -> dict:
             phases[key] = sum(f[key] * f["episodes"] for f in failures if f["episodes"]) / n
     for key in ("object_moved_cm", "final_to_goal_cm"):
         phases[key] = [f.get(key) for f in failures if f["episodes"]]
-    return {"steps": cell["train"]["steps"], "successes": cell["successes"], "episodes": cell["episodes"],
+    steps = {seed["steps"] for seed in cell["train"]["seeds"].values()}
+    if len(steps) != 1:
+        raise ValueError(f"training seeds of one cell trained for different steps {sorted(steps)}")
+    return {"steps": steps.pop(), "successes": cell["successes"], "episodes": cell["episodes"],
             "ci95": wilson_interval(cell["successes"], cell["episodes"]),
             "demo_successes": demo["successes"], "demo_episodes": demo["episodes"],
             "actions_per_call": cell.get("actions_per_call"), "training_seeds": cell["n_seeds"],
