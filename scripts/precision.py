@@ -51,6 +51,15 @@ def eval_only(spec: dict, lever: str) -> bool:
     return set(spec["levers"][lever]) <= {"eval"}
 
 
+def affected(spec: dict, lever: str, methods: list[str]) -> list[str]:
+    """The methods `lever` can change: a lever of `methods.<m>` keys alone changes only those methods (the
+    others' cells would repeat the default's)."""
+    over = spec["levers"][lever]
+    if set(over) == {"methods"}:
+        return [m for m in methods if m in over["methods"]]
+    return list(methods)
+
+
 def write_profile(spec: dict, lever: str, budgets: dict, path: Path) -> None:
     """params.yaml + base + the lever's overrides, the tasks at their budgets; validated before it is written."""
     from vggtdp.config import PROJECT_PARAMS, parse_params
@@ -81,9 +90,10 @@ def run(lever: str, methods: list[str], hours: float | None, commit: bool, only_
     write_profile(spec, lever, json.loads((ROOT / BUDGETS).read_text()), ROOT / profile)
     work = Path("data/precision") / (spec["default"] if eval_only(spec, lever) else lever)
     tasks = yaml.safe_load((ROOT / profile).read_text())["tasks"]
-    cells = [f"{m}:{t}" for t in tasks if not only_tasks or t in only_tasks for m in methods]
+    cells = [f"{m}:{t}" for t in tasks if not only_tasks or t in only_tasks for m in affected(spec, lever, methods)]
     if not cells:
-        print(f"precision: nothing to run for lever {lever} (tasks {only_tasks} not in its profile yet)", file=sys.stderr)
+        print(f"precision: nothing to run for lever {lever} (tasks {only_tasks} not in its profile yet, or it changes "
+              f"none of {methods})", file=sys.stderr)
         return 0
     argv = [sys.executable, "scripts/campaign.py", "--params", str(profile), "--out", str(FOLDER / lever),
             "--work", str(work), "--cells", *cells, *(["--hours", str(hours)] if hours else []),

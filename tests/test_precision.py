@@ -33,6 +33,14 @@ def test_only_levers_that_change_evaluation_alone_share_the_default_policies():
     assert [name for name in spec["levers"] if script.eval_only(spec, name)] == ["paper", "replan_2"]
 
 
+def test_a_lever_of_one_method_runs_only_that_method():
+    script = _script()
+    spec = {"levers": {"prune_875": {"methods": {"vggt_dp": {"prune_ratio": 0.875}}},
+                       "layer_1": {"encoder": {"layer": 1}}}}
+    assert script.affected(spec, "prune_875", ["vggt_dp", "state"]) == ["vggt_dp"]
+    assert script.affected(spec, "layer_1", ["vggt_dp", "state"]) == ["vggt_dp", "state"]
+
+
 def test_the_committed_summary_is_what_the_committed_cells_give():
     script = _script()
     spec, result = script.levers(), script.table()
