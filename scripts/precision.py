@@ -52,12 +52,14 @@ def eval_only(spec: dict, lever: str) -> bool:
 
 
 def affected(spec: dict, lever: str, methods: list[str]) -> list[str]:
-    """The methods `lever` can change: a lever of `methods.<m>` keys alone changes only those methods (the
-    others' cells would repeat the default's)."""
+    """The methods `lever` can change (the others' cells would repeat the default's): `methods.<m>` keys
+    change m, `encoder` keys the methods that read VGGT tokens, any other key every method."""
+    from vggtdp.methods import METHODS
+
     over = spec["levers"][lever]
-    if set(over) == {"methods"}:
-        return [m for m in methods if m in over["methods"]]
-    return list(methods)
+    if not set(over) <= {"methods", "encoder"}:
+        return list(methods)
+    return [m for m in methods if m in over.get("methods", {}) or ("encoder" in over and METHODS[m].reads_tokens)]
 
 
 def write_profile(spec: dict, lever: str, budgets: dict, path: Path) -> None:
