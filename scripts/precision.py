@@ -166,17 +166,19 @@ def markdown(spec: dict, table: dict) -> str:
              "Written by `scripts/precision.py summary` from the committed cells; each cell: the final EMA snapshot "
              "of each training seed on the 20 seeds 500000.. and on 10 demo seeds, pooled over seeds, 95 % Wilson "
              "intervals. `vs default`: outside or inside the default lever's interval.", "",
-             "| lever | task | method | steps | replan every | success | demos | vs default | failures: near object, "
-             "grasped, object moved (cm, per seed) | commit |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "| lever | task | method | steps | replan every | success | demos | vs default | failures: near object / "
+             "grasped | object moved, cm (per seed) | final distance to goal, cm (per seed) | commit |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for lever, tasks in table.items():
         for task in spec["tasks"]:
             for method, c in sorted(tasks.get(task, {}).items()):
                 f = c["failures"]
                 grasp = " / ".join(f"{100 * f[k]:.0f} %" if k in f else "-" for k in ("near_object", "grasp_success"))
-                moved = ", ".join("-" if v is None else f"{v}" for v in f["object_moved_cm"])
+                moved, final = (", ".join("-" if v is None else f"{v}" for v in f[k])
+                                for k in ("object_moved_cm", "final_to_goal_cm"))
                 lines.append(f"| {lever} | {task} | {method} | {c['steps']} | {c['actions_per_call']} | {_rate(c)} | "
                              f"{c['demo_successes']}/{c['demo_episodes']} | {c.get('against_default', '-')} | "
-                             f"{f['episodes']} failed: {grasp}, {moved} | {c['commit'][:10]} |")
+                             f"{f['episodes']} failed: {grasp} | {moved} | {final} | {c['commit'][:10]} |")
     return "\n".join(lines) + "\n"
 
 
@@ -188,13 +190,14 @@ def write_figure(spec: dict, table: dict, path: Path) -> None:
 
     fig, axes = plt.subplots(1, len(spec["tasks"]), figsize=(4.2 * len(spec["tasks"]), 3.2), squeeze=False, sharey=True)
     rows = [(lever, m) for lever, tasks in table.items() for m in sorted({m for ms in tasks.values() for m in ms})]
+    colour = {m: f"C{i}" for i, m in enumerate(sorted({m for _, m in rows}))}  # one colour per method
     for ax, task in zip(axes[0], spec["tasks"]):
         for i, (lever, method) in enumerate(rows):
             c = table[lever].get(task, {}).get(method)
             if c:
                 rate = c["successes"] / c["episodes"]
                 ax.errorbar(i, 100 * rate, yerr=[[100 * (rate - c["ci95"][0])], [100 * (c["ci95"][1] - rate)]],
-                            fmt="o", capsize=3)
+                            fmt="o", capsize=3, color=colour[method])
         ax.set_xticks(range(len(rows)), [f"{m}\n{lever}" for lever, m in rows], fontsize=7, rotation=60)
         ax.set_title(task, fontsize=9)
         ax.set_ylim(0, 100)
