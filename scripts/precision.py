@@ -102,8 +102,9 @@ def run(lever: str, methods: list[str], hours: float | None, commit: bool, only_
             *(["--commit"] if commit else [])]
     if commit:
         subprocess.run(["git", "add", str(profile)], cwd=ROOT, check=True)
-        subprocess.run(["git", "commit", "-q", "-m", f"{FOLDER.as_posix()}: profile of lever {lever}", "--",
-                        str(profile)], cwd=ROOT)
+        if subprocess.run(["git", "diff", "--cached", "--quiet", "--", str(profile)], cwd=ROOT).returncode:
+            subprocess.run(["git", "commit", "-q", "-m", f"{FOLDER.as_posix()}: profile of lever {lever}", "--",
+                            str(profile)], cwd=ROOT, check=True)
     return subprocess.run(argv, cwd=ROOT, env={**os.environ, "OMP_NUM_THREADS": "1"}).returncode
 
 
