@@ -39,6 +39,7 @@ def levers(folder: Path = FOLDER) -> dict:
 
 
 def _merge(into: dict, over: dict) -> None:
+    """A plain deep merge: vggtdp.config's merge would make a lever's `methods` the profile's only methods."""
     for key, value in over.items():
         if isinstance(value, dict) and isinstance(into.get(key), dict):
             _merge(into[key], value)
@@ -57,13 +58,14 @@ def affected(spec: dict, lever: str, methods: list[str]) -> list[str]:
     from vggtdp.methods import METHODS
 
     over = spec["levers"][lever]
-    if not set(over) <= {"methods", "encoder"}:
+    if not over or not set(over) <= {"methods", "encoder"}:  # the default, or a lever of shared keys
         return list(methods)
     return [m for m in methods if m in over.get("methods", {}) or ("encoder" in over and METHODS[m].reads_tokens)]
 
 
-def write_profile(spec: dict, lever: str, budgets: dict, path: Path) -> None:
-    """params.yaml + base + the lever's overrides, the tasks at their budgets; validated before it is written."""
+def write_profile(spec: dict, lever: str, budgets: dict, path: Path) -> list[str]:
+    """params.yaml + base + the lever's overrides, the tasks at their budgets; validated before it is written.
+    Returns the tasks it holds."""
     from vggtdp.config import PROJECT_PARAMS, parse_params
 
     tasks = [t for t in spec["tasks"] if t in budgets]
@@ -82,6 +84,7 @@ def write_profile(spec: dict, lever: str, budgets: dict, path: Path) -> None:
     path.write_text(f"# Lever {lever!r} of {FOLDER.as_posix()}/levers.yaml, written by scripts/precision.py: params.yaml, "
                     f"the file's base and {spec['levers'][lever]}; budgets from {BUDGETS.as_posix()}.\n"
                     + yaml.safe_dump(params, sort_keys=False))
+    return tasks
 
 
 def run(lever: str, methods: list[str], hours: float | None, commit: bool, only_tasks: list[str] | None = None) -> int:
@@ -89,9 +92,8 @@ def run(lever: str, methods: list[str], hours: float | None, commit: bool, only_
     if lever not in spec["levers"]:
         sys.exit(f"precision: unknown lever {lever!r}; levers.yaml has {sorted(spec['levers'])}")
     profile = FOLDER / "profiles" / f"{lever}.yaml"
-    write_profile(spec, lever, json.loads((ROOT / BUDGETS).read_text()), ROOT / profile)
+    tasks = write_profile(spec, lever, json.loads((ROOT / BUDGETS).read_text()), ROOT / profile)
     work = Path("data/precision") / (spec["default"] if eval_only(spec, lever) else lever)
-    tasks = yaml.safe_load((ROOT / profile).read_text())["tasks"]
     cells = [f"{m}:{t}" for t in tasks if not only_tasks or t in only_tasks for m in affected(spec, lever, methods)]
     if not cells:
         print(f"precision: nothing to run for lever {lever} (tasks {only_tasks} not in its profile yet, or it changes "

@@ -40,6 +40,7 @@ def test_a_lever_of_one_method_runs_only_that_method():
     assert script.affected(spec, "prune_875", ["vggt_dp", "state"]) == ["vggt_dp"]
     assert script.affected(spec, "layer_1", ["vggt_dp", "state"]) == ["vggt_dp"]  # only VGGT-DP reads the encoder
     assert script.affected({"levers": {"lr": {"train": {"lr": 1e-3}}}}, "lr", ["vggt_dp", "state"]) == ["vggt_dp", "state"]
+    assert script.affected({"levers": {"paper": {}}}, "paper", ["vggt_dp", "state"]) == ["vggt_dp", "state"]
 
 
 def test_the_committed_summary_is_what_the_committed_cells_give():
