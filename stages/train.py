@@ -36,7 +36,8 @@ def main() -> int:
     tokens = token_store(parser, args)
     data = WindowDataset(demos, method.obs_keys, horizon=params.policy.horizon,
                          n_obs_steps=params.policy.n_obs_steps, n_action_steps=params.policy.n_action_steps,
-                         tokens_path=tokens if method.reads_tokens else None, cameras=method.cameras(params))
+                         tokens_path=tokens if method.reads_tokens else None, cameras=method.cameras(params),
+                         shifted_copies=params.encoder.shifted_copies if method.reads_tokens else 0)
     token_hash = getattr(data, "token_attrs", {}).get("fingerprint_hash")
     if token_hash is not None and token_hash != (configured := encoder_from_config(params.encoder).fingerprint_hash()):
         raise SystemExit(f"{tokens} holds tokens of encoder {token_hash}, but {args.params}'s encoder is {configured}: "
@@ -44,6 +45,8 @@ def main() -> int:
     cfg, snapshot_epochs = params.schedule_for(args.task, len(data))
     identity = {"demos": demos.attrs.get("summary"), "episode_seeds": demos["meta/episode_seeds"][:].tolist(),
                 "tokens": token_hash}
+    if data.shifted_tokens is not None:  # only then, so the runs without copies keep their checkpoints' hash
+        identity["shifted"] = {k: data.token_attrs[k] for k in ("shifted_copies", "shift_px", "shift_seed")}
     out = args.models
     name = method.stage("train", args.task)
     logged = {"method": args.method, "task": args.task, "policy": asdict(params.policy), "train": asdict(cfg),

@@ -143,6 +143,8 @@ BAD_INPUTS = [
     ("EMA power of 0", _with("train.ema_power", 0.0), "train.ema_power", "> 0"),
     ("negative training seed", _with("train.seeds", [0, -1]), "train.seeds", ">= 0"),
     ("negative encoder seed", _with("encoder.seed", -1), "encoder.seed", ">= 0"),
+    ("negative shifted copies", _with("encoder.shifted_copies", -1), "encoder.shifted_copies", ">= 0"),
+    ("a shift of no pixels", _with("encoder.shift_px", 0), "encoder.shift_px", ">= 1"),
     ("negative check seed", _with("eval.check_seed", -1000), "eval.check_seed", ">= 0"),
     ("negative diagnose seed", _with("diagnose.seed", -5), "diagnose.seed", ">= 0"),
     ("negative probe seed", _with("pretrain.probe.seed", -1), "pretrain.probe.seed", ">= 0"),

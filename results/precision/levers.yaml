@@ -30,3 +30,6 @@ levers:
   proprio_01: {methods: {vggt_dp: {proprio_loss_weight: 0.1}}}
   # the projector's size against its cost: half the width
   width_64: {methods: {vggt_dp: {width: 64}}}
+  # augmentation, as DP's random crops: 4 more token copies of every demo frame, its views shifted by up to
+  # 6 px; training draws one of the 5 per sample and frame (evaluation sees the views as rendered)
+  shift_6: {encoder: {shifted_copies: 4, shift_px: 6}}

@@ -59,8 +59,19 @@ def test_dataset_reads_tokens_and_never_needs_the_encoder(synthetic_task):
     assert batch["obs"]["proprio"].shape == (3, 2, 10) and batch["action"].shape == (3, 8, 4)
 
 
-def test_a_killed_run_resumes_and_ends_like_an_uninterrupted_one(synthetic_task, tmp_path):
+def _with_shifted_copies(data, copies=2):
+    """Stands in for a token store with encoder.shifted_copies: copies that differ from the unshifted tokens."""
+    noise = torch.randn((len(data.arrays["tokens"]), copies, *data.arrays["tokens"].shape[1:]),
+                        generator=torch.Generator().manual_seed(1))
+    data.shifted_tokens = (data.arrays["tokens"][:, None] + noise).half()
+    return data
+
+
+@pytest.mark.parametrize("shifted", [False, True], ids=["tokens", "tokens with shifted copies"])
+def test_a_killed_run_resumes_and_ends_like_an_uninterrupted_one(synthetic_task, tmp_path, shifted):
     params, data = _setup(synthetic_task)
+    if shifted:  # the copies are drawn from the RNG the checkpoint saves
+        _with_shifted_copies(data)
     whole = _train(params, data, tmp_path / "whole")
 
     class Killed(Exception):
@@ -89,6 +100,16 @@ def test_a_killed_run_resumes_and_ends_like_an_uninterrupted_one(synthetic_task,
     b = load_policy(tmp_path / "killed" / FINAL_POLICY)
     for (name, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items()):
         torch.testing.assert_close(x, y, msg=name)
+
+
+def test_training_batches_draw_the_shifted_copies(synthetic_task, tmp_path, monkeypatch):
+    params, data = _setup(synthetic_task)
+    _with_shifted_copies(data)
+    calls = []
+    batch = data.batch
+    monkeypatch.setattr(data, "batch", lambda indices, augment=False: calls.append(augment) or batch(indices, augment))
+    _train(params, data, tmp_path, cfg=dataclasses.replace(params.train, epochs=1))
+    assert calls and all(calls)
 
 
 def test_ema_snapshots_are_saved_for_evaluation(synthetic_task, tmp_path):

@@ -3,7 +3,8 @@
 As in Diffusion Policy, a window may start up to n_obs_steps - 1 steps before an episode and end up
 to n_action_steps - 1 steps after it; out-of-episode frames repeat the episode's first or last frame.
 All arrays a method needs are held in memory (tokens in fp16) and batches are gathered by index, so
-the frozen encoder never runs during training.
+the frozen encoder never runs during training. With shifted token copies (encoder.shifted_copies), a
+training batch (`batch(..., augment=True)`) takes each sample's frame from one of its 1 + K copies.
 """
 
 from __future__ import annotations
@@ -42,16 +43,20 @@ class WindowDataset:
 
     def __init__(self, demos: DemoStore, obs_keys: tuple[str, ...], *, horizon: int, n_obs_steps: int,
                  n_action_steps: int, tokens_path: str | Path | None = None, cameras: list[str] | None = None,
-                 fingerprint_hash: str | None = None):
+                 fingerprint_hash: str | None = None, shifted_copies: int = 0):
         self.n_obs_steps = n_obs_steps
         self.arrays: dict[str, torch.Tensor] = {}
+        self.shifted_tokens: torch.Tensor | None = None  # fp16 [N, K, V, N_tok, 2C], with shifted_copies K
         for key in obs_keys:
             if key == "tokens":
                 if tokens_path is None:
                     raise ValueError("obs key 'tokens' needs a token store (tokens_path)")
-                store = open_token_store(tokens_path, demos=demos, fingerprint_hash=fingerprint_hash)
+                store = open_token_store(tokens_path, demos=demos, fingerprint_hash=fingerprint_hash,
+                                         shifted_copies=shifted_copies or None)
                 self.arrays[key] = torch.from_numpy(store["tokens"][:])  # fp16 [N, V, N_tok, 2C]
                 self.token_attrs = dict(store.attrs)
+                if shifted_copies:
+                    self.shifted_tokens = torch.from_numpy(store["tokens_shifted"][:])
             elif key == "rgb":
                 cams = cameras or demos.cameras
                 self.arrays[key] = torch.from_numpy(np.stack([demos[f"data/rgb/{c}"][:] for c in cams], axis=1))
@@ -66,12 +71,18 @@ class WindowDataset:
     def __len__(self) -> int:
         return len(self.windows)
 
-    def batch(self, indices: torch.Tensor) -> dict:
+    def batch(self, indices: torch.Tensor, augment: bool = False) -> dict:
+        """augment (training): each sample's frame tokens from a random one of their 1 + K copies (the global
+        torch RNG, which training seeds and checkpoints); without shifted copies, augment changes nothing."""
         frames = self.windows[indices]  # [B, H]
         obs_frames = frames[:, : self.n_obs_steps]
         obs = {}
         for key, array in self.arrays.items():
             obs[key] = array[obs_frames]  # tokens stay fp16: the encoder casts them once, to its compute dtype
+        if augment and self.shifted_tokens is not None:
+            copy = torch.randint(0, 1 + self.shifted_tokens.shape[1], obs_frames.shape)  # 0: the unshifted views
+            shifted = copy > 0
+            obs["tokens"][shifted] = self.shifted_tokens[obs_frames[shifted], copy[shifted] - 1]
         return {"obs": obs, "action": self.action[frames]}
 
     def normalizer_arrays(self) -> dict[str, torch.Tensor]:

@@ -2,10 +2,13 @@
 
 Layout of `data/tokens/<task>.zarr`:
     tokens               float16 [N, V, N_tok, 2C]  N_tok = camera token + N_p patch tokens (+ registers)
+    tokens_shifted       float16 [N, K, V, N_tok, 2C]  only with encoder.shifted_copies K > 0: the tokens of
+                                                    K copies of each frame's views, each shifted (shift_frames)
     meta/episode_ends    int64   [E]                copied from the demo store, to check alignment
 Root attributes: format, complete, task, cameras (the V views, in order), fingerprint (everything
 that changes the tokens: architecture, weights identity, resolution, layer, token selection, view
-mode, dtype), fingerprint_hash, weights ("sha256:..." or "random-seed-N"), demo_store summary, and the
+mode, dtype), fingerprint_hash, weights ("sha256:..." or "random-seed-N"), demo_store summary, the
+shifted copies' settings (shifted_copies, shift_px; the unshifted tokens do not depend on them), and the
 sha256 of every chunk file (chunk_sha256, checked by open_token_store).
 
 Only encoder settings are in the fingerprint and in the stage's params, so changing the pruning
@@ -49,9 +52,23 @@ def _directory_bytes(path: Path) -> int:
     return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
 
 
+def shift_frames(frames: np.ndarray, max_px: int, rng: np.random.Generator) -> np.ndarray:
+    """[..., H, W, 3] uint8 views -> the same, each moved by its own random (dy, dx) in [-max_px, max_px]:
+    padded by repeating its edge pixels, then cropped back to H x W (DrQ's shift; DP's random crop
+    without the zoom)."""
+    height, width = frames.shape[-3:-1]
+    flat = frames.reshape(-1, height, width, frames.shape[-1])
+    padded = np.pad(flat, ((0, 0), (max_px, max_px), (max_px, max_px), (0, 0)), mode="edge")
+    top, left = rng.integers(0, 2 * max_px + 1, size=(2, len(flat)))
+    out = np.stack([view[y:y + height, x:x + width] for view, y, x in zip(padded, top, left)])
+    return out.reshape(frames.shape)
+
+
 def precompute_tokens(encoder, demos: DemoStore, cameras: list[str], out: str | Path, *, batch_size: int,
-                      chunk_steps: int = 16, progress: bool = True) -> TokenSummary:
-    """Run the frozen encoder once per demo frame over its V views and write the tokens."""
+                      chunk_steps: int = 16, shifted_copies: int = 0, shift_px: int = 6, shift_seed: int = 0,
+                      progress: bool = True) -> TokenSummary:
+    """Run the frozen encoder once per demo frame over its V views and write the tokens; with shifted_copies K,
+    also K more times over shifted views (seeded by shift_seed), the augmentation training draws from."""
     missing = [c for c in cameras if c not in demos.cameras]
     if missing:
         raise TokenStoreError(f"{demos.path} has no camera {missing} (it has {demos.cameras}); "
@@ -60,32 +77,43 @@ def precompute_tokens(encoder, demos: DemoStore, cameras: list[str], out: str | 
     token_shape = (len(cameras), encoder.num_tokens, encoder.token_dim)
     attrs = {"format": FORMAT, "format_version": FORMAT_VERSION, "task": demos.attrs["task"], "cameras": cameras,
              "fingerprint": encoder.fingerprint(), "fingerprint_hash": encoder.fingerprint_hash(),
-             "weights": encoder.weights, "demo_summary": demos.attrs.get("summary", {})}
+             "weights": encoder.weights, "demo_summary": demos.attrs.get("summary", {}),
+             "shifted_copies": shifted_copies, **({"shift_px": shift_px, "shift_seed": shift_seed} if shifted_copies else {})}
+    rng = np.random.default_rng(shift_seed)
     start = time.perf_counter()
     encode_time = 0.0
     with AtomicZarrGroup(out, attrs) as store:
         tokens = store.create_timeseries("tokens", token_shape, "float16", chunk_steps)
+        shifted = (store.create_timeseries("tokens_shifted", (shifted_copies, *token_shape), "float16", chunk_steps)
+                   if shifted_copies else None)
         rgb = [demos[f"data/rgb/{cam}"] for cam in cameras]
-        with tqdm(total=n, desc=f"tokens {attrs['task']}", unit="frame", disable=not progress) as bar:
+        with tqdm(total=n * (1 + shifted_copies), desc=f"tokens {attrs['task']}", unit="frame",
+                  disable=not progress) as bar:
             for begin in range(0, n, batch_size):
                 end = min(begin + batch_size, n)
-                frames = torch.from_numpy(np.stack([array[begin:end] for array in rgb], axis=1))  # [b, V, H, W, 3]
+                frames = np.stack([array[begin:end] for array in rgb], axis=1)  # [b, V, H, W, 3]
                 t0 = time.perf_counter()
-                batch = encoder.encode_for_storage(frames, torch.float16).cpu().numpy()
+                tokens.append(encoder.encode_for_storage(torch.from_numpy(frames), torch.float16).cpu().numpy(),
+                              axis=0)
+                if shifted is not None:
+                    copies = [encoder.encode_for_storage(torch.from_numpy(shift_frames(frames, shift_px, rng)),
+                                                         torch.float16).cpu().numpy()
+                              for _ in range(shifted_copies)]
+                    shifted.append(np.stack(copies, axis=1), axis=0)
                 encode_time += time.perf_counter() - t0
-                tokens.append(batch, axis=0)
-                bar.update(end - begin)
-                bar.set_postfix(fps=f"{end / max(encode_time, 1e-9):.1f}")
+                bar.update((end - begin) * (1 + shifted_copies))
+                bar.set_postfix(fps=f"{end * (1 + shifted_copies) / max(encode_time, 1e-9):.1f}")
         store.create_small("meta/episode_ends", demos.episode_ends)
         path = store.commit()
-    return TokenSummary(frames=n, frames_per_s=n / max(encode_time, 1e-9), wall_s=time.perf_counter() - start,
+    return TokenSummary(frames=n, frames_per_s=n * (1 + shifted_copies) / max(encode_time, 1e-9), wall_s=time.perf_counter() - start,
                         store_bytes=_directory_bytes(path), weights=encoder.weights,
                         fingerprint_hash=attrs["fingerprint_hash"])
 
 
-def open_token_store(path: str | Path, *, demos: DemoStore | None = None,
-                     fingerprint_hash: str | None = None) -> zarr.Group:
-    """Open and validate a token store, optionally against its demo store and the expected encoder."""
+def open_token_store(path: str | Path, *, demos: DemoStore | None = None, fingerprint_hash: str | None = None,
+                     shifted_copies: int | None = None) -> zarr.Group:
+    """Open and validate a token store, optionally against its demo store, the expected encoder and the expected
+    number of shifted copies (encoder.shifted_copies)."""
     path = Path(path)
     rerun = f"rerun `dvc repro tokens@{path.stem}`"
     root = open_readable_group(path, TokenStoreError, "token store", missing=f"; {rerun}", unreadable=rerun)
@@ -96,9 +124,13 @@ def open_token_store(path: str | Path, *, demos: DemoStore | None = None,
     if fingerprint_hash is not None and attrs["fingerprint_hash"] != fingerprint_hash:
         raise TokenStoreError(f"{path} holds tokens of encoder {attrs['fingerprint_hash']}, but the encoder "
                               f"configured now is {fingerprint_hash}; {rerun}")
+    if shifted_copies is not None and attrs.get("shifted_copies", 0) != shifted_copies:
+        raise TokenStoreError(f"{path} holds {attrs.get('shifted_copies', 0)} shifted copies of the tokens, but "
+                              f"encoder.shifted_copies is {shifted_copies}; {rerun}")
     tokens = root["tokens"]
-    if count_chunk_files(path, "tokens") != expected_chunks(tokens):
-        raise TokenStoreError(f"{path}: tokens has missing chunk files; {rerun}")
+    for name in ("tokens", "tokens_shifted") if attrs.get("shifted_copies", 0) else ("tokens",):
+        if name not in root or count_chunk_files(path, name) != expected_chunks(root[name]):
+            raise TokenStoreError(f"{path}: {name} has missing chunk files; {rerun}")
     problem = hash_problem(path, attrs)
     if problem:
         raise TokenStoreError(f"token store {path}: {problem}; delete it and {rerun}")

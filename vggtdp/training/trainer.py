@@ -160,7 +160,7 @@ def _epoch(run: _Run, model: nn.Module, policy: DiffusionPolicy, data: WindowDat
     sums, count, started = {}, 0, time.perf_counter()
     for i in range(steps_per_epoch):
         indices = order[i * cfg.batch_size:(i + 1) * cfg.batch_size][rank::world][:local_batch]
-        batch = _to(data.batch(indices), device)
+        batch = _to(data.batch(indices, augment=True), device)
         with autocast():
             losses = model(batch)
         run.optimizer.zero_grad(set_to_none=True)
