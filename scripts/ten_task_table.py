@@ -6,7 +6,9 @@ by scripts/campaign.py): results.json, results.md and success.png beside them.
 Per task and method: the unbiased score (the snapshot the protocol ships, rolled out on check seeds no choice
 was made on) with its 95 % Wilson interval and episodes, the paper's top-5 protocol figure on the protocol
 seeds (`protocol_mean`), and the paper's number. Per task, which pairs of methods lie outside each other's
-intervals; the average over the tasks where every method has a cell. Reads nothing but the cells (and the
+intervals; the average over the tasks where every method has a cell; how far each cell's failing check-seed
+episodes got (the eval stage's phase table: near the object, grasped, the object moved, the final distance of
+object, or hand, to the goal). Reads nothing but the cells (and the
 paper's numbers in vggtdp/report/paper_results.json), so the table can be rebuilt from what is committed.
 """
 
@@ -27,12 +29,35 @@ from vggtdp.report.results import PAPER, method_label  # noqa: E402
 METHODS = ("vggt_dp", "dp", "dp3", "state")  # params.yaml's names, in the table's column order
 
 
+_SHARE, _CM = (lambda v: f"{100 * v:.0f} %"), (lambda v: f"{v:g}")
+PHASES = (("near_object", "near the object", _SHARE), ("grasp_success", "grasped", _SHARE),
+          ("object_moved_cm", "object moved (cm)", _CM), ("final_to_goal_cm", "final distance to goal (cm)", _CM))
+
+
 def cell(record: dict) -> dict:
     check = record["check_seeds"]
     return {"steps": record["train"]["seeds"]["0"]["steps"], "successes": check["successes"],
             "episodes": check["episodes"], "ci95": [round(v, 4) for v in check["ci95"]],
             "protocol_mean": round(record["success_mean"], 4), "commit": record["commit"],
-            "cell_wall_min": round(record["cell_wall_s"] / 60, 1)}
+            "cell_wall_min": round(record["cell_wall_s"] / 60, 1),
+            "check_failures": record.get("phases", {}).get("check_seeds", {}).get("failures", {})}
+
+
+def _phase_rows(result: dict) -> list[str]:
+    """Per task and method, how far the failing check-seed episodes got. A task whose simulator reports no
+    goal distance (MetaWorld's disassemble gives obj_to_target 0 always) shows none."""
+    rows = []
+    for task, cells in result["tasks"].items():
+        reports_goal = any(c["check_failures"].get("final_to_goal_cm") or c["check_failures"].get("closest_to_goal_cm")
+                           for c in cells.values())
+        for m in METHODS:
+            failures = cells.get(m, {}).get("check_failures")
+            if not failures or not failures.get("episodes"):
+                continue
+            values = [("-" if key not in failures or (key.endswith("goal_cm") and not reports_goal)
+                       else form(failures[key])) for key, _, form in PHASES]
+            rows.append(f"| {task} | {method_label(m)} | {failures['episodes']} | " + " | ".join(values) + " |")
+    return rows
 
 
 def table(folder: Path) -> dict:
@@ -85,6 +110,14 @@ def markdown(result: dict) -> str:
               + (", ".join(f"{method_label(m)} {avg[m]} %" for m in METHODS) if result["complete_tasks"] else "none yet")
               + f" (the paper's over ten: {', '.join(f'{method_label(m)} {v}' for m, v in PAPER['average'].items())}).",
               "", "Commits and wall times per cell: results.json.", "", "![success](success.png)", ""]
+    phases = _phase_rows(result)
+    if phases:
+        lines += ["## How far the failing episodes got", "",
+                  "The check-seed episodes each cell failed (the eval stage's phase table, from the simulator's info): the "
+                  "share that came near the object and that grasped it (MetaWorld's flags; reach has no grasp), and "
+                  "medians of how far the object moved and of its final distance to the goal (reach: the hand's).", "",
+                  "| task | method | failures | " + " | ".join(label for _, label, _ in PHASES) + " |",
+                  "|---|---|---:|" + "---:|" * len(PHASES), *phases, ""]
     return "\n".join(lines)
 
 

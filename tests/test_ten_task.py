@@ -21,3 +21,15 @@ def test_the_table_rebuilds_from_the_committed_cells():
         for method, cell in cells.items():
             assert {"steps", "successes", "episodes", "ci95", "protocol_mean", "commit"} <= set(cell), (task, method)
             assert cell["episodes"] >= 50 and cell["ci95"][0] <= cell["successes"] / cell["episodes"] <= cell["ci95"][1]
+
+
+def test_the_failure_table_gives_a_goal_distance_only_where_the_simulator_reports_one():
+    script = _script()
+    cells = {"dp": {"check_failures": {"episodes": 4, "near_object": 0.5, "grasp_success": 0.25, "object_moved_cm": 1.0,
+                                       "final_to_goal_cm": 0.0, "closest_to_goal_cm": 0.0}},
+             "state": {"check_failures": {"episodes": 2, "near_object": 1.0, "final_to_goal_cm": 0.0}}}
+    no_goal = script._phase_rows({"tasks": {"disassemble-v3": cells}})  # obj_to_target is always 0 there
+    assert no_goal == ["| disassemble-v3 | DP | 4 | 50 % | 25 % | 1 | - |",
+                       "| disassemble-v3 | state (39-d) | 2 | 100 % | - | - | - |"]
+    cells["dp"]["check_failures"]["final_to_goal_cm"] = 15.2
+    assert script._phase_rows({"tasks": {"pick-out-of-hole-v3": cells}})[0].endswith("| 1 | 15.2 |")
