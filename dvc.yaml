@@ -111,6 +111,7 @@ stages:
         - models/pretrained/cpu-small-geometry.safetensors   # the default encoder.checkpoint
       params:
         - encoder
+        - augment
       outs:
         - data/tokens/${key}.zarr
         - details/tokens/${key}.json:
@@ -258,6 +259,7 @@ stages:
       - eval.every_epochs
       - eval.snapshots
       - encoder
+      - augment
     outs:
       - models/${item.method}/${item.task}:
           persist: true

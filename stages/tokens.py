@@ -34,7 +34,7 @@ def main() -> int:
     with stage_run(f"tokens@{args.task}", params.tracking, params={"task": args.task, "encoder": asdict(cfg)},
                    inputs=inputs, tags=tags):
         summary = precompute_tokens(encoder, demos, params.encoder_cameras, out, batch_size=cfg.batch_size,
-                                    shifted_copies=cfg.shifted_copies, shift_px=cfg.shift_px)
+                                    shifted_copies=params.augment.shifted_copies, shift_px=params.augment.shift_px)
         mlflow.log_metrics({"frames": summary.frames, "frames_per_s": summary.frames_per_s,
                             "wall_s": summary.wall_s, "store_mb": summary.store_bytes / 2**20})
         headlines.write({**asdict(summary), "fingerprint": encoder.fingerprint()}, headlines.tokens(asdict(summary)),

@@ -37,7 +37,7 @@ def main() -> int:
     data = WindowDataset(demos, method.obs_keys, horizon=params.policy.horizon,
                          n_obs_steps=params.policy.n_obs_steps, n_action_steps=params.policy.n_action_steps,
                          tokens_path=tokens if method.reads_tokens else None, cameras=method.cameras(params),
-                         shifted_copies=params.encoder.shifted_copies if method.reads_tokens else 0)
+                         shifted_copies=params.augment.shifted_copies if method.reads_tokens else 0)
     token_hash = getattr(data, "token_attrs", {}).get("fingerprint_hash")
     if token_hash is not None and token_hash != (configured := encoder_from_config(params.encoder).fingerprint_hash()):
         raise SystemExit(f"{tokens} holds tokens of encoder {token_hash}, but {args.params}'s encoder is {configured}: "

@@ -48,6 +48,11 @@ def test_the_baselines_stages_do_not_read_the_token_store_or_the_encoder():
             assert family == "${pipeline.token_methods}" and reads_tokens and "encoder" in stage["params"]
 
 
+def test_only_the_tokens_and_the_token_methods_training_depend_on_the_augmentation():
+    depend = sorted(name for name, _, stage in _stages() if "augment" in stage.get("params", []))
+    assert depend == ["tokens", "train_on_tokens"]  # the evaluation follows through the trained models
+
+
 def test_a_stage_run_hashes_the_code_dvc_lists(tmp_path, monkeypatch):
     import mlflow
 

@@ -36,9 +36,10 @@ def test_only_levers_that_change_evaluation_alone_share_the_default_policies():
 def test_a_lever_of_one_method_runs_only_that_method():
     script = _script()
     spec = {"levers": {"prune_875": {"methods": {"vggt_dp": {"prune_ratio": 0.875}}},
-                       "layer_1": {"encoder": {"layer": 1}}}}
+                       "layer_1": {"encoder": {"layer": 1}}, "shift_6": {"augment": {"shifted_copies": 4}}}}
     assert script.affected(spec, "prune_875", ["vggt_dp", "state"]) == ["vggt_dp"]
     assert script.affected(spec, "layer_1", ["vggt_dp", "state"]) == ["vggt_dp"]  # only VGGT-DP reads the encoder
+    assert script.affected(spec, "shift_6", ["vggt_dp", "dp", "state"]) == ["vggt_dp"]  # ... and the shifted tokens
     assert script.affected({"levers": {"lr": {"train": {"lr": 1e-3}}}}, "lr", ["vggt_dp", "state"]) == ["vggt_dp", "state"]
     assert script.affected({"levers": {"paper": {}}}, "paper", ["vggt_dp", "state"]) == ["vggt_dp", "state"]
 

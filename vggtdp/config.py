@@ -150,11 +150,6 @@ class EncoderConfig:
     batch_size: int = 32  # frames per encoder call when precomputing tokens
     device: str = "auto"  # auto: cuda when available, else cpu
     threads: int = 2  # torch threads of the tokens stage on CPU, set explicitly
-    # Augmentation for the token methods, as DP's random crops: the tokens stage also stores this many copies of
-    # every frame's tokens, each from the views shifted by up to shift_px pixels (edges repeated); training draws
-    # one of the 1 + shifted_copies per sample and frame. 0: none (the paper). Evaluation sees unshifted views.
-    shifted_copies: int = 0
-    shift_px: int = 6  # the largest shift, per axis, in pixels of the rendered views (env.image_size)
 
     def __post_init__(self):
         # encoder.arch and encoder.layer are checked against the preset's depth where the aggregator is
@@ -164,11 +159,25 @@ class EncoderConfig:
         _at_least("encoder.seed", self.seed, 0)
         _at_least("encoder.batch_size", self.batch_size, 1)
         _at_least("encoder.threads", self.threads, 1)
-        _at_least("encoder.shifted_copies", self.shifted_copies, 0)
-        _at_least("encoder.shift_px", self.shift_px, 1)
         _check_device("encoder.device", self.device)
         _check(self.image_size % VGGT_PATCH_SIZE == 0 and self.image_size > 0, "encoder.image_size",
                self.image_size, f"must be a positive multiple of {VGGT_PATCH_SIZE} (VGGT's patch size)")
+
+
+@dataclass
+class AugmentConfig:
+    """Augmentation of the token methods' training frames, as DP's random crops: its own section, so changing
+    it reruns only the tokens stages and the token methods' training and evaluation (not FTR, probe or bench)."""
+
+    # the tokens stage also stores this many copies of every demo frame's tokens, each from the views shifted by
+    # up to shift_px pixels (edges repeated); training draws one of the 1 + shifted_copies per sample and frame.
+    # 0: none (the paper). Evaluation always sees the views as rendered.
+    shifted_copies: int = 0
+    shift_px: int = 6  # the largest shift, per axis, in pixels of the rendered views (env.image_size)
+
+    def __post_init__(self):
+        _at_least("augment.shifted_copies", self.shifted_copies, 0)
+        _at_least("augment.shift_px", self.shift_px, 1)
 
 
 @dataclass
@@ -536,6 +545,7 @@ class Params:
     point_cloud: PointCloudConfig = field(default_factory=PointCloudConfig)
     demos: DemosConfig = field(default_factory=DemosConfig)
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
     policy: PolicyConfig = field(default_factory=PolicyConfig)
     methods: dict[str, dict | None] = field(default_factory=lambda: {"vggt_dp": {}})
     train: TrainConfig = field(default_factory=TrainConfig)

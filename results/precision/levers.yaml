@@ -32,4 +32,4 @@ levers:
   width_64: {methods: {vggt_dp: {width: 64}}}
   # augmentation, as DP's random crops: 4 more token copies of every demo frame, its views shifted by up to
   # 6 px; training draws one of the 5 per sample and frame (evaluation sees the views as rendered)
-  shift_6: {encoder: {shifted_copies: 4, shift_px: 6}}
+  shift_6: {augment: {shifted_copies: 4, shift_px: 6}}

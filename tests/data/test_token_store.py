@@ -118,7 +118,7 @@ def test_a_training_batch_draws_each_frame_from_one_of_its_copies_and_other_batc
 
 def test_a_store_with_other_shifted_copies_than_the_params_is_refused_naming_the_key(stores):
     demos, tokens = stores  # written without copies
-    with pytest.raises(TokenStoreError, match=r"holds 0 shifted copies of the tokens, but encoder.shifted_copies "
+    with pytest.raises(TokenStoreError, match=r"holds 0 shifted copies of the tokens, but augment.shifted_copies "
                                               r"is 3; rerun `dvc repro tokens@reach-v3`"):
         WindowDataset(demos, ("tokens",), horizon=4, n_obs_steps=2, n_action_steps=2, tokens_path=tokens,
                       shifted_copies=3)

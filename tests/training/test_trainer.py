@@ -60,7 +60,7 @@ def test_dataset_reads_tokens_and_never_needs_the_encoder(synthetic_task):
 
 
 def _with_shifted_copies(data, copies=2):
-    """Stands in for a token store with encoder.shifted_copies: copies that differ from the unshifted tokens."""
+    """Stands in for a token store with augment.shifted_copies: copies that differ from the unshifted tokens."""
     noise = torch.randn((len(data.arrays["tokens"]), copies, *data.arrays["tokens"].shape[1:]),
                         generator=torch.Generator().manual_seed(1))
     data.shifted_tokens = (data.arrays["tokens"][:, None] + noise).half()

@@ -3,7 +3,7 @@
 As in Diffusion Policy, a window may start up to n_obs_steps - 1 steps before an episode and end up
 to n_action_steps - 1 steps after it; out-of-episode frames repeat the episode's first or last frame.
 All arrays a method needs are held in memory (tokens in fp16) and batches are gathered by index, so
-the frozen encoder never runs during training. With shifted token copies (encoder.shifted_copies), a
+the frozen encoder never runs during training. With shifted token copies (augment.shifted_copies), a
 training batch (`batch(..., augment=True)`) takes each sample's frame from one of its 1 + K copies.
 """
 

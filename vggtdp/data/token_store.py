@@ -2,7 +2,7 @@
 
 Layout of `data/tokens/<task>.zarr`:
     tokens               float16 [N, V, N_tok, 2C]  N_tok = camera token + N_p patch tokens (+ registers)
-    tokens_shifted       float16 [N, K, V, N_tok, 2C]  only with encoder.shifted_copies K > 0: the tokens of
+    tokens_shifted       float16 [N, K, V, N_tok, 2C]  only with augment.shifted_copies K > 0: the tokens of
                                                     K copies of each frame's views, each shifted (shift_frames)
     meta/episode_ends    int64   [E]                copied from the demo store, to check alignment
 Root attributes: format, complete, task, cameras (the V views, in order), fingerprint (everything
@@ -113,7 +113,7 @@ def precompute_tokens(encoder, demos: DemoStore, cameras: list[str], out: str | 
 def open_token_store(path: str | Path, *, demos: DemoStore | None = None, fingerprint_hash: str | None = None,
                      shifted_copies: int | None = None) -> zarr.Group:
     """Open and validate a token store, optionally against its demo store, the expected encoder and the expected
-    number of shifted copies (encoder.shifted_copies)."""
+    number of shifted copies (augment.shifted_copies)."""
     path = Path(path)
     rerun = f"rerun `dvc repro tokens@{path.stem}`"
     root = open_readable_group(path, TokenStoreError, "token store", missing=f"; {rerun}", unreadable=rerun)
@@ -126,7 +126,7 @@ def open_token_store(path: str | Path, *, demos: DemoStore | None = None, finger
                               f"configured now is {fingerprint_hash}; {rerun}")
     if shifted_copies is not None and attrs.get("shifted_copies", 0) != shifted_copies:
         raise TokenStoreError(f"{path} holds {attrs.get('shifted_copies', 0)} shifted copies of the tokens, but "
-                              f"encoder.shifted_copies is {shifted_copies}; {rerun}")
+                              f"augment.shifted_copies is {shifted_copies}; {rerun}")
     tokens = root["tokens"]
     for name in ("tokens", "tokens_shifted") if attrs.get("shifted_copies", 0) else ("tokens",):
         if name not in root or count_chunk_files(path, name) != expected_chunks(root[name]):
