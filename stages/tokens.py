@@ -31,7 +31,8 @@ def main() -> int:
     import mlflow
 
     tags = {"encoder_weights": encoder.weights, "encoder_fingerprint": encoder.fingerprint_hash()}
-    with stage_run(f"tokens@{args.task}", params.tracking, params={"task": args.task, "encoder": asdict(cfg)},
+    with stage_run(f"tokens@{args.task}", params.tracking, params={"task": args.task, "encoder": asdict(cfg),
+                                                               "augment": asdict(params.augment)},
                    inputs=inputs, tags=tags):
         summary = precompute_tokens(encoder, demos, params.encoder_cameras, out, batch_size=cfg.batch_size,
                                     shifted_copies=params.augment.shifted_copies, shift_px=params.augment.shift_px)

@@ -51,7 +51,8 @@ def main() -> int:
     name = method.stage("train", args.task)
     logged = {"method": args.method, "task": args.task, "policy": asdict(params.policy), "train": asdict(cfg),
               "method_config": asdict(params.method(args.method)), "world_size": world, "windows": len(data),
-              "snapshot_epochs": snapshot_epochs}
+              "snapshot_epochs": snapshot_epochs,
+              **({"augment": asdict(params.augment)} if method.reads_tokens else {})}
 
     import mlflow
 

@@ -11,8 +11,8 @@ mode, dtype), fingerprint_hash, weights ("sha256:..." or "random-seed-N"), demo_
 shifted copies' settings (shifted_copies, shift_px; the unshifted tokens do not depend on them), and the
 sha256 of every chunk file (chunk_sha256, checked by open_token_store).
 
-Only encoder settings are in the fingerprint and in the stage's params, so changing the pruning
-ratio or a horizon never recomputes tokens, and changing the encoder always does.
+Only encoder settings are in the fingerprint, and only they and `augment` are in the stage's params, so
+changing the pruning ratio or a horizon never recomputes tokens, and changing the encoder always does.
 """
 
 from __future__ import annotations
@@ -78,7 +78,8 @@ def precompute_tokens(encoder, demos: DemoStore, cameras: list[str], out: str | 
     attrs = {"format": FORMAT, "format_version": FORMAT_VERSION, "task": demos.attrs["task"], "cameras": cameras,
              "fingerprint": encoder.fingerprint(), "fingerprint_hash": encoder.fingerprint_hash(),
              "weights": encoder.weights, "demo_summary": demos.attrs.get("summary", {}),
-             "shifted_copies": shifted_copies, **({"shift_px": shift_px, "shift_seed": shift_seed} if shifted_copies else {})}
+             "shifted_copies": shifted_copies,
+             **({"shift_px": shift_px, "shift_seed": shift_seed} if shifted_copies else {})}
     rng = np.random.default_rng(shift_seed)
     start = time.perf_counter()
     encode_time = 0.0
@@ -105,8 +106,8 @@ def precompute_tokens(encoder, demos: DemoStore, cameras: list[str], out: str | 
                 bar.set_postfix(fps=f"{end * (1 + shifted_copies) / max(encode_time, 1e-9):.1f}")
         store.create_small("meta/episode_ends", demos.episode_ends)
         path = store.commit()
-    return TokenSummary(frames=n, frames_per_s=n * (1 + shifted_copies) / max(encode_time, 1e-9), wall_s=time.perf_counter() - start,
-                        store_bytes=_directory_bytes(path), weights=encoder.weights,
+    return TokenSummary(frames=n, frames_per_s=n * (1 + shifted_copies) / max(encode_time, 1e-9),
+                        wall_s=time.perf_counter() - start, store_bytes=_directory_bytes(path), weights=encoder.weights,
                         fingerprint_hash=attrs["fingerprint_hash"])
 
 
