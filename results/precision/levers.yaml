@@ -30,6 +30,10 @@ levers:
   proprio_01: {methods: {vggt_dp: {proprio_loss_weight: 0.1}}}
   # the projector's size against its cost: half the width
   width_64: {methods: {vggt_dp: {width: 64}}}
+  # the goal is a few pixels (pick-out-of-hole: 2-6 at 112 px), and failing episodes grasp and lift but end
+  # 12-16 cm from it: twice the resolution (4x the goal's pixels, 256 patches a view), with 87.5 % pruned so the
+  # projector sees the default's 32 patches a view (its cost); compare with prune_875 for the resolution alone
+  res_224: {env: {image_size: 224}, encoder: {image_size: 224}, methods: {vggt_dp: {prune_ratio: 0.875}}}
   # augmentation, as DP's random crops: 4 more token copies of every demo frame, its views shifted by up to
   # 6 px; training draws one of the 5 per sample and frame (evaluation sees the views as rendered)
   shift_6: {augment: {shifted_copies: 4, shift_px: 6}}
