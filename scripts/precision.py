@@ -27,6 +27,7 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+from vggtdp.config import TASKS_WITHOUT_PHASE_FLAGS  # noqa: E402
 from vggtdp.evaluation.protocol import intervals_overlap, wilson_interval  # noqa: E402
 from vggtdp.outputs import save_figure  # noqa: E402
 
@@ -177,7 +178,8 @@ def markdown(spec: dict, table: dict) -> str:
         for task in spec["tasks"]:
             for method, c in sorted(tasks.get(task, {}).items()):
                 f = c["failures"]
-                grasp = " / ".join(f"{100 * f[k]:.0f} %" if k in f else "-" for k in ("near_object", "grasp_success"))
+                grasp = " / ".join(f"{100 * f[k]:.0f} %" if k in f and task not in TASKS_WITHOUT_PHASE_FLAGS else "-"
+                                   for k in ("near_object", "grasp_success"))
                 moved, final = (", ".join("-" if v is None else f"{v}" for v in f[k])
                                 for k in ("object_moved_cm", "final_to_goal_cm"))
                 lines.append(f"| {lever} | {task} | {method} | {c['steps']} | {c['actions_per_call']} | {_rate(c)} | "

@@ -21,7 +21,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from vggtdp.config import PAPER_TASKS  # noqa: E402
+from vggtdp.config import PAPER_TASKS, TASKS_WITHOUT_PHASE_FLAGS  # noqa: E402
 from vggtdp.evaluation.protocol import intervals_overlap  # noqa: E402
 from vggtdp.outputs import save_figure  # noqa: E402
 from vggtdp.report.results import PAPER, method_label  # noqa: E402
@@ -45,7 +45,7 @@ def cell(record: dict) -> dict:
 
 def _phase_rows(result: dict) -> list[str]:
     """Per task and method, how far the failing check-seed episodes got. A task whose simulator reports no
-    goal distance (MetaWorld's disassemble gives obj_to_target 0 always) shows none."""
+    goal distance (MetaWorld's disassemble gives obj_to_target 0 always) shows none, and reach no flags."""
     rows = []
     for task, cells in result["tasks"].items():
         reports_goal = any(c["check_failures"].get("final_to_goal_cm") or c["check_failures"].get("closest_to_goal_cm")
@@ -55,7 +55,8 @@ def _phase_rows(result: dict) -> list[str]:
             if not failures or not failures.get("episodes"):
                 continue
             values = [("-" if key not in failures or (key.endswith("goal_cm") and not reports_goal)
-                       else form(failures[key])) for key, _, form in PHASES]
+                       or (form is _SHARE and task in TASKS_WITHOUT_PHASE_FLAGS) else form(failures[key]))
+                      for key, _, form in PHASES]
             rows.append(f"| {task} | {method_label(m)} | {failures['episodes']} | " + " | ".join(values) + " |")
     return rows
 
@@ -114,7 +115,7 @@ def markdown(result: dict) -> str:
     if phases:
         lines += ["## How far the failing episodes got", "",
                   "The check-seed episodes each cell failed (the eval stage's phase table, from the simulator's info): the "
-                  "share that came near the object and that grasped it (MetaWorld's flags; reach has no grasp), and "
+                  "share that came near the object and that grasped it (MetaWorld's flags; reach has none), and "
                   "medians of how far the object moved and of its final distance to the goal (reach: the hand's).", "",
                   "| task | method | failures | " + " | ".join(label for _, label, _ in PHASES) + " |",
                   "|---|---|---:|" + "---:|" * len(PHASES), *phases, ""]

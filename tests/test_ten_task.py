@@ -33,3 +33,5 @@ def test_the_failure_table_gives_a_goal_distance_only_where_the_simulator_report
                        "| disassemble-v3 | state (39-d) | 2 | 100 % | - | - | - |"]
     cells["dp"]["check_failures"]["final_to_goal_cm"] = 15.2
     assert script._phase_rows({"tasks": {"pick-out-of-hole-v3": cells}})[0].endswith("| 1 | 15.2 |")
+    reach = script._phase_rows({"tasks": {"reach-v3": cells}})[0]  # its "near_object" is a distance
+    assert reach == "| reach-v3 | DP | 4 | - | - | 1 | 15.2 |"

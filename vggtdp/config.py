@@ -37,6 +37,9 @@ PAPER_TASKS = (
     "pick-place-v3",
     "stick-pull-v3",
 )
+# Tasks whose MetaWorld info has no phase flags: reach reports the hand's distance to the goal as near_object
+# and 1.0 as grasp_success, so the failure tables show neither for it.
+TASKS_WITHOUT_PHASE_FLAGS = frozenset({"reach-v3"})
 # MetaWorld's SawyerXYZEnv refuses to step past its max_path_length.
 METAWORLD_MAX_PATH_LENGTH = 500
 VGGT_PATCH_SIZE = 14

@@ -12,6 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from vggtdp.config import TASKS_WITHOUT_PHASE_FLAGS  # noqa: E402
 from vggtdp.evaluation.protocol import intervals_overlap  # noqa: E402
 from vggtdp.outputs import save_figure  # noqa: E402
 from vggtdp.pretraining.run import rotation_summary  # noqa: E402
@@ -154,11 +155,12 @@ def phase_lines(tasks: list[str], methods: list[str], eval_dir: Path, videos_dir
             if not phases:
                 continue
             failures, everything = phases["best"]["failures"], phases["best"]["all"]
+            flags = {} if task in TASKS_WITHOUT_PHASE_FLAGS else failures  # reach's "flags" are not flags
             gifs = sorted((videos_dir / method / task).glob("*.gif"))
             links = " ".join(f"[{'✓' if g.stem.endswith('success') else '✗'}]({os.path.relpath(g, report_dir)})"
                              for g in gifs[-4:])
             lines.append(f"| {task} | {method_label(method)} | {failures['episodes']} ({everything['episodes']}) | "
-                         f"{share(failures, 'near_object')} | {share(failures, 'grasp_success')} | "
+                         f"{share(flags, 'near_object')} | {share(flags, 'grasp_success')} | "
                          f"{failures.get('object_moved_cm', '-')} | {failures.get('final_to_goal_cm', '-')} | "
                          f"{links or '-'} |")
     return lines + [""]
