@@ -76,12 +76,19 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def check(benchmark, name: str, value: float) -> None:
-    """Record a figure of this run and fail if it fell under its limit."""
-    benchmark.extra_info.setdefault("gate", {})[name] = round(float(value), 4)
-    benchmark.extra_info["cpu_kind"], benchmark.extra_info["cpu"] = cpu_kind(), cpu_name()
+def check(benchmark, name: str, value: float, measure_again=None) -> None:
+    """Record a figure of this run and fail if it fell under its limit. With `measure_again` (a callable giving
+    the figure anew), a figure under its limit is measured once more and the better of the two counts: a
+    moment of another tenant's load on a shared machine fails one measurement, a regression fails both
+    (a CI run of 2026-12-18 measured DP's ratio at 0.231 against a limit of 0.288, and 0.334 alone right after)."""
     found = limit_for(name)
     reference, limit, source = found if found else (None, None, "no reference yet")
+    first = float(value)
+    if limit is not None and value < limit and measure_again is not None:
+        value = max(first, float(measure_again()))
+        source += f"; measured again after {first:.3f}"
+    benchmark.extra_info.setdefault("gate", {})[name] = round(float(value), 4)
+    benchmark.extra_info["cpu_kind"], benchmark.extra_info["cpu"] = cpu_kind(), cpu_name()
     row = {"figure": name, "reference": reference, "now": float(value), "limit": limit, "source": source,
            "result": "-" if limit is None else "ok" if value >= limit else "FAIL"}
     ROWS.append(row)

@@ -23,3 +23,20 @@ def test_the_limit_is_the_median_less_twice_the_spread_of_clean_runs(tmp_path):
         runs.append(path)
     figure = gate.build_reference(runs)["cpu_kinds"]["AVX512"]["figures"]["x"]
     assert figure["reference"] == 2.0 and abs(figure["limit"] - 2.0 * (1 - 2 * 0.3 / 2.0)) < 1e-9
+
+
+def test_a_figure_under_its_limit_is_measured_again_and_only_a_second_failure_fails(monkeypatch):
+    import pytest
+
+    class Benchmark:
+        extra_info: dict = {}
+
+    monkeypatch.setattr(gate, "_reference", lambda: REFERENCE)
+    monkeypatch.setattr(gate, "cpu_kind", lambda: "AVX512")
+    again = []
+    gate.check(Benchmark(), "ftr_speedup_T4", 1.2, measure_again=lambda: again.append(1) or 1.9)  # a moment's load
+    assert again == [1] and Benchmark.extra_info["gate"]["ftr_speedup_T4"] == 1.9
+    gate.check(Benchmark(), "ftr_speedup_T4", 1.8, measure_again=lambda: again.append(2) or 0.0)  # above: no rerun
+    assert again == [1]
+    with pytest.raises(AssertionError, match="regressed"):  # a regression fails both measurements
+        gate.check(Benchmark(), "ftr_speedup_T4", 1.2, measure_again=lambda: 1.3)

@@ -122,4 +122,8 @@ def test_method_speed_at_the_default_params(benchmark, method, encoder, monkeypa
           + f" (bf16 {step_s['fp32'] / step_s['bf16_fused']:.2f}x fp32), policy call {1000 * call_s:.1f} ms at batch 1")
     assert call().shape == (1, P.n_action_steps, 4)
     if method != "state":
-        gate.check(benchmark, f"train_speed_vs_state.{method}", state_s / step_s["fp32_fused"])
+        def ratio_again():
+            policy.train()  # as measured: training mode (VGGT-DP prunes only there)
+            return train_step_seconds("fp32", True, policy=state, train_obs=state_obs) / train_step_seconds("fp32", True)
+
+        gate.check(benchmark, f"train_speed_vs_state.{method}", state_s / step_s["fp32_fused"], measure_again=ratio_again)
