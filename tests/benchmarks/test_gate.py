@@ -32,6 +32,7 @@ def test_a_figure_under_its_limit_is_measured_again_and_only_a_second_failure_fa
         extra_info: dict = {}
 
     monkeypatch.setattr(gate, "_reference", lambda: REFERENCE)
+    monkeypatch.setattr(gate, "ROWS", [])  # these made-up figures stay out of the session's gate table
     monkeypatch.setattr(gate, "cpu_kind", lambda: "AVX512")
     again = []
     gate.check(Benchmark(), "ftr_speedup_T4", 1.2, measure_again=lambda: again.append(1) or 1.9)  # a moment's load
