@@ -3,7 +3,10 @@ results/ten-task/cells alone."""
 
 import json
 
+import pytest
+
 from tests.conftest import PROJECT_ROOT, load_script
+from vggtdp.config import load_params
 
 FOLDER = PROJECT_ROOT / "results" / "ten-task"
 
@@ -35,3 +38,11 @@ def test_the_failure_table_gives_a_goal_distance_only_where_the_simulator_report
     assert script._phase_rows({"tasks": {"pick-out-of-hole-v3": cells}})[0].endswith("| 1 | 15.2 |")
     reach = script._phase_rows({"tasks": {"reach-v3": cells}})[0]  # its "near_object" is a distance
     assert reach == "| reach-v3 | DP | 4 | - | - | 1 | 15.2 |"
+
+
+@pytest.mark.parametrize("profile", sorted(p.relative_to(PROJECT_ROOT).as_posix() for p in [
+    *FOLDER.glob("*params.yaml"), *(PROJECT_ROOT / "results" / "precision" / "profiles").glob("*.yaml")]))
+def test_every_committed_campaign_profile_still_loads(profile):
+    # a profile is a complete params file: a section added to params.yaml must be added to it too, or the
+    # campaign cannot continue from it
+    load_params(PROJECT_ROOT / profile)

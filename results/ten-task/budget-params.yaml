@@ -56,6 +56,11 @@ encoder:                     # the frozen VGGT aggregator (tokens stage, FTR, be
   device: auto
   threads: 2                 # torch threads of the tokens stage (the only process running then)
 
+augment:                     # the token methods' training frames, as DP's random crops (tokens@, train_on_tokens@)
+  shifted_copies: 0          # per demo frame also this many token copies of its views shifted by up to shift_px
+                             # pixels (edges repeated); training draws one of the 1 + K per sample (0: none, the paper)
+  shift_px: 6                # the largest shift per axis, in rendered pixels (DP's crop_ratio 0.9 leaves it 11)
+
 policy:                      # the diffusion policy all methods share (paper: down_dims [512, 1024, 2048])
   horizon: 16
   n_obs_steps: 2

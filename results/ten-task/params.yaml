@@ -66,6 +66,9 @@ encoder:
   batch_size: 32
   device: auto
   threads: 2
+augment:
+  shifted_copies: 0
+  shift_px: 6
 policy:
   horizon: 16
   n_obs_steps: 2

@@ -50,6 +50,9 @@ encoder:
   batch_size: 32
   device: auto
   threads: 1
+augment:
+  shifted_copies: 0
+  shift_px: 6
 policy:
   horizon: 16
   n_obs_steps: 2
