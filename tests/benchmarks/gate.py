@@ -9,8 +9,8 @@ is under its limit, printing figure / reference / now / limit.
 
 The reference (tests/benchmarks/reference.json) holds, per CPU kind (`torch.backends.cpu.get_cpu_capability()`:
 AVX512 on the AMX machines, AVX2 on the others), each figure's clean runs, their median (the reference) and
-the limit: median x (1 - margin), margin = max(MIN_MARGIN, 2 x (max - min) / median) of the runs, i.e.
-twice the spread seen on clean reruns. A CPU kind with no clean runs of its own is not gated (its noise is
+the limit: median x (1 - margin), margin = 2 x (max - min) / median of the runs, i.e. twice the spread seen
+on clean reruns, kept between MIN_MARGIN and MAX_MARGIN. A CPU kind with no clean runs of its own is not gated (its noise is
 unknown, and bf16 alone differs 12-35x between the kinds): the table shows another kind's reference beside
 the figure and says "not gated". Rebuild the reference from saved runs (each a pytest-benchmark JSON under
 .benchmarks/) with
@@ -29,6 +29,7 @@ from pathlib import Path
 
 REFERENCE = Path(__file__).with_name("reference.json")
 MIN_MARGIN = 0.15  # no limit closer to the reference than this, however quiet the clean runs were
+MAX_MARGIN = 0.5  # nor further than this: a limit at or under zero (DP's ratio on an AVX2 CPU spread 0.29-0.55) could never fail
 
 
 @functools.cache
@@ -117,11 +118,11 @@ def build_reference(runs: list[Path]) -> dict:
                  "runs": sorted(about[kind]["runs"]), "figures": {}}
         for name, vals in sorted(figures.items()):
             median = statistics.median(vals)
-            margin = max(MIN_MARGIN, 2 * (max(vals) - min(vals)) / median)
+            margin = min(MAX_MARGIN, max(MIN_MARGIN, 2 * (max(vals) - min(vals)) / median))
             entry["figures"][name] = {"runs": vals, "reference": round(median, 4),
                                       "limit": round(median * (1 - margin), 4)}
         kinds[kind] = entry
-    return {"about": __doc__.split("\n\n")[0], "min_margin": MIN_MARGIN, "cpu_kinds": kinds}
+    return {"about": __doc__.split("\n\n")[0], "min_margin": MIN_MARGIN, "max_margin": MAX_MARGIN, "cpu_kinds": kinds}
 
 
 if __name__ == "__main__":

@@ -51,9 +51,12 @@ def test_window_latency_with_and_without_ftr(benchmark, encoder, n_obs_steps):
         cache.push(frames[:, t])
     newest = frames[:, -1]
 
-    with_ftr, without_ftr = _interleaved_seconds(lambda: cache.push(newest), lambda: encode_windows(encoder, frames))
-    # The ratio of minima: the least disturbed call of each path (another process may share the CPU).
-    ratio = min(without_ftr) / min(with_ftr)
+    def speedup():
+        with_ftr, without_ftr = _interleaved_seconds(lambda: cache.push(newest), lambda: encode_windows(encoder, frames))
+        # The ratio of minima: the least disturbed call of each path (another process may share the CPU).
+        return min(without_ftr) / min(with_ftr), with_ftr, without_ftr
+
+    ratio, with_ftr, without_ftr = speedup()
     benchmark.extra_info.update({
         "preset": "cpu-small", "views": VIEWS, "image_size": SIZE, "batch": BATCH, "n_obs_steps": n_obs_steps,
         "dtype": encoder.resolved_dtype(), "threads": torch.get_num_threads(),
@@ -65,4 +68,5 @@ def test_window_latency_with_and_without_ftr(benchmark, encoder, n_obs_steps):
     benchmark.pedantic(cache.push, args=(newest,), rounds=ROUNDS, warmup_rounds=1)  # the FTR path
 
     assert cache.push(newest).shape == (BATCH, n_obs_steps, VIEWS, encoder.num_tokens, encoder.token_dim)
-    gate.check(benchmark, f"ftr_speedup_T{n_obs_steps}", ratio)  # FTR encodes 1 frame of T
+    gate.check(benchmark, f"ftr_speedup_T{n_obs_steps}", ratio,  # FTR encodes 1 frame of T
+               measure_again=lambda: speedup()[0])

@@ -12,17 +12,27 @@ def test_a_figure_is_held_to_its_cpu_kinds_limit_and_only_there():
     assert gate.limit_for("unknown", kind="AVX512", reference=REFERENCE) is None
 
 
-def test_the_limit_is_the_median_less_twice_the_spread_of_clean_runs(tmp_path):
+def _saved_runs(tmp_path, values):
     import json
 
     runs = []
-    for i, value in enumerate([2.0, 2.2, 1.9, 2.1, 2.0]):
+    for i, value in enumerate(values):
         path = tmp_path / f"{i}.json"
         path.write_text(json.dumps({"commit_info": {"id": "abc"}, "benchmarks": [
             {"extra_info": {"gate": {"x": value}, "cpu_kind": "AVX512", "cpu": "test CPU"}}]}))
         runs.append(path)
-    figure = gate.build_reference(runs)["cpu_kinds"]["AVX512"]["figures"]["x"]
+    return runs
+
+
+def test_the_limit_is_the_median_less_twice_the_spread_of_clean_runs(tmp_path):
+    figure = gate.build_reference(_saved_runs(tmp_path, [2.0, 2.2, 1.9, 2.1, 2.0]))["cpu_kinds"]["AVX512"]["figures"]["x"]
     assert figure["reference"] == 2.0 and abs(figure["limit"] - 2.0 * (1 - 2 * 0.3 / 2.0)) < 1e-9
+
+
+def test_a_noisy_figure_still_gets_a_limit_that_can_fail(tmp_path):
+    # twice this spread is more than the median: uncapped, the limit would be under zero
+    figure = gate.build_reference(_saved_runs(tmp_path, [0.43, 0.50, 0.55, 0.29, 0.37]))["cpu_kinds"]["AVX512"]["figures"]["x"]
+    assert figure["limit"] == round(0.43 * (1 - gate.MAX_MARGIN), 4) > 0
 
 
 def test_a_figure_under_its_limit_is_measured_again_and_only_a_second_failure_fails(monkeypatch):

@@ -62,11 +62,19 @@ def test_policy_call_latency_at_batch_1(benchmark, encoder, policy):
     # around the U-Net (encoding, scheduler, normaliser) lowers it.
     cond = policy.obs_encoder(policy._prepare_obs({"tokens": cache.push(frame), **state}))
     traj, t = torch.randn(1, p.horizon, 4), policy.noise_scheduler.timesteps[0]
-    with torch.no_grad():
-        unet_s = median_seconds(lambda: policy.unet(traj, t, cond), rounds=9)
-    call_s = median_seconds(call, rounds=5)
+
+    def unet_and_call_seconds():
+        with torch.no_grad():
+            unet_s = median_seconds(lambda: policy.unet(traj, t, cond), rounds=9)
+        return unet_s, median_seconds(call, rounds=5)
+
+    def share(seconds):
+        return p.num_inference_steps * seconds[0] / seconds[1]
+
+    unet_s, call_s = unet_and_call_seconds()
     benchmark.extra_info.update(unet_forward_ms=1000 * unet_s, call_ms=1000 * call_s)
-    gate.check(benchmark, "unet_share_of_policy_call", p.num_inference_steps * unet_s / call_s)
+    gate.check(benchmark, "unet_share_of_policy_call", share((unet_s, call_s)),
+               measure_again=lambda: share(unet_and_call_seconds()))
 
 
 @pytest.mark.benchmark(group="training-step")
@@ -92,4 +100,6 @@ def test_training_on_cached_tokens_against_encoding_on_the_fly(benchmark, encode
     benchmark.pedantic(step, args=(cached,), rounds=3, warmup_rounds=1)
     print(f"\ntraining samples/s: cached tokens {batch / on_cached:.1f}, encoder on the fly {batch / on_the_fly:.1f} "
           f"({on_the_fly / on_cached:.1f}x)")
-    gate.check(benchmark, "cached_tokens_speedup", on_the_fly / on_cached)  # the frozen encoder off the step
+    gate.check(benchmark, "cached_tokens_speedup", on_the_fly / on_cached,  # the frozen encoder off the step
+               measure_again=lambda: median_seconds(lambda: step(encoder(images.flatten(0, 1)).unflatten(0, (batch, p.n_obs_steps))))
+               / median_seconds(lambda: step(cached)))

@@ -73,4 +73,5 @@ def test_fast_render_speedup_over_default(benchmark, fast_rig, default_env):
     benchmark.pedantic(lambda: rig.render(data, depth=True), rounds=5)
     print(f"\nrender per {SIZE}px frame: default {default_ms:.1f} ms, fast {fast_ms:.1f} ms "
           f"({default_ms / fast_ms:.1f}x), fast rgb+depth {fast_with_depth_ms:.1f} ms")
-    gate.check(benchmark, "fast_render_speedup", default_ms / fast_ms)
+    gate.check(benchmark, "fast_render_speedup", default_ms / fast_ms,
+               measure_again=lambda: _median_ms(default_env.render) / _median_ms(lambda: rig.render(data, depth=False)))
