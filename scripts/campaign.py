@@ -78,7 +78,19 @@ def run_cell(method: str, task: str, profile: str, work: Path, log) -> dict:
     result["train"] = json.loads((records["train"][0] / method / f"{task}.json").read_text())
     result["train_stage_wall_s"] = train_s
     result["cell_wall_s"] = time.time() - started
+    result["machine"] = machine()
     return result
+
+
+def machine() -> dict:
+    """The CPU a cell ran on: its wall times mean something only beside it (an AVX2-only CPU trains VGGT-DP's
+    default about 2x slower than an AMX one)."""
+    import torch
+
+    info = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else ""
+    model = next((line.split(":", 1)[1].strip() for line in info.splitlines() if line.startswith("model name")), None)
+    return {"cpu": model, "amx": " amx_bf16" in info, "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+            "cores": os.cpu_count()}
 
 
 def commit(paths: list[Path], message: str) -> None:
@@ -105,6 +117,9 @@ def main() -> int:
     args = parser.parse_args()
 
     params = load_params(ROOT / args.params)
+    if params.eval.diagnostics:
+        sys.exit(f"campaign: {args.params} sets eval.diagnostics, which probes the policy on the probe stage's first "
+                 "frames; a campaign runs no probe stage: set eval.diagnostics: false in the profile")
     args.work.mkdir(parents=True, exist_ok=True)
     started = time.time()
     with open(args.log or args.work / "campaign.log", "a") as log:

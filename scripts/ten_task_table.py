@@ -39,7 +39,7 @@ def cell(record: dict) -> dict:
     return {"steps": record["train"]["seeds"]["0"]["steps"], "successes": check["successes"],
             "episodes": check["episodes"], "ci95": [round(v, 4) for v in check["ci95"]],
             "protocol_mean": round(record["success_mean"], 4), "commit": record["commit"],
-            "cell_wall_min": round(record["cell_wall_s"] / 60, 1),
+            "cell_wall_min": round(record["cell_wall_s"] / 60, 1), "machine": record.get("machine"),
             "check_failures": record.get("phases", {}).get("check_seeds", {}).get("failures", {})}
 
 

@@ -288,3 +288,28 @@ def test_a_sweep_runs_as_queued_dvc_experiments_tracked_in_mlflow(project):
         assert exp["data"]["params"]["params.yaml"]["data"]["methods"]["vggt_dp"]["prune_ratio"] == float(name[6:])
     tagged = {r.data.tags.get("dvc_experiment") for r in _mlflow_runs(copy) if r.data.tags.get("dvc_experiment")}
     assert tagged == {"prune-0.1", "prune-0.3"}
+
+
+@pytest.mark.slow
+def test_a_campaign_cell_is_committed_once_with_its_machine_and_never_recomputed(project):
+    """scripts/campaign.py on the tiny params as its profile: one cell through the stage scripts, its record
+    committed under --out with its score, wall time and CPU; a second call finds it and runs nothing."""
+    copy, env = project
+    profile = yaml.safe_load((copy / "params.yaml").read_text())
+    campaign = [sys.executable, "scripts/campaign.py", "--params", "campaign.yaml", "--out", "cells",
+                "--work", "data/campaign", "--cells", "state:reach-v3", "--commit"]
+    (copy / "campaign.yaml").write_text(yaml.safe_dump(profile, sort_keys=False))
+    refused = subprocess.run(campaign, cwd=copy, env=env, capture_output=True, text=True)
+    assert refused.returncode != 0 and "eval.diagnostics: false" in refused.stderr  # it needs the probe stage
+    profile["eval"]["diagnostics"] = False
+    (copy / "campaign.yaml").write_text(yaml.safe_dump(profile, sort_keys=False))
+    ran = subprocess.run(campaign, cwd=copy, env=env, capture_output=True, text=True)
+    log = copy / "data" / "campaign" / "campaign.log"
+    assert ran.returncode == 0, ran.stderr + (log.read_text()[-3000:] if log.exists() else "")
+    assert "campaign: state:reach-v3 done" in ran.stdout
+    cell = json.loads((copy / "cells" / "state" / "reach-v3.json").read_text())
+    assert cell["check_seeds"]["episodes"] == 2 and cell["train"]["seeds"]["0"]["steps"] > 0
+    assert cell["machine"]["cpu_capability"] and cell["cell_wall_s"] > 0 and cell["profile"] == "campaign.yaml"
+    assert "cells: state on reach-v3" in _run(["git", "log", "-1", "--format=%s"], copy, env)
+    assert _run(["git", "status", "--porcelain", "cells"], copy, env) == ""  # nothing left uncommitted
+    assert "campaign: state:reach-v3" not in _run(campaign, copy, env)  # found: not run again
