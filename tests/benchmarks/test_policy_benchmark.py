@@ -93,13 +93,15 @@ def test_training_on_cached_tokens_against_encoding_on_the_fly(benchmark, encode
         loss.backward()
         optimizer.step()
 
-    on_cached = median_seconds(lambda: step(cached))
-    on_the_fly = median_seconds(lambda: step(encoder(images.flatten(0, 1)).unflatten(0, (batch, p.n_obs_steps))))
+    def cached_and_on_the_fly_seconds():
+        return (median_seconds(lambda: step(cached)),
+                median_seconds(lambda: step(encoder(images.flatten(0, 1)).unflatten(0, (batch, p.n_obs_steps)))))
+
+    on_cached, on_the_fly = cached_and_on_the_fly_seconds()
     benchmark.extra_info.update(batch=batch, cached_samples_per_s=batch / on_cached,
                                 on_the_fly_samples_per_s=batch / on_the_fly, speedup=on_the_fly / on_cached)
     benchmark.pedantic(step, args=(cached,), rounds=3, warmup_rounds=1)
     print(f"\ntraining samples/s: cached tokens {batch / on_cached:.1f}, encoder on the fly {batch / on_the_fly:.1f} "
           f"({on_the_fly / on_cached:.1f}x)")
     gate.check(benchmark, "cached_tokens_speedup", on_the_fly / on_cached,  # the frozen encoder off the step
-               measure_again=lambda: median_seconds(lambda: step(encoder(images.flatten(0, 1)).unflatten(0, (batch, p.n_obs_steps))))
-               / median_seconds(lambda: step(cached)))
+               measure_again=lambda: (lambda s: s[1] / s[0])(cached_and_on_the_fly_seconds()))

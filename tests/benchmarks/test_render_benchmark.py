@@ -65,8 +65,10 @@ def test_default_metaworld_render_rgb(benchmark, default_env):
 @pytest.mark.benchmark(group="render")
 def test_fast_render_speedup_over_default(benchmark, fast_rig, default_env):
     rig, data = fast_rig
-    default_ms = _median_ms(default_env.render)
-    fast_ms = _median_ms(lambda: rig.render(data, depth=False))
+    def default_and_fast_ms():
+        return _median_ms(default_env.render), _median_ms(lambda: rig.render(data, depth=False))
+
+    default_ms, fast_ms = default_and_fast_ms()
     fast_with_depth_ms = _median_ms(lambda: rig.render(data, depth=True))
     benchmark.extra_info.update(default_ms=default_ms, fast_ms=fast_ms, fast_with_depth_ms=fast_with_depth_ms,
                                 speedup=default_ms / fast_ms, image_size=SIZE)
@@ -74,4 +76,4 @@ def test_fast_render_speedup_over_default(benchmark, fast_rig, default_env):
     print(f"\nrender per {SIZE}px frame: default {default_ms:.1f} ms, fast {fast_ms:.1f} ms "
           f"({default_ms / fast_ms:.1f}x), fast rgb+depth {fast_with_depth_ms:.1f} ms")
     gate.check(benchmark, "fast_render_speedup", default_ms / fast_ms,
-               measure_again=lambda: _median_ms(default_env.render) / _median_ms(lambda: rig.render(data, depth=False)))
+               measure_again=lambda: (lambda ms: ms[0] / ms[1])(default_and_fast_ms()))
