@@ -5,7 +5,9 @@ it. For each cell whose result is not yet under --out, the stages run in order w
 and their outputs under --work: demos and (for methods that read them) tokens once per task, then train
 and eval. A finished cell's eval and train metrics are copied to --out/<method>/<task>.json and, with
 --commit, committed at once, so a stop loses at most the cell in progress; a killed train stage resumes
-from its checkpoint when the same --work is used again. Cells already under --out are never recomputed.
+from its checkpoint when the same --work is used again. Cells already under --out are never recomputed. With --parallel-seeds a cell's training seeds train as one
+process each, side by side (one torch thread each; each its own log under <work>/logs/), before the train
+stage collects their finished runs: two seeds on two cores take the time of one.
 
     .venv/bin/python scripts/campaign.py --params results/ten-task/budget-params.yaml \\
         --out results/ten-task/budget --work data/ten-task/budget --commit --hours 2
@@ -20,6 +22,8 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -50,7 +54,47 @@ def run_stage(argv: list[str], log) -> None:
     print(f"campaign: {argv[0]} done in {time.time() - started:.0f} s", file=log, flush=True)
 
 
-def run_cell(method: str, task: str, profile: str, work: Path, log) -> dict:
+def seed_profiles(profile: str, work: Path) -> list[Path]:
+    """One copy of the profile per training seed, each training that seed alone on one thread. The train stage's
+    checkpoints are keyed by settings that leave seeds and threads out, so the profile's own train stage later
+    finds each seed's run finished and only collects it."""
+    params = yaml.safe_load((ROOT / profile).read_text())
+    seeds = params["train"]["seeds"]
+    folder = work / "profiles"
+    folder.mkdir(parents=True, exist_ok=True)
+    copies = []
+    for seed in seeds:
+        params["train"] = {**params["train"], "seeds": [seed], "threads": 1}
+        copy = folder / f"{Path(profile).stem}.seed_{seed}.yaml"
+        copy.write_text(f"# {profile} training seed {seed} alone (scripts/campaign.py --parallel-seeds)\n"
+                        + yaml.safe_dump(params, sort_keys=False))
+        copies.append(copy)
+    return copies
+
+
+def train_seeds_side_by_side(argv: list[str], profile: str, work: Path, name: str, log) -> None:
+    """The train stage once per seed profile, all at once, each process logging to its own file."""
+    runs = []
+    for copy in seed_profiles(profile, work):
+        seed_log = work / "logs" / f"{name}.{copy.stem.rsplit('.', 1)[1]}.log"
+        seed_log.parent.mkdir(parents=True, exist_ok=True)
+        records = ["--details", str(work / "details" / "train-seeds" / f"{name}.{copy.stem}.json"),
+                   "--metrics", str(work / "metrics" / "train-seeds" / f"{name}.{copy.stem}.json")]
+        command = list(argv)
+        command[command.index("--params") + 1] = str(copy)
+        command += records
+        print(f"campaign: {' '.join(command)} > {seed_log}", file=log, flush=True)
+        env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+        with open(seed_log, "a") as out:
+            runs.append((seed_log, subprocess.Popen([sys.executable, *command], cwd=ROOT, env=env, stdout=out,
+                                                    stderr=subprocess.STDOUT)))
+    failed = [(path, run.wait()) for path, run in runs]
+    failed = [f"{path} (exit {code})" for path, code in failed if code]
+    if failed:
+        raise SystemExit(f"campaign: training seeds failed; see {', '.join(failed)}")
+
+
+def run_cell(method: str, task: str, profile: str, work: Path, log, parallel_seeds: bool = False) -> dict:
     """The stages of one cell, laid out under `work` as dvc.yaml lays them out under the project; returns
     the eval record with the training record beside it."""
     demos, tokens, models = work / "demos" / f"{task}.zarr", work / "tokens" / f"{task}.zarr", work / "models" / method / task
@@ -69,8 +113,10 @@ def run_cell(method: str, task: str, profile: str, work: Path, log) -> dict:
                   log)
     token_args = ["--tokens", str(tokens)] if reads_tokens else []
     started = time.time()
-    run_stage(["stages/train.py", *common, "--method", method, "--demos", str(demos), *token_args,
-               "--models", str(models), *outputs("train", f"{method}/{task}")], log)
+    train = ["stages/train.py", *common, "--method", method, "--demos", str(demos), *token_args, "--models", str(models)]
+    if parallel_seeds:
+        train_seeds_side_by_side(train, profile, work, f"{method}-{task}", log)
+    run_stage([*train, *outputs("train", f"{method}/{task}")], log)
     train_s = time.time() - started
     run_stage(["stages/eval.py", *common, "--method", method, "--demos", str(demos), *token_args, "--models", str(models),
                "--videos", str(work / "videos" / method / task), *outputs("eval", f"{method}/{task}")], log)
@@ -79,6 +125,7 @@ def run_cell(method: str, task: str, profile: str, work: Path, log) -> dict:
     result["train_stage_wall_s"] = train_s
     result["cell_wall_s"] = time.time() - started
     result["machine"] = machine()
+    result["parallel_seeds"] = parallel_seeds
     return result
 
 
@@ -113,6 +160,8 @@ def main() -> int:
     parser.add_argument("--cells", nargs="*", help="method:task cells to run (default: every cell of the profile)")
     parser.add_argument("--hours", type=float, default=None, help="start no new cell after this many hours")
     parser.add_argument("--commit", action="store_true", help="commit each finished cell")
+    parser.add_argument("--parallel-seeds", action="store_true",
+                        help="train each cell's seeds as one process each, side by side, one thread each")
     parser.add_argument("--log", type=Path, default=None, help="stage output (default: <work>/campaign.log)")
     args = parser.parse_args()
 
@@ -131,7 +180,7 @@ def main() -> int:
                 print(f"campaign: {args.hours} h spent; stopping before {method}:{task}")
                 break
             print(f"campaign: {method}:{task} ...", flush=True)
-            result = run_cell(method, task, str(args.params), args.work, log)
+            result = run_cell(method, task, str(args.params), args.work, log, args.parallel_seeds)
             result["profile"] = str(args.params)
             out.parent.mkdir(parents=True, exist_ok=True)
             tmp = out.with_name(f"{out.name}.{os.getpid()}.tmp")

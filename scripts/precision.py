@@ -89,7 +89,8 @@ def write_profile(spec: dict, lever: str, budgets: dict, path: Path) -> list[str
     return tasks
 
 
-def run(lever: str, methods: list[str], hours: float | None, commit: bool, only_tasks: list[str] | None = None) -> int:
+def run(lever: str, methods: list[str], hours: float | None, commit: bool, only_tasks: list[str] | None = None,
+        parallel_seeds: bool = False) -> int:
     spec = levers()
     if lever not in spec["levers"]:
         sys.exit(f"precision: unknown lever {lever!r}; levers.yaml has {sorted(spec['levers'])}")
@@ -103,7 +104,7 @@ def run(lever: str, methods: list[str], hours: float | None, commit: bool, only_
         return 0
     argv = [sys.executable, "scripts/campaign.py", "--params", str(profile), "--out", str(FOLDER / lever),
             "--work", str(work), "--cells", *cells, *(["--hours", str(hours)] if hours else []),
-            *(["--commit"] if commit else [])]
+            *(["--commit"] if commit else []), *(["--parallel-seeds"] if parallel_seeds else [])]
     if commit:
         subprocess.run(["git", "add", str(profile)], cwd=ROOT, check=True)
         if subprocess.run(["git", "diff", "--cached", "--quiet", "--", str(profile)], cwd=ROOT).returncode:
@@ -220,10 +221,13 @@ def main() -> int:
     runner.add_argument("--tasks", nargs="+", help="only these of the lever's tasks")
     runner.add_argument("--hours", type=float, help="start no new cell after this many hours")
     runner.add_argument("--no-commit", action="store_true", help="keep finished cells uncommitted")
+    runner.add_argument("--parallel-seeds", action="store_true",
+                        help="train the two seeds side by side, one core each (when nothing else runs)")
     sub.add_parser("summary", help="levers.{json,md,png} and summary.json from the finished cells")
     args = parser.parse_args()
     if args.command == "run":
-        return run(args.lever, args.methods, args.hours, commit=not args.no_commit, only_tasks=args.tasks)
+        return run(args.lever, args.methods, args.hours, commit=not args.no_commit, only_tasks=args.tasks,
+                   parallel_seeds=args.parallel_seeds)
     spec, result, out = levers(), table(), ROOT / FOLDER
     (out / "levers.json").write_text(json.dumps(result, indent=2) + "\n")
     (out / "summary.json").write_text(json.dumps(summary_of(spec, result), indent=2) + "\n")
