@@ -27,6 +27,7 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+from vggtdp import machine  # noqa: E402
 from vggtdp.config import load_params  # noqa: E402
 from vggtdp.policies.methods import METHODS  # noqa: E402
 
@@ -124,20 +125,9 @@ def run_cell(method: str, task: str, profile: str, work: Path, log, parallel_see
     result["train"] = json.loads((records["train"][0] / method / f"{task}.json").read_text())
     result["train_stage_wall_s"] = train_s
     result["cell_wall_s"] = time.time() - started
-    result["machine"] = machine()
+    result["machine"] = machine.describe()
     result["parallel_seeds"] = parallel_seeds
     return result
-
-
-def machine() -> dict:
-    """The CPU a cell ran on: its wall times mean something only beside it (an AVX2-only CPU trains VGGT-DP's
-    default about 2x slower than an AMX one)."""
-    import torch
-
-    info = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else ""
-    model = next((line.split(":", 1)[1].strip() for line in info.splitlines() if line.startswith("model name")), None)
-    return {"cpu": model, "amx": " amx_bf16" in info, "cpu_capability": torch.backends.cpu.get_cpu_capability(),
-            "cores": os.cpu_count()}
 
 
 def commit(paths: list[Path], message: str) -> None:

@@ -34,6 +34,7 @@ import platform
 import re
 import shutil
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -44,6 +45,8 @@ import yaml
 import zarr
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from vggtdp.machine import describe as describe_machine  # noqa: E402
 TINY_SOURCE = "b9225f5"  # tests/test_pipeline.py at the last commit before the redesign
 TASK = "reach-v3"
 STORES = (f"data/demos/{TASK}.zarr", f"data/tokens/{TASK}.zarr")
@@ -220,10 +223,7 @@ def compare_pretraining(a: dict, b: dict) -> dict:
 
 
 def machine() -> dict:
-    lscpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
-    model = re.search(r"Model name:\s*(.+)", lscpu)
-    return {"cpu": model.group(1).strip() if model else None, "cpu_capability": torch.backends.cpu.get_cpu_capability(),
-            "cores": os.cpu_count(), "python": platform.python_version(), "torch": torch.__version__,
+    return {**describe_machine(), "python": platform.python_version(), "torch": torch.__version__,
             "zarr": zarr.__version__, "dvc": subprocess.run([str(ROOT / ".venv" / "bin" / "dvc"), "--version"],
                                                             capture_output=True, text=True).stdout.strip()}
 

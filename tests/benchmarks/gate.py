@@ -20,31 +20,23 @@ the figure and says "not gated". Rebuild the reference from saved runs (each a p
 
 from __future__ import annotations
 
-import functools
 import json
 import statistics
 import subprocess
 import sys
 from pathlib import Path
 
+from vggtdp import machine
+from vggtdp.machine import cpu_name  # noqa: F401  (tests/conftest.py names the .benchmarks folder by it)
+
 REFERENCE = Path(__file__).with_name("reference.json")
 MIN_MARGIN = 0.15  # no limit closer to the reference than this, however quiet the clean runs were
 MAX_MARGIN = 0.5  # nor further than this: a limit at or under zero (DP's ratio on an AVX2 CPU spread 0.29-0.55) could never fail
 
 
-@functools.cache
 def cpu_kind() -> str:
-    import torch
-
-    return torch.backends.cpu.get_cpu_capability()
-
-
-@functools.cache
-def cpu_name() -> str:
-    """`lscpu`'s model name, with AMX when the CPU has it (bf16 speed differs 12-35x between the kinds)."""
-    info = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else ""
-    model = next((line.split(":", 1)[1].strip() for line in info.splitlines() if line.startswith("model name")), "?")
-    return f"{model}{' with AMX' if ' amx_bf16' in info else ''}"
+    """The reference's key: torch's CPU capability (AVX512 on the AMX machines here, AVX2 on the others)."""
+    return machine.describe()["cpu_capability"]
 
 
 def _reference() -> dict:
