@@ -5,8 +5,8 @@ it. For each cell whose result is not yet under --out, the stages run in order w
 and their outputs under --work: demos and (for methods that read them) tokens once per task, then train
 and eval. A finished cell's eval and train metrics are copied to --out/<method>/<task>.json and, with
 --commit, committed at once, so a stop loses at most the cell in progress; a killed train stage resumes
-from its checkpoint when the same --work is used again. Cells already under --out are never recomputed. With --parallel-seeds a cell's training seeds train as one
-process each, side by side (one torch thread each; each its own log under <work>/logs/), before the train
+from its checkpoint when the same --work is used again. Cells already under --out are never recomputed.
+With --parallel-seeds a cell's training seeds train as one process each, side by side (one torch thread each; each its own log under <work>/logs/), before the train
 stage collects their finished runs: two seeds on two cores take the time of one.
 
     .venv/bin/python scripts/campaign.py --params results/ten-task/budget-params.yaml \\
@@ -55,7 +55,7 @@ def run_stage(argv: list[str], log) -> None:
     print(f"campaign: {argv[0]} done in {time.time() - started:.0f} s", file=log, flush=True)
 
 
-def seed_profiles(profile: str, work: Path) -> list[Path]:
+def seed_profiles(profile: str, work: Path) -> list[tuple[int, Path]]:
     """One copy of the profile per training seed, each training that seed alone on one thread. The train stage's
     checkpoints are keyed by settings that leave seeds and threads out, so the profile's own train stage later
     finds each seed's run finished and only collects it."""
@@ -69,15 +69,15 @@ def seed_profiles(profile: str, work: Path) -> list[Path]:
         copy = folder / f"{Path(profile).stem}.seed_{seed}.yaml"
         copy.write_text(f"# {profile} training seed {seed} alone (scripts/campaign.py --parallel-seeds)\n"
                         + yaml.safe_dump(params, sort_keys=False))
-        copies.append(copy)
+        copies.append((seed, copy))
     return copies
 
 
 def train_seeds_side_by_side(argv: list[str], profile: str, work: Path, name: str, log) -> None:
     """The train stage once per seed profile, all at once, each process logging to its own file."""
     runs = []
-    for copy in seed_profiles(profile, work):
-        seed_log = work / "logs" / f"{name}.{copy.stem.rsplit('.', 1)[1]}.log"
+    for seed, copy in seed_profiles(profile, work):
+        seed_log = work / "logs" / f"{name}.seed_{seed}.log"
         seed_log.parent.mkdir(parents=True, exist_ok=True)
         records = ["--details", str(work / "details" / "train-seeds" / f"{name}.{copy.stem}.json"),
                    "--metrics", str(work / "metrics" / "train-seeds" / f"{name}.{copy.stem}.json")]
