@@ -22,7 +22,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from vggtdp.config import PAPER_TASKS, TASKS_WITHOUT_PHASE_FLAGS  # noqa: E402
-from vggtdp.evaluation.protocol import intervals_overlap  # noqa: E402
+from vggtdp.evaluation.protocol import intervals_overlap, wilson_interval  # noqa: E402
 from vggtdp.outputs import save_figure  # noqa: E402
 from vggtdp.report.results import PAPER, method_label  # noqa: E402
 
@@ -70,8 +70,17 @@ def table(folder: Path) -> dict:
     complete = [t for t in tasks if set(tasks[t]) == set(METHODS)]
     average = {m: round(100 * sum(tasks[t][m]["successes"] / tasks[t][m]["episodes"] for t in complete) / len(complete), 1)
                if complete else None for m in METHODS}
-    return {"tasks": tasks, "average_over_complete_tasks": average, "complete_tasks": complete,
+    pooled = {m: _pooled([tasks[t][m] for t in complete]) for m in METHODS} if complete else {}
+    return {"tasks": tasks, "average_over_complete_tasks": average, "pooled_over_complete_tasks": pooled,
+            "complete_tasks": complete,
             "cells_done": sum(len(c) for c in tasks.values()), "cells_total": len(PAPER_TASKS) * len(METHODS)}
+
+
+def _pooled(cells: list[dict]) -> dict:
+    """The check-seed episodes of several cells as one score (equal episodes per cell: its rate is the average)."""
+    successes, episodes = sum(c["successes"] for c in cells), sum(c["episodes"] for c in cells)
+    return {"successes": successes, "episodes": episodes,
+            "ci95": [round(v, 4) for v in wilson_interval(successes, episodes)]}
 
 
 def _apart(cells: dict) -> list[str]:
@@ -106,9 +115,13 @@ def markdown(result: dict) -> str:
             row.append("-" if paper is None else f"{paper[0]:g} ± {paper[1]:g}")
         row.append("; ".join(_apart(cells)) or "none")
         lines.append("| " + " | ".join(row) + " |")
-    avg = result["average_over_complete_tasks"]
-    lines += ["", f"Average over the {len(result['complete_tasks'])} tasks every method has run: "
-              + (", ".join(f"{method_label(m)} {avg[m]} %" for m in METHODS) if result["complete_tasks"] else "none yet")
+    pooled = result["pooled_over_complete_tasks"]
+    average = ("none yet" if not result["complete_tasks"] else
+               ", ".join(f"{method_label(m)} {result['average_over_complete_tasks'][m]} % ({p['successes']}/{p['episodes']} "
+                         f"[{100 * p['ci95'][0]:.0f}-{100 * p['ci95'][1]:.0f}])" for m, p in pooled.items())
+               + "; outside the intervals: " + ("; ".join(_apart(pooled)) or "none"))
+    lines += ["", f"Average over the {len(result['complete_tasks'])} tasks every method has run ({', '.join(result['complete_tasks'])}), "
+              f"their check-seed episodes pooled, 95 % Wilson interval: {average}"
               + f" (the paper's over ten: {', '.join(f'{method_label(m)} {v}' for m, v in PAPER['average'].items())}).",
               "", "Commits and wall times per cell: results.json.", "", "![success](success.png)", ""]
     phases = _phase_rows(result)

@@ -40,6 +40,18 @@ def test_the_failure_table_gives_a_goal_distance_only_where_the_simulator_report
     assert reach == "| reach-v3 | DP | 4 | - | - | 1 | 15.2 |"
 
 
+def test_the_average_pools_the_tasks_every_method_ran_with_an_interval():
+    script = _script()
+    cells = [{"successes": 30, "episodes": 50}, {"successes": 10, "episodes": 50}]
+    pooled = script._pooled(cells)
+    assert (pooled["successes"], pooled["episodes"]) == (40, 100)
+    assert pooled["ci95"][0] < 0.4 < pooled["ci95"][1]
+    apart = script._apart({"vggt_dp": script._pooled([{"successes": 50, "episodes": 150}]),
+                           "dp": script._pooled([{"successes": 17, "episodes": 150}]),
+                           "dp3": script._pooled([{"successes": 20, "episodes": 150}])})
+    assert apart == ["VGGT-DP > DP", "VGGT-DP > DP3"]
+
+
 @pytest.mark.parametrize("profile", sorted(p.relative_to(PROJECT_ROOT).as_posix() for p in [
     *FOLDER.glob("*params.yaml"), *(PROJECT_ROOT / "results" / "precision" / "profiles").glob("*.yaml")]))
 def test_every_committed_campaign_profile_still_loads(profile):
