@@ -7,7 +7,8 @@ and eval. A finished cell's eval and train metrics are copied to --out/<method>/
 --commit, committed at once, so a stop loses at most the cell in progress; a killed train stage resumes
 from its checkpoint when the same --work is used again. Cells already under --out are never recomputed.
 With --parallel-seeds a cell's training seeds train as one process each, side by side (one torch thread
-each, each its own log under <work>/logs/), before the train stage collects their finished runs: two seeds on two cores take the time of one.
+each, each its own log under <work>/logs/), before the train stage collects their finished runs: two seeds
+on two cores take the time of one.
 
     .venv/bin/python scripts/campaign.py --params results/ten-task/budget-params.yaml \\
         --out results/ten-task/budget --work data/ten-task/budget --commit --hours 2
