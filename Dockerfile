@@ -1,7 +1,7 @@
 # An image with the project's dependencies that runs any pipeline stage of a mounted git clone.
 # Build and run it with scripts/container.sh (docker or podman; see its header), or by hand:
 #   docker build -t vggtdp .
-#   docker run --rm -v "$PWD:$PWD" -w "$PWD" -e PYTHONPATH="$PWD" vggtdp dvc repro demos@reach-v3
+#   docker run --rm -v "$PWD:$PWD" -w "$PWD" -e PYTHONPATH="$PWD" vggtdp dvc repro demos@disassemble-v3
 #
 # Build arguments (all optional):
 #   BASE_IMAGE        a Debian bookworm image; with or without python3 (a plain debootstrap of bookworm works:

@@ -1,14 +1,15 @@
 # Every knob of the pipeline. Parsed and validated by vggtdp/config.py (its dataclasses document each key).
 # Per-task overrides of `demos` go under the task's name, and `train_steps`, the task's training budget in
 # optimizer steps (null: train.epochs); changing one reruns only that task's stages.
-# The CPU default runs two of the paper's ten tasks for the three methods (about 45 minutes on 2 cores:
-# reach, and stick-pull, the viewpoint task); the others as experiments, e.g. all ten (see README):
-#   dvc exp run -S '+tasks.pick-out-of-hole-v3={}' -S '+tasks.disassemble-v3={}' -S '+tasks.peg-unplug-side-v3={}' \
-#     -S '+tasks.shelf-place-v3={}' -S '+tasks.soccer-v3={}' -S '+tasks.sweep-into-v3={}' -S '+tasks.hand-insert-v3={}' \
-#     -S '+tasks.pick-place-v3={}'
+# The CPU default is a slice of the ten-task campaign (results/ten-task): disassemble at the campaign's budget
+# (1,000 steps) for VGGT-DP, DP and the state policy, the one slice where the methods lie apart outside the
+# intervals at CPU scale (about 50 minutes on a 2-core AVX2-only CPU with setup). Others as experiments, e.g.
+# DP3 too (`pipeline` names what runs; every method's knobs stay under `methods`), or another task:
+#   dvc exp run -S 'pipeline.demo_methods=[dp,dp3,state]'
+#   dvc exp run -S '+tasks.pick-out-of-hole-v3={train_steps: 2250}'
 tasks:
-  reach-v3: {}
-  stick-pull-v3: {}
+  disassemble-v3:
+    train_steps: 1000        # the ten-task campaign's budget for it (results/ten-task/budget)
 
 env:
   cameras: [corner, corner2, corner3]   # the V views every method records
@@ -102,9 +103,12 @@ methods:                     # a method = an observation encoder and its setting
   state:                     # the ceiling: MetaWorld's full 39-d state (object and goal positions included),
     feature_dim: 64          # same U-Net, trainer and evaluator; a visual method should approach it
 
-pipeline:                    # the stage family of each method, by what it reads (every method in exactly one):
+pipeline:                    # the methods that run, by the stage family that reads what they read (a method
+                             # under `methods` in neither list is configured but not run, as DP3 in the CPU default)
   token_methods: [vggt_dp]   # train_on_tokens@ / eval_on_tokens@: depend on data/tokens and the encoder
-  demo_methods: [dp, dp3, state]  # train@ / eval@: the demo store only (an encoder change leaves them up to date)
+  demo_methods: [dp, state]  # train@ / eval@: the demo store only (an encoder change leaves them up to date)
+                             # DP3 too: [dp, dp3, state] (its training is the slowest: about 15 more minutes at
+                             # 1,000 steps, beyond the default's hour)
 
 train:                       # paper: 3000 epochs, batch 128, lr 1e-4, 500 warm-up steps
   epochs: 20
@@ -127,13 +131,14 @@ train:                       # paper: 3000 epochs, batch 128, lr 1e-4, 500 warm-
 eval:                        # the paper's protocol (every 200 epochs, 20 episodes, top-5 mean)
   n_episodes: 20
   max_steps: 200
-  every_epochs: 20           # an EMA snapshot is evaluated every this many epochs (CPU default: the final one)
-  snapshots: null            # N: N evenly spaced snapshots instead (a task's train_steps sets its epochs)
-  top_k: 5
+  every_epochs: 20           # an EMA snapshot is evaluated every this many epochs (with snapshots: null)
+  snapshots: 1               # N evenly spaced snapshots, the last at the end of training (1: the final one, so
+                             # nothing is chosen on the protocol seeds); null: one every every_epochs
+  top_k: 1                   # paper: the mean of the 5 best snapshots
   n_envs: 2                  # parallel env processes
   seed: 100000               # evaluation episode seeds, disjoint from the demo seeds
   demo_episodes: 10          # the best snapshot also replays this many of its demo seeds (0: off) ...
-  check_episodes: 10         # ... and this many check seeds from check_seed, on which nothing was chosen
+  check_episodes: 50         # ... and this many check seeds from check_seed, on which nothing was chosen
   check_seed: 200000
   diagnostics: true          # the best snapshot's condition probed and run open loop (needs probe@<task>)
   video_episodes: 4          # the first 4 episodes of every snapshot, rendered every step -> videos/<method>/<task>/*.gif
@@ -142,7 +147,7 @@ eval:                        # the paper's protocol (every 200 epochs, 20 episod
   threads: 1
 
 viewpoint:                   # per-step camera orientation noise of +-degrees (paper: stick-pull)
-  task: stick-pull-v3
+  task: disassemble-v3
   method: vggt_dp
   degrees: [0, 5, 10, 15]
   cameras: null              # null: every camera the policy sees

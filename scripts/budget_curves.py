@@ -34,10 +34,11 @@ FLOOR = 1000  # steps: no method is judged before the visual ones can learn
 # The ten-task campaign's settings over params.yaml: five evenly spaced snapshots scored on the 20 protocol
 # seeds (the paper's top-5), the shipped (best) snapshot on 50 check seeds nothing was chosen on, no demo
 # replays, diagnostics or videos (the table reads none of them); one training thread, so two cells can share
-# the two cores.
+# the two cores; all four methods (the CPU default leaves DP3 out).
 PROFILE = {"eval": {"snapshots": 5, "top_k": 5, "demo_episodes": 0, "check_episodes": 50, "diagnostics": False,
                     "video_episodes": 0},
-           "train": {"threads": 1}}
+           "train": {"threads": 1},
+           "pipeline": {"token_methods": ["vggt_dp"], "demo_methods": ["dp", "dp3", "state"]}}
 
 
 def curve(cell: dict) -> list[dict]:

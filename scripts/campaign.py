@@ -35,14 +35,14 @@ from vggtdp.policies.methods import METHODS  # noqa: E402
 
 def cells(params, only: list[str] | None) -> list[tuple[str, str]]:
     """(method, task) in the profile's order: task by task, so a batch finishes whole tasks."""
-    every = [(m, t) for t in params.tasks for m in params.methods]
+    every = [(m, t) for t in params.tasks for m in params.run_methods]
     if not only:
         return every
     wanted = {tuple(c.split(":")) for c in only}
     unknown = wanted - set(every)
     if unknown:
         sys.exit(f"campaign: cells {sorted(':'.join(c) for c in unknown)} are not in the profile "
-                 f"(method:task; methods {sorted(params.methods)}, tasks {sorted(params.tasks)})")
+                 f"(method:task; methods that run {params.run_methods}, tasks {sorted(params.tasks)})")
     return [c for c in every if c in wanted]
 
 

@@ -3,7 +3,7 @@
 #
 #   scripts/container.sh build [--force] [BUILD-OPTIONS...]  build $VGGTDP_IMAGE; skipped when the image was built
 #                                           from the same inputs (label vggtdp.inputs), unless --force
-#   scripts/container.sh run CMD [ARGS...]  run CMD in the image, in this clone, e.g. `run dvc repro demos@reach-v3`
+#   scripts/container.sh run CMD [ARGS...]  run CMD in the image, in this clone, e.g. `run dvc repro demos@disassemble-v3`
 #   scripts/container.sh base               make localhost/debian:bookworm with debootstrap (root, Debian host)
 #   scripts/container.sh engine             print the engine in use and its version; fails, saying why, if none works
 #   scripts/container.sh inputs-hash        the hash of the build inputs that `build` labels the image with

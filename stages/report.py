@@ -25,7 +25,7 @@ def main() -> int:
     parser.add_argument("--curves", required=True, help="the learning curves to write (DVC plot data)")
     parser.add_argument("--out-dir", required=True)
     args, params = parse(parser)
-    tasks, methods = list(params.tasks), list(params.methods)
+    tasks, methods = list(params.tasks), params.run_methods
     out = Path(args.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     table = results_table(tasks, methods, Path(args.eval_dir))
@@ -39,9 +39,13 @@ def main() -> int:
     notes = [f"VGGT encoder: `{params.encoder.arch}` with weights {', '.join(sorted(weights)) or 'n/a'}"
              + (" (random: no pretrained geometry)" if any(w.startswith("random") for w in weights) else
                 " (from `encoder.checkpoint`: " + str(params.encoder.checkpoint) + ")"),
-             f"{params.eval.n_episodes} episodes per evaluation, up to {params.eval.max_steps} steps; EMA snapshots "
-             f"every {params.eval.every_epochs} of {params.train.epochs} epochs; top-{params.eval.top_k}; "
-             f"training seeds {params.train.seeds}; U-Net down_dims {params.policy.down_dims}.",
+             f"{params.eval.n_episodes} episodes per evaluation, up to {params.eval.max_steps} steps; training "
+             + ", ".join(f"{t}: {c.train_steps} steps" if c.train_steps else f"{t}: {params.train.epochs} epochs"
+                         for t, c in params.tasks.items())
+             + "; " + (f"EMA snapshots every {params.eval.every_epochs} epochs and the last" if params.eval.snapshots
+                       is None else f"{params.eval.snapshots} evenly spaced EMA snapshot(s), the last at the end")
+             + f"; top-{params.eval.top_k}; training seeds {params.train.seeds}; U-Net down_dims "
+               f"{params.policy.down_dims}.",
              "The paper's numbers come from MetaWorld v2 (mujoco-py) and its GPU-scale training; ours from v3 at "
              "the scale in params.yaml."]
     write_json(out / "results.json", {"table": table, "viewpoint": viewpoint, "notes": notes, "column_labels": labels,

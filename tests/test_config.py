@@ -14,7 +14,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def test_project_params_parse_into_typed_sections():
     params = load_params(ROOT / "params.yaml")
-    assert set(params.tasks) <= set(PAPER_TASKS) and "stick-pull-v3" in params.tasks  # the viewpoint task
+    assert set(params.tasks) <= set(PAPER_TASKS) and params.viewpoint.task in params.tasks
     assert params.env.image_size == 112 and params.env.cameras == ["corner", "corner2", "corner3"]
     assert params.demos.n_episodes == 10
     assert (params.policy.horizon, params.policy.n_obs_steps, params.policy.n_action_steps) == (16, 2, 8)
@@ -79,8 +79,8 @@ def test_task_override_applies_only_to_that_task():
 
 
 def test_bad_task_override_names_the_task_key():
-    with pytest.raises(ConfigError, match=r"tasks\.reach-v3\.n_episodes"):
-        parse_params(_with("tasks.reach-v3.n_episodes", 0))
+    with pytest.raises(ConfigError, match=r"tasks\.disassemble-v3\.n_episodes"):
+        parse_params(_with("tasks.disassemble-v3.n_episodes", 0))
 
 
 DEFAULT = yaml.safe_load((ROOT / "params.yaml").read_text())
@@ -149,7 +149,7 @@ BAD_INPUTS = [
     ("negative diagnose seed", _with("diagnose.seed", -5), "diagnose.seed", ">= 0"),
     ("negative probe seed", _with("pretrain.probe.seed", -1), "pretrain.probe.seed", ">= 0"),
     ("negative init seed", _with("pretrain.init_seed", -1), "pretrain.init_seed", ">= 0"),
-    ("more demo replays than demos", _with("eval.demo_episodes", 11), "eval.demo_episodes", "reach-v3's demos (10)"),
+    ("more demo replays than demos", _with("eval.demo_episodes", 11), "eval.demo_episodes", "'s demos (10)"),
     ("viewpoint angle beyond 180", _with("viewpoint.degrees", [0, 200]), "viewpoint.degrees", "[0, 180]"),
     ("repeated depth layer", _with("pretrain.depth_layers", [0, 0]), "pretrain.depth_layers", "no duplicates"),
     # the key at fault, not the one checked beside it

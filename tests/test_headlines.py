@@ -35,7 +35,7 @@ def test_the_default_pipelines_metrics_hold_at_most_60_values():
     grid = [{"n_obs_steps": t, "batch_size": b, "speedup": 1.0} for t in p.bench.n_obs_steps for b in p.bench.batch_sizes]
     report = {"pretrained": {"depth_abs_rel": 0.1, "rotation_error_deg_median": 1.0},
               "probe": {"pretrained": {"mean_r2": 0.9}}}
-    total = (len(p.tasks) * per_task + len(p.tasks) * len(p.methods) * per_cell
+    total = (len(p.tasks) * per_task + len(p.tasks) * len(p.run_methods) * per_cell
              + len(headlines.viewpoint([{"degrees": d, "success": 0.5} for d in p.viewpoint.degrees]))
              + len(headlines.bench(grid, p.policy.n_obs_steps)) + len(headlines.pretrain(report)))
     assert total <= 60, total

@@ -60,9 +60,17 @@ def test_a_new_method_is_one_declaration_plus_its_params_entry(toy_method, synth
     assert [e.seed for e in summary.episodes] == [100000, 100001] and summary.env_steps > 0
 
 
-def test_a_method_left_out_of_its_stage_family_is_named(toy_method):
+def test_a_method_in_the_wrong_stage_family_is_named(toy_method):
     from vggtdp.config import ConfigError
 
-    with pytest.raises(ConfigError, match=r"`pipeline.demo_methods` .* must list gripper_only"):
-        _params({**SMALL, "methods": {toy_method: {}}, "pipeline": {"token_methods": [], "demo_methods": []},
+    with pytest.raises(ConfigError, match=r"`pipeline.token_methods` = 'gripper_only'.*does not read the token store: "
+                                          r"list it under pipeline.demo_methods"):
+        _params({**SMALL, "methods": {toy_method: {}}, "pipeline": {"token_methods": [toy_method], "demo_methods": []},
                  "viewpoint": {"task": "reach-v3", "method": toy_method}})
+
+
+def test_a_method_configured_but_in_no_stage_family_does_not_run(toy_method):
+    params = _params({**SMALL, "methods": {toy_method: {}, "state": {}},
+                      "pipeline": {"token_methods": [], "demo_methods": ["state"]},
+                      "viewpoint": {"task": "reach-v3", "method": "state"}})
+    assert params.run_methods == ["state"] and params.method(toy_method).feature_dim == 8

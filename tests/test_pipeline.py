@@ -33,6 +33,7 @@ TINY = {
     "methods": {"vggt_dp": {"width": 32, "layers": 1, "heads": 2, "condition_dim": 16, "proprio_dim": 16},
                 "dp": {"widths": [8, 16], "feature_dim": 16, "num_keypoints": 8},
                 "dp3": {"out_dim": 16, "state_feature_dim": 16}, "state": {"feature_dim": 16}},
+    "pipeline": {"token_methods": ["vggt_dp"], "demo_methods": ["dp", "dp3", "state"]},  # DP3 too, unlike the default
     "pretrain": {"tasks": ["reach-v3"], "cameras": ["corner", "corner2"], "views_per_scene": 2, "image_size": 56,
                  "episodes_per_task": 2, "heldout_episodes": 1, "frames_per_episode": 2, "max_episode_steps": 10,
                  "workers": 1, "steps": 4, "batch_size": 2, "warmup_steps": 1, "checkpoint_every": 2, "log_every": 2,

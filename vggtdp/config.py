@@ -367,10 +367,11 @@ class PolicyConfig:
 
 @dataclass
 class PipelineConfig:
-    """Which DVC stage family trains and evaluates each method, by what it reads: `train_on_tokens@` and
-    `eval_on_tokens@` depend on the token store and the encoder; `train@`/`eval@` on the demo store only,
-    so an encoder change leaves those methods' results up to date. (DVC cannot compute these lists; they
-    are checked against each method's declaration in vggtdp.methods.)"""
+    """The methods that run, each under the DVC stage family that reads what it reads: `train_on_tokens@`
+    and `eval_on_tokens@` depend on the token store and the encoder; `train@`/`eval@` on the demo store
+    only, so an encoder change leaves those methods' results up to date. (DVC cannot compute these lists;
+    they are checked against each method's declaration in vggtdp.methods.) A method configured under
+    `methods` but in neither list does not run."""
 
     token_methods: list[str] = field(default_factory=lambda: ["vggt_dp"])
     demo_methods: list[str] = field(default_factory=lambda: ["dp", "dp3", "state"])
@@ -564,6 +565,12 @@ class Params:
         from vggtdp.params_rules import check_params  # the rules between sections, each naming its key
 
         check_params(self)
+
+    @property
+    def run_methods(self) -> list[str]:
+        """The methods the pipeline trains and evaluates (`pipeline`), in the order of `methods`."""
+        listed = set(self.pipeline.token_methods) | set(self.pipeline.demo_methods)
+        return [m for m in self.methods if m in listed]
 
     @property
     def encoder_cameras(self) -> list[str]:

@@ -26,16 +26,16 @@ def check_params(params: Params) -> None:
         _check(name in METHODS, f"methods.{name}", name, f"unknown method; choose from {sorted(METHODS)}")
         if not dataclasses.is_dataclass(raw):
             params.methods[name] = convert(METHODS[name].config, raw, f"methods.{name}")
-    for name in params.methods:
-        reads_tokens = METHODS[name].reads_tokens
-        group, other = ("token_methods", "demo_methods") if reads_tokens else ("demo_methods", "token_methods")
-        _check(name in getattr(params.pipeline, group) and name not in getattr(params.pipeline, other),
-               f"pipeline.{group}", getattr(params.pipeline, group),
-               f"must list {name} (it {'reads' if reads_tokens else 'does not read'} the token store), "
-               f"and pipeline.{other} must not")
-    for group in ("token_methods", "demo_methods"):
+    for group in ("token_methods", "demo_methods"):  # what runs; a method under `methods` in neither does not
         for name in getattr(params.pipeline, group):
             _check(name in params.methods, f"pipeline.{group}", name, f"is not under `methods` {sorted(params.methods)}")
+            reads_tokens = METHODS[name].reads_tokens
+            right = "token_methods" if reads_tokens else "demo_methods"
+            _check(group == right, f"pipeline.{group}", name,
+                   f"{name} {'reads' if reads_tokens else 'does not read'} the token store: list it under "
+                   f"pipeline.{right}")
+    _check(len(params.run_methods) > 0, "pipeline", params.pipeline,
+           f"list at least one of the methods {sorted(params.methods)} under token_methods or demo_methods")
     if params.encoder.cameras is not None:
         _check_cameras("encoder.cameras", params.encoder.cameras, params.env.cameras, "the recorded env.cameras")
     known = set(metaworld_task_names())
@@ -47,8 +47,8 @@ def check_params(params: Params) -> None:
                f"not a MetaWorld v3 env; choose from {sorted(known)}")
     _check(params.viewpoint.task in params.tasks, "viewpoint.task", params.viewpoint.task,
            f"must be one of the pipeline's tasks {sorted(params.tasks)}")
-    _check(params.viewpoint.method in params.methods, "viewpoint.method", params.viewpoint.method,
-           f"must be one of the pipeline's methods {sorted(params.methods)}")
+    _check(params.viewpoint.method in params.run_methods, "viewpoint.method", params.viewpoint.method,
+           f"must be one of the methods that run {params.run_methods} (pipeline)")
     if "dp" in params.methods and params.method("dp").cameras is not None:
         _check_cameras("methods.dp.cameras", params.method("dp").cameras, params.env.cameras,
                        "the recorded env.cameras")

@@ -9,6 +9,7 @@
 default: paper               # the lever whose cells go to summary.json (the paper's design)
 tasks: [reach-v3, stick-pull-v3, pick-out-of-hole-v3]
 base:
+  pipeline: {demo_methods: [dp, dp3, state]}   # every method can run (the CPU default leaves DP3 out)
   train: {seeds: [0, 1], threads: 1}   # one thread each: two campaign processes share the two cores
   encoder: {threads: 1}
   eval: {snapshots: 1, top_k: 1, n_episodes: 20, seed: 500000, demo_episodes: 10, check_episodes: 0,
