@@ -38,7 +38,7 @@ FLOOR = 1000  # steps: no method is judged before the visual ones can learn
 PROFILE = {"eval": {"snapshots": 5, "top_k": 5, "demo_episodes": 0, "check_episodes": 50, "diagnostics": False,
                     "video_episodes": 0},
            "train": {"threads": 1},
-           "pipeline": {"token_methods": ["vggt_dp"], "demo_methods": ["dp", "dp3", "state"]}}
+           "pipeline": {"demo_methods": ["dp", "dp3", "state"]}}
 
 
 def curve(cell: dict) -> list[dict]:

@@ -115,6 +115,8 @@ BAD_INPUTS = [
     ("pruning ratio of 1", _with("methods.vggt_dp.prune_ratio", 1.0), "methods.vggt_dp.prune_ratio", "[0, 1)"),
     ("negative pruning ratio", _with("methods.vggt_dp.prune_ratio", -0.1), "methods.vggt_dp.prune_ratio", "[0, 1)"),
     ("unknown method", {**DEFAULT, "methods": {"dp4": {}}}, "methods.dp4", "unknown method"),
+    ("a pipeline that runs no method", _with("pipeline", {"token_methods": [], "demo_methods": []}), "pipeline",
+     "list at least one of the methods"),
     ("horizon the U-Net cannot halve", _with("policy.horizon", 18), "policy.horizon", "multiple of"),
     ("action steps beyond the horizon", _with("policy.n_action_steps", 16), "policy.n_action_steps",
      "horizon - n_obs_steps + 1 = 15"),
