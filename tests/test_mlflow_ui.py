@@ -74,11 +74,15 @@ def served(tmp_path_factory):
 
 def page(url: str, profile, until: str, tries: int = 3) -> tuple[str, str]:
     """(DOM, visible text) of `url` once headless Chromium has run its scripts, each time with a fresh profile:
-    nothing remembered from an earlier visit decides what opens. A first visit to a new server can end before
-    the page has drawn everything (seen: the charts), so it loads again until `until` shows, `tries` times."""
+    nothing remembered from an earlier visit decides what opens. Under a virtual time budget Chromium draws no
+    frames unless told to run every compositor stage first, and the charts view plots a chart only once it has
+    been drawn on screen (measured: without the flag 9 of 12 visits plotted nothing, with it 18 of 18 plotted).
+    A visit can still end early on a loaded machine, so it loads again until `until` shows, `tries` times."""
     for attempt in range(tries):
         dom = subprocess.run(["chromium", "--headless", "--no-sandbox", "--disable-gpu",
-                              f"--user-data-dir={profile}/{attempt}", "--virtual-time-budget=30000", "--dump-dom", url],
+                              f"--user-data-dir={profile}/{attempt}", "--window-size=1600,1200",
+                              "--run-all-compositor-stages-before-draw", "--virtual-time-budget=30000", "--dump-dom",
+                              url],
                              capture_output=True, text=True, timeout=180).stdout
         text = re.sub(r"\s+", " ", re.sub(r"<[^>]+>", " ", re.sub(r"<(script|style)\b.*?</\1>", " ", dom, flags=re.S)))
         if until in text:
