@@ -271,12 +271,15 @@ def test_a_sweep_runs_as_queued_dvc_experiments_tracked_in_mlflow(project):
         _run(["dvc", "exp", "run", "--queue", "-n", f"prune-{ratio}", "-S", f"methods.vggt_dp.prune_ratio={ratio}"],
              copy, env)
     _run(["dvc", "queue", "start", "-j", "1"], copy, env)
-    deadline = time.monotonic() + 900
-    while time.monotonic() < deadline:
-        status = _run(["dvc", "queue", "status"], copy, env)
-        if "Queued" not in status and "Running" not in status:
-            break
-        time.sleep(5)
+    try:
+        deadline = time.monotonic() + 900
+        while time.monotonic() < deadline:
+            status = _run(["dvc", "queue", "status"], copy, env)
+            if "Queued" not in status and "Running" not in status:
+                break
+            time.sleep(5)
+    finally:  # a test stopped or timed out mid-sweep must not leave the queue's worker training in the background
+        subprocess.run(["dvc", "queue", "stop", "--kill"], cwd=copy, env=env, capture_output=True, timeout=120)
     assert status.count("Success") == 2, status
     shown = subprocess.run(["dvc", "exp", "show", "--json"], cwd=copy, env=env, capture_output=True, text=True,
                            check=True).stdout
