@@ -15,13 +15,13 @@ from vggtdp.policies.methods import build_policy
 
 
 def _episodes(n=100, seed=0):
-    """States whose object position varies between episodes and whose goal z is fixed, and tokens
+    """States whose object position varies between episodes and whose goal z only jitters, and tokens
     [n, V=2, 1 + 4, 16] where one patch of view 0 encodes the object's x and y under a large static part."""
     rng = np.random.default_rng(seed)
     states = np.zeros((n, 39), np.float32)
     states[:, 4:6] = rng.uniform(-0.1, 0.1, (n, 2))
     states[:, 36:38] = rng.uniform(-0.1, 0.1, (n, 2))  # the goal varies, but no feature shows it
-    states[:, 38] = 0.2
+    states[:, 38] = 0.2 + rng.normal(0, 4e-6, n)  # settling jitter, as disassemble's goal height has
     tokens = np.tile(rng.normal(0, 3, (1, 2, 5, 16)), (n, 1, 1, 1)).astype(np.float32)
     tokens += rng.normal(0, 0.001, tokens.shape)
     tokens[:, 0, 2, :2] += 2.0 * states[:, 4:6]
@@ -31,7 +31,7 @@ def _episodes(n=100, seed=0):
 def test_targets_are_what_varies_between_episodes():
     states, _ = _episodes()
     targets = episode_targets(states)
-    assert targets["object"].shape == (100, 2) and targets["goal"].shape == (100, 2)  # goal z is constant: dropped
+    assert targets["object"].shape == (100, 2) and targets["goal"].shape == (100, 2)  # goal z barely moves: dropped
 
 
 def test_the_ridge_probe_finds_the_object_in_the_tokens_and_nothing_of_the_goal():

@@ -15,6 +15,7 @@ from vggtdp.pretraining.probe import RIDGE_LAMBDAS, pixel_features, r2_score, ri
 
 # What differs between episodes, in MetaWorld's 39-d state: the first object's and the goal's position.
 EPISODE_TARGETS = {"object": slice(4, 7), "goal": slice(36, 39)}
+MIN_SPREAD = 1e-4  # metres (std over episodes); the positions that do vary spread by 2-7 cm
 
 
 @torch.no_grad()
@@ -25,11 +26,13 @@ def encode_frames(encoder, rgb: np.ndarray, batch_size: int = 32) -> np.ndarray:
 
 
 def episode_targets(states: np.ndarray) -> dict[str, np.ndarray]:
-    """{name: [N, d]} of the target coordinates that vary between episodes (constant ones say nothing)."""
+    """{name: [N, d]} of the target coordinates that vary between episodes. A coordinate spread over less
+    than MIN_SPREAD says nothing: disassemble's object and goal heights jitter by ~4 um as the simulator
+    settles, and an R^2 over that jitter read -90 in the report."""
     out = {}
     for name, cols in EPISODE_TARGETS.items():
         values = states[:, cols]
-        varying = values.std(0) > 1e-6
+        varying = values.std(0) > MIN_SPREAD
         if varying.any():
             out[name] = values[:, varying]
     return out
