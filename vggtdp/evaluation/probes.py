@@ -28,7 +28,7 @@ def encode_frames(encoder, rgb: np.ndarray, batch_size: int = 32) -> np.ndarray:
 def episode_targets(states: np.ndarray) -> dict[str, np.ndarray]:
     """{name: [N, d]} of the target coordinates that vary between episodes. A coordinate spread over less
     than MIN_SPREAD says nothing: disassemble's object and goal heights jitter by ~4 um as the simulator
-    settles, and an R^2 over that jitter read -90 in the report."""
+    settles, and an R^2 over that jitter read -87 to -97 in the report."""
     out = {}
     for name, cols in EPISODE_TARGETS.items():
         values = states[:, cols]
