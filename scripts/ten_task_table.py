@@ -6,7 +6,9 @@ by scripts/campaign.py): results.json, results.md and success.png beside them.
 Per task and method: the unbiased score (the snapshot the protocol ships, rolled out on check seeds no choice
 was made on) with its 95 % Wilson interval and episodes, the paper's top-5 protocol figure on the protocol
 seeds (`protocol_mean`), and the paper's number. Per task, which pairs of methods lie outside each other's
-intervals; the average over the tasks where every method has a cell; how far each cell's failing check-seed
+intervals; the average over the tasks where every method has a cell, the methods ranked by it, and per pair of
+methods on how many tasks one is above the other outside the intervals (the paper's claim, VGGT-DP > DP3 > DP,
+read cell by cell); how far each cell's failing check-seed
 episodes got (the eval stage's phase table: near the object, grasped, the object moved, the final distance of
 object, or hand, to the goal). Reads nothing but the cells (and the
 paper's numbers in vggtdp/report/paper_results.json), so the table can be rebuilt from what is committed.
@@ -83,6 +85,36 @@ def _pooled(cells: list[dict]) -> dict:
             "ci95": [round(v, 4) for v in wilson_interval(successes, episodes)]}
 
 
+def _rate(cell: dict) -> float:
+    return cell["successes"] / cell["episodes"]
+
+
+def reading(result: dict) -> list[str]:
+    """The table read against the paper's claim: the ranking by the pooled average, and per pair of methods the
+    tasks where one is above the other outside the intervals (the rest lie inside each other's)."""
+    complete, pooled = result["complete_tasks"], result["pooled_over_complete_tasks"]
+    if not complete:
+        return []
+    ours = sorted(METHODS, key=lambda m: -_rate(pooled[m]))
+    paper = sorted(PAPER["average"], key=lambda m: -PAPER["average"][m])
+    lines = [f"Ranked by that average: {' > '.join(method_label(m) for m in ours)} "
+             f"(the paper's: {' > '.join(method_label(m) for m in paper)}).", ""]
+    for a, b in (("vggt_dp", "dp3"), ("vggt_dp", "dp"), ("dp3", "dp"), ("state", "vggt_dp")):
+        above = [t for t in complete if not intervals_overlap(result["tasks"][t][a]["ci95"], result["tasks"][t][b]["ci95"])
+                 and _rate(result["tasks"][t][a]) > _rate(result["tasks"][t][b])]
+        below = [t for t in complete if not intervals_overlap(result["tasks"][t][a]["ci95"], result["tasks"][t][b]["ci95"])
+                 and _rate(result["tasks"][t][a]) < _rate(result["tasks"][t][b])]
+        ahead = sum(_rate(result["tasks"][t][a]) > _rate(result["tasks"][t][b]) for t in complete)
+        lines.append(f"- {method_label(a)} against {method_label(b)}: above outside the intervals on {len(above)} of "
+                     f"{len(complete)} tasks ({', '.join(above) or 'none'}), below outside them on {len(below)} "
+                     f"({', '.join(below) or 'none'}); ahead on the point estimate on {ahead}.")
+    in_order = [t for t in complete if _rate(result["tasks"][t]["vggt_dp"]) > _rate(result["tasks"][t]["dp3"])
+                > _rate(result["tasks"][t]["dp"])]
+    lines += [f"- VGGT-DP > DP3 > DP on the point estimates on {len(in_order)} of {len(complete)} tasks "
+              f"({', '.join(in_order) or 'none'}).", ""]
+    return lines
+
+
 def _apart(cells: dict) -> list[str]:
     """Pairs outside each other's 95 % intervals, the higher first."""
     names, out = sorted(cells), []
@@ -123,7 +155,7 @@ def markdown(result: dict) -> str:
     lines += ["", f"Average over the {len(result['complete_tasks'])} tasks every method has run ({', '.join(result['complete_tasks'])}), "
               f"their check-seed episodes pooled, 95 % Wilson interval: {average}"
               + f" (the paper's over ten: {', '.join(f'{method_label(m)} {v}' for m, v in PAPER['average'].items())}).",
-              "", "Commits and wall times per cell: results.json.", "", "![success](success.png)", ""]
+              "", *reading(result), "Commits and wall times per cell: results.json.", "", "![success](success.png)", ""]
     phases = _phase_rows(result)
     if phases:
         lines += ["## How far the failing episodes got", "",

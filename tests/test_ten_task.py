@@ -58,3 +58,20 @@ def test_every_committed_campaign_profile_still_loads(profile):
     # a profile is a complete params file: a section added to params.yaml must be added to it too, or the
     # campaign cannot continue from it
     load_params(PROJECT_ROOT / profile)
+
+
+def test_the_reading_ranks_the_methods_and_counts_the_tasks_each_pair_is_apart_on():
+    script = _script()
+
+    def cells(vggt_dp, dp, dp3, state):
+        return {m: {"successes": s, "episodes": 50, **script._pooled([{"successes": s, "episodes": 50}])}
+                for m, s in zip(script.METHODS, (vggt_dp, dp, dp3, state))}
+
+    tasks = {"reach-v3": cells(30, 5, 10, 40), "soccer-v3": cells(10, 12, 11, 20)}
+    result = {"tasks": tasks, "complete_tasks": list(tasks),
+              "pooled_over_complete_tasks": {m: script._pooled([tasks[t][m] for t in tasks]) for m in script.METHODS}}
+    lines = script.reading(result)
+    assert lines[0].startswith("Ranked by that average: state (39-d) > VGGT-DP > DP3 > DP")
+    assert ("- VGGT-DP against DP3: above outside the intervals on 1 of 2 tasks (reach-v3), below outside them on 0 "
+            "(none); ahead on the point estimate on 1.") in lines
+    assert "- VGGT-DP > DP3 > DP on the point estimates on 1 of 2 tasks (reach-v3)." in lines
