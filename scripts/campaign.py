@@ -30,6 +30,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from vggtdp import machine  # noqa: E402
 from vggtdp.config import load_params  # noqa: E402
+from vggtdp.data.demo_store import DemoStoreError, open_demo_store  # noqa: E402
+from vggtdp.data.token_store import TokenStoreError, open_token_store  # noqa: E402
 from vggtdp.policies.methods import METHODS  # noqa: E402
 
 
@@ -96,6 +98,23 @@ def train_seeds_side_by_side(argv: list[str], profile: str, work: Path, name: st
         raise SystemExit(f"campaign: training seeds failed; see {', '.join(failed)}")
 
 
+def store_problem(store: Path, record: Path, demos: Path | None = None) -> str | None:
+    """Why a store an earlier sitting left under --work cannot be reused, or None: the demo store, or with
+    `demos` the token store encoded from it. A work folder copied to a new machine can keep a store's metadata
+    without its chunk files; the stores' own checks (chunk counts and hashes) say so, and the cell rebuilds
+    the store instead of failing on it in training."""
+    if not record.exists():
+        return f"its stage record {record} is missing"
+    try:
+        if demos is None:
+            open_demo_store(store)
+        else:
+            open_token_store(store, demos=open_demo_store(demos))
+    except (DemoStoreError, TokenStoreError) as err:
+        return str(err)
+    return None
+
+
 def run_cell(method: str, task: str, profile: str, work: Path, log, parallel_seeds: bool = False) -> dict:
     """The stages of one cell, laid out under `work` as dvc.yaml lays them out under the project; returns
     the eval record with the training record beside it."""
@@ -107,10 +126,16 @@ def run_cell(method: str, task: str, profile: str, work: Path, log, parallel_see
         return ["--details", str(details / f"{name}.json"), "--metrics", str(metrics / f"{name}.json")]
 
     common = ["--params", profile, "--task", task]
-    if not (demos / "zarr.json").exists() or not (records["demos"][1] / f"{task}.json").exists():
+    demos_problem = store_problem(demos, records["demos"][1] / f"{task}.json")
+    if demos_problem:
+        print(f"campaign: recording {demos}: {demos_problem}", file=log, flush=True)
         run_stage(["stages/demos.py", *common, "--store", str(demos), *outputs("demos", task)], log)
     reads_tokens = METHODS[method].reads_tokens
-    if reads_tokens and not (records["tokens"][1] / f"{task}.json").exists():
+    tokens_problem = reads_tokens and (
+        "its demos were recorded again" if demos_problem else
+        store_problem(tokens, records["tokens"][1] / f"{task}.json", demos))
+    if tokens_problem:
+        print(f"campaign: encoding {tokens}: {tokens_problem}", file=log, flush=True)
         run_stage(["stages/tokens.py", *common, "--demos", str(demos), "--store", str(tokens), *outputs("tokens", task)],
                   log)
     token_args = ["--tokens", str(tokens)] if reads_tokens else []
