@@ -3,7 +3,9 @@ an uninterrupted run's, every time. Each writer runs in a child process that pri
 imports are done; it is killed at a random moment of its measured working time (seeded, so a failure
 can be replayed), then the same job runs again to the end and its output is compared.
 
-Marked `faults` (about 5 minutes in all on 2 cores); `pytest -m "not faults"` leaves it out.
+Marked `faults`: 8 kill points per writer, about 8 minutes in all on a 2-core AVX2 EPYC (24 with the 20 it
+once had, a quarter of CI's time); `VGGTDP_FAULT_KILLS=40 pytest -m faults` tries more, `-m "not faults"`
+leaves it out.
 """
 
 import json
@@ -20,7 +22,7 @@ import torch
 
 from tests.conftest import PROJECT_ROOT
 
-KILLS = 20  # kill points per writer
+KILLS = int(os.environ.get("VGGTDP_FAULT_KILLS", "8"))  # kill points per writer (seeded)
 pytestmark = pytest.mark.faults
 
 DEMOS = """

@@ -1,6 +1,7 @@
 """Every method of the default params on this machine, measured in one run: parameter counts, training
 samples/s at the default batch size (fp32 as before: per-parameter AdamW and PyTorch's fused attention in
-VGGT-DP's projector; fp32 with fused AdamW and the projector's matmul attention; bf16 autocast with both),
+VGGT-DP's projector; fp32 with fused AdamW and the projector's matmul attention; bf16 autocast with both,
+on a CPU where bf16 is native (AMX) only),
 and the closed-loop policy call at batch 1 (for VGGT-DP this
 includes encoding the newest frame with FTR; DP runs its ResNets on the window, DP3 its PointNet).
 
@@ -17,6 +18,7 @@ from vggtdp.config import load_params
 from vggtdp.encoders.tokens import FrameTokenCache, build_frozen_encoder
 from vggtdp.policies.methods import METHODS, build_policy
 from vggtdp.policies.obs_encoders import _TransformerLayer
+from vggtdp.runtime import bf16_is_fast
 
 PARAMS = load_params(PROJECT_ROOT / "params.yaml")
 P = PARAMS.policy
@@ -90,8 +92,9 @@ def test_method_speed_at_the_default_params(benchmark, method, encoder, monkeypa
 
     policy.train()
     # one run, side by side: the previous path (fp32, per-parameter AdamW, PyTorch attention), fused AdamW, bf16 with it
-    step_s = {"fp32": train_step_seconds("fp32", False, fused_attention=True), "fp32_fused": train_step_seconds("fp32", True),
-              "bf16_fused": train_step_seconds("bf16", True)}
+    step_s = {"fp32": train_step_seconds("fp32", False, fused_attention=True), "fp32_fused": train_step_seconds("fp32", True)}
+    if bf16_is_fast(torch.device("cpu")):  # emulated elsewhere (12-35x slower, docs/diagnostics.md): minutes, no news
+        step_s["bf16_fused"] = train_step_seconds("bf16", True)
     if method != "state":  # the state method's step beside it: the ratio holds on any machine
         state, state_obs, _ = _policy("state", encoder)
         state.train()
@@ -115,11 +118,13 @@ def test_method_speed_at_the_default_params(benchmark, method, encoder, monkeypa
     benchmark.extra_info.update(method=method, parameters=counts, train_batch=batch, policy_call_ms=1000 * call_s,
                                 views=views, train_samples_per_s=samples_per_s["fp32_fused"],
                                 **{f"train_samples_per_s_{k}": v for k, v in samples_per_s.items()},
-                                bf16_speedup_over_fp32=step_s["fp32"] / step_s["bf16_fused"])
+                                bf16_speedup_over_fp32=step_s["fp32"] / step_s["bf16_fused"] if "bf16_fused" in step_s
+                                else None)
     benchmark.pedantic(call, rounds=3, warmup_rounds=0)
     print(f"\n{method}: {counts['total'] / 1e6:.2f}M parameters (encoder {counts['obs_encoder'] / 1e6:.2f}M), "
           f"training samples/s at batch {batch}: " + ", ".join(f"{k} {v:.1f}" for k, v in samples_per_s.items())
-          + f" (bf16 {step_s['fp32'] / step_s['bf16_fused']:.2f}x fp32), policy call {1000 * call_s:.1f} ms at batch 1")
+          + (f" (bf16 {step_s['fp32'] / step_s['bf16_fused']:.2f}x fp32)" if "bf16_fused" in step_s
+             else " (bf16 not measured: emulated on this CPU)") + f", policy call {1000 * call_s:.1f} ms at batch 1")
     assert call().shape == (1, P.n_action_steps, 4)
     if method != "state":
         def ratio_again():
