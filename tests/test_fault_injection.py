@@ -4,7 +4,7 @@ imports are done; it is killed at a random moment of its measured working time (
 can be replayed), then the same job runs again to the end and its output is compared.
 
 Marked `faults`: 8 kill points per writer, about 8 minutes in all on a 2-core AVX2 EPYC (24 with the 20 it
-once had, a quarter of CI's time); `VGGTDP_FAULT_KILLS=40 pytest -m faults` tries more, `-m "not faults"`
+once had, a quarter of CI's time); `VGGTDP_FAULT_KILLS=20 pytest -m faults` repeats the old run, `-m "not faults"`
 leaves it out.
 """
 

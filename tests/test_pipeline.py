@@ -208,8 +208,9 @@ def test_dvc_repro_runs_the_pipeline_and_reruns_only_what_changed(project):
     (copy / "params.yaml").write_text(yaml.safe_dump(params))
     assert "up to date" in _run(["dvc", "status"], copy, env).lower()
 
-    # one task's params are deps of that task's stages only (`dvc status`: the rerun itself, half the first
-    # `dvc repro`, shows no more than the prune ratio's did: outputs feed the stages after them)
+    # one task's params are deps of that task's stages only: `dvc status` names the stages whose deps changed
+    # (rerunning them would cost half the first `dvc repro`; that a rerun reaches the stages after them is
+    # checked by the prune ratio's rerun above)
     _run(["git", "add", "-A"], copy, env)
     _run(["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "first run"], copy, env)
     params["tasks"]["reach-v3"] = {"stop_after_success": 7}
