@@ -8,6 +8,8 @@ includes encoding the newest frame with FTR; DP runs its ResNets on the window, 
 `scripts/test.sh tests/benchmarks/test_methods_benchmark.py -s` prints the table the issue notes quote.
 """
 
+import dataclasses
+
 import pytest
 import torch
 
@@ -23,13 +25,25 @@ from vggtdp.runtime import bf16_is_fast
 PARAMS = load_params(PROJECT_ROOT / "params.yaml")
 P = PARAMS.policy
 SIZE = PARAMS.env.image_size
+# Variants measured beside the default methods: the cheaper VGGT-DP step of issue 26 item 3 (lever
+# pool_2_width_64 of results/precision/levers.yaml: the patch grid pooled 2 x 2, the projector at half width).
+VARIANTS = {"vggt_dp_pool_2_width_64": ("vggt_dp", {"patch_pool": 2, "width": 64})}
+
+
+def _method_and_params(variant: str):
+    """(method, params) of a default method's name or a VARIANTS key."""
+    if variant not in VARIANTS:
+        return variant, PARAMS
+    method, overrides = VARIANTS[variant]
+    config = dataclasses.replace(PARAMS.methods[method], **overrides)
+    return method, dataclasses.replace(PARAMS, methods={**PARAMS.methods, method: config})
 
 
 class _Shapes:
     """What `build_encoder` reads from a dataset: the shapes of its arrays."""
 
-    def __init__(self, method, encoder):
-        views = len(METHODS[method].cameras(PARAMS))
+    def __init__(self, method, encoder, params=PARAMS):
+        views = len(METHODS[method].cameras(params))
         self.arrays = {"tokens": torch.zeros(1, views, encoder.num_tokens, encoder.token_dim),
                        "rgb": torch.zeros(1, views, SIZE, SIZE, 3, dtype=torch.uint8), "state": torch.zeros(1, 39)}
 
@@ -54,9 +68,9 @@ def encoder():
     return build_frozen_encoder(e.arch, None, e.seed, image_size=e.image_size, dtype=e.dtype, view_mode=e.view_mode)
 
 
-def _policy(method, encoder):
-    views = len(METHODS[method].cameras(PARAMS))
-    policy = build_policy(method, PARAMS, _Shapes(method, encoder))
+def _policy(method, encoder, params=PARAMS):
+    views = len(METHODS[method].cameras(params))
+    policy = build_policy(method, params, _Shapes(method, encoder, params))
     policy.fit_normalizer({"action": torch.rand(100, 4) * 2 - 1, "proprio": torch.randn(100, 10),
                            "gripper": torch.rand(100, 1), "state": torch.randn(100, 39),
                            "tokens": torch.randn(100, views, encoder.num_tokens, encoder.token_dim).half()})
@@ -67,10 +81,11 @@ def _policy(method, encoder):
 
 
 @pytest.mark.benchmark(group="methods")
-@pytest.mark.parametrize("method", sorted(PARAMS.methods))
-def test_method_speed_at_the_default_params(benchmark, method, encoder, monkeypatch):
+@pytest.mark.parametrize("variant", sorted(PARAMS.methods) + sorted(VARIANTS))
+def test_method_speed_at_the_default_params(benchmark, variant, encoder, monkeypatch):
     torch.set_num_threads(PARAMS.train.threads)
-    policy, train_obs, views = _policy(method, encoder)
+    method, params = _method_and_params(variant)
+    policy, train_obs, views = _policy(method, encoder, params)
     batch = PARAMS.train.batch_size
     action = torch.rand(batch, P.horizon, 4) * 2 - 1
 
@@ -115,13 +130,13 @@ def test_method_speed_at_the_default_params(benchmark, method, encoder, monkeypa
     call_s = median_seconds(call)
     counts = policy.parameter_counts()
     samples_per_s = {k: batch / v for k, v in step_s.items()}
-    benchmark.extra_info.update(method=method, parameters=counts, train_batch=batch, policy_call_ms=1000 * call_s,
+    benchmark.extra_info.update(method=variant, parameters=counts, train_batch=batch, policy_call_ms=1000 * call_s,
                                 views=views, train_samples_per_s=samples_per_s["fp32_fused"],
                                 **{f"train_samples_per_s_{k}": v for k, v in samples_per_s.items()},
                                 bf16_speedup_over_fp32=step_s["fp32"] / step_s["bf16_fused"] if "bf16_fused" in step_s
                                 else None)
     benchmark.pedantic(call, rounds=3, warmup_rounds=0)
-    print(f"\n{method}: {counts['total'] / 1e6:.2f}M parameters (encoder {counts['obs_encoder'] / 1e6:.2f}M), "
+    print(f"\n{variant}: {counts['total'] / 1e6:.2f}M parameters (encoder {counts['obs_encoder'] / 1e6:.2f}M), "
           f"training samples/s at batch {batch}: " + ", ".join(f"{k} {v:.1f}" for k, v in samples_per_s.items())
           + (f" (bf16 {step_s['fp32'] / step_s['bf16_fused']:.2f}x fp32)" if "bf16_fused" in step_s
              else " (bf16 not measured: emulated on this CPU)") + f", policy call {1000 * call_s:.1f} ms at batch 1")
@@ -131,4 +146,4 @@ def test_method_speed_at_the_default_params(benchmark, method, encoder, monkeypa
             policy.train()  # as measured: training mode (VGGT-DP prunes only there)
             return train_step_seconds("fp32", True, policy=state, train_obs=state_obs) / train_step_seconds("fp32", True)
 
-        gate.check(benchmark, f"train_speed_vs_state.{method}", state_s / step_s["fp32_fused"], measure_again=ratio_again)
+        gate.check(benchmark, f"train_speed_vs_state.{variant}", state_s / step_s["fp32_fused"], measure_again=ratio_again)

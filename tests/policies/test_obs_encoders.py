@@ -4,7 +4,7 @@ size, and a proprioception loss that trains the visual projector and its decoder
 import pytest
 import torch
 
-from vggtdp.policies.obs_encoders import LowDimEncoder, VGGTDPEncoder, build_obs_encoder
+from vggtdp.policies.obs_encoders import LowDimEncoder, VGGTDPEncoder, build_obs_encoder, pool_patches
 
 B, TO, V, NP, D = 6, 2, 3, 16, 8
 
@@ -75,6 +75,38 @@ class TestTokenPruning:
     def test_refuses_a_ratio_of_one(self):
         with pytest.raises(ValueError, match="prune_ratio"):
             encoder(prune_ratio=1.0)
+
+
+class TestPatchPooling:
+    """patch_pool k: each view's patch grid (row-major, 4 x 4 here) average-pooled over k x k blocks."""
+
+    def test_averages_each_block_of_the_grid_and_keeps_the_camera_token(self):
+        tokens = labelled_tokens()  # channel 0: the token's index in its view, patches 1..16 row by row
+        pooled = pool_patches(tokens, 2)
+        assert pooled.shape == (B, TO, V, 1 + NP // 4, D)
+        assert torch.equal(pooled[..., 0, :], tokens[..., 0, :])  # the camera token, untouched
+        # blocks, row-major: patches {1, 2, 5, 6}, {3, 4, 7, 8}, {9, 10, 13, 14}, {11, 12, 15, 16}
+        assert pooled[0, 0, 0, 1:, 0].tolist() == [3.5, 5.5, 11.5, 13.5]
+        assert torch.equal(pooled[..., 1:, 1:4], tokens[..., 1:5, 1:4])  # view, frame, sample: each row's own
+        assert pool_patches(tokens, 1) is tokens
+
+    def test_pools_the_centred_tokens_and_prunes_among_the_pooled_patches(self):
+        enc = encoder(patch_pool=2, token_norm="center")
+        with torch.no_grad():
+            enc.token_mean.normal_()
+            enc.token_scale.fill_(2.0)
+        tokens = observation()["tokens"].half()
+        centred_then_pooled = pool_patches((tokens.float() - enc.token_mean) / enc.token_scale, 2)
+        torch.testing.assert_close(enc.eval().projector_input(tokens), centred_then_pooled)
+        enc.train()
+        assert enc.n_tokens_per_view == 1 + 2  # half of the 4 pooled patches, and the camera token
+        assert enc.projector_input(tokens).shape == (B, TO, V, 3, D)
+        cond, _ = enc.encode(observation())
+        assert cond.shape == (B, enc.output_dim)
+
+    def test_refuses_a_block_that_does_not_divide_the_grid(self):
+        with pytest.raises(ValueError, match="patch_pool 3"):
+            encoder(patch_pool=3)
 
 
 class TestVGGTDPEncoder:

@@ -19,7 +19,8 @@ def _build(cfg, n_obs_steps, data):
         token_dim=tokens.shape[-1], n_views=tokens.shape[1], n_obs_steps=n_obs_steps,
         n_patch_tokens=tokens.shape[2] - 1, width=cfg.width, layers=cfg.layers, heads=cfg.heads,
         condition_dim=cfg.condition_dim, proprio_dim=cfg.proprio_dim, prune_ratio=cfg.prune_ratio,
-        prune_at_inference=cfg.prune_at_inference, token_norm=cfg.token_norm, pool=cfg.pool)
+        prune_at_inference=cfg.prune_at_inference, token_norm=cfg.token_norm, pool=cfg.pool,
+        patch_pool=cfg.patch_pool)
 
 
 @register("vggt_dp", obs_keys=("tokens", "proprio", "gripper"), build_encoder=_build, encoder_class=_encoder_class,
@@ -38,9 +39,10 @@ class VGGTDPMethodConfig:
     proprio_loss_weight: float = 1.0  # lambda of L_proprio
     token_norm: Literal["none", "center"] = "center"  # subtract each token slot's training mean; none: the paper's raw tokens
     pool: Literal["mean", "attention"] = "mean"  # tokens -> one vector: the mean (paper) or learned attention
+    patch_pool: int = 1  # each view's patch grid average-pooled over k x k blocks before pruning (1: off, the paper)
 
     def __post_init__(self):
-        for name in ("width", "layers", "heads", "condition_dim", "proprio_dim"):
+        for name in ("width", "layers", "heads", "condition_dim", "proprio_dim", "patch_pool"):
             at_least(f"methods.vggt_dp.{name}", getattr(self, name), 1)
         check(self.width % self.heads == 0, "methods.vggt_dp.heads", self.heads,
               f"must divide methods.vggt_dp.width ({self.width})")

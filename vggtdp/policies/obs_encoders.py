@@ -10,6 +10,7 @@ The policy min-max normalises the obs fields an encoder lists in `normalized_key
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
@@ -76,6 +77,17 @@ def _state(obs: Mapping[str, Tensor], keys: tuple[str, ...], n_obs_steps: int, d
     return state
 
 
+def pool_patches(tokens: Tensor, factor: int) -> Tensor:
+    """[..., 1 + N_p, D] -> [..., 1 + N_p / factor^2, D]: the camera token, then the patch grid (row-major,
+    sqrt(N_p) a side) average-pooled over factor x factor blocks; identity for factor 1."""
+    if factor == 1:
+        return tokens
+    *lead, n_slots, dim = tokens.shape
+    side = math.isqrt(n_slots - 1)
+    grid = tokens[..., 1:, :].reshape(*lead, side // factor, factor, side // factor, factor, dim)
+    return torch.cat([tokens[..., :1, :], grid.mean(dim=(-4, -2)).flatten(-3, -2)], dim=-2)
+
+
 def _take(table: Tensor, rows: Tensor, slots: Tensor) -> Tensor:
     """table [M, T, D], rows [R], slots [R, n] -> [R, n, D]: out[r, j] = table[rows[r], slots[r, j]]. One
     index_select of whole D-vectors (a row copy), several times faster than advanced indexing."""
@@ -132,7 +144,7 @@ class VGGTDPEncoder(ObservationEncoder):
     obs["tokens"] [B, To, V, 1 + N_p, token_dim]: per view the camera token, then N_p patch tokens.
     obs["proprio"] [B, To, 10] and obs["gripper"] [B, To, 1], normalised by the policy.
 
-    Per frame: random token pruning (training) -> Linear to `width` -> + view and token-type
+    Per frame: optional average pooling of the patch grid (patch_pool) -> random token pruning (training) -> Linear to `width` -> + view and token-type
     embeddings -> TransformerEncoder over the V * N_in tokens -> mean over tokens -> MLP -> C_t
     [condition_dim]. The state goes through its own MLP to [proprio_dim]; the condition is
     [C_t, state feature] for every frame, flattened: output_dim = To * (condition_dim + proprio_dim).
@@ -151,7 +163,8 @@ class VGGTDPEncoder(ObservationEncoder):
                  width: int = _V.width, layers: int = _V.layers, heads: int = _V.heads,
                  condition_dim: int = _V.condition_dim, proprio_dim: int = _V.proprio_dim,
                  prune_ratio: float = _V.prune_ratio, prune_at_inference: bool = _V.prune_at_inference,
-                 proprio_input_dim: int = 11, token_norm: str = _V.token_norm, pool: str = _V.pool):
+                 proprio_input_dim: int = 11, token_norm: str = _V.token_norm, pool: str = _V.pool,
+                 patch_pool: int = _V.patch_pool):
         super().__init__()
         if not 0.0 <= prune_ratio < 1.0:
             raise ValueError(f"prune_ratio must be in [0, 1), got {prune_ratio}")
@@ -161,18 +174,24 @@ class VGGTDPEncoder(ObservationEncoder):
             raise ValueError(f"token_norm {token_norm!r}; allowed: {list(TOKEN_NORMS)}")
         if pool not in POOLS:
             raise ValueError(f"pool {pool!r}; allowed: {list(POOLS)}")
+        side = math.isqrt(n_patch_tokens)
+        if patch_pool < 1 or patch_pool > 1 and (side * side != n_patch_tokens or side % patch_pool):
+            raise ValueError(f"patch_pool {patch_pool} must be >= 1 and divide the side of the {n_patch_tokens} "
+                             f"patch tokens' square grid")
         self.hparams = dict(token_dim=token_dim, n_views=n_views, n_obs_steps=n_obs_steps,
                             n_patch_tokens=n_patch_tokens, width=width, layers=layers, heads=heads,
                             condition_dim=condition_dim, proprio_dim=proprio_dim, prune_ratio=prune_ratio,
                             prune_at_inference=prune_at_inference, proprio_input_dim=proprio_input_dim,
-                            token_norm=token_norm, pool=pool)
+                            token_norm=token_norm, pool=pool, patch_pool=patch_pool)
         self.token_dim, self.n_views, self.n_obs_steps = token_dim, n_views, n_obs_steps
         self.n_patch_tokens, self.prune_ratio = n_patch_tokens, prune_ratio
         self.prune_at_inference = prune_at_inference
         self.proprio_input_dim = proprio_input_dim
         self.output_dim = n_obs_steps * (condition_dim + proprio_dim)
+        self.patch_pool = patch_pool
+        n_pooled = n_patch_tokens // patch_pool ** 2  # the patches pruning draws from
         # N_in = (1 - r) N_p + 1 (paper); rounded with Python's round (half to even), at least 1 patch.
-        self.n_kept_patches = max(1, int(round((1.0 - prune_ratio) * n_patch_tokens)))
+        self.n_kept_patches = max(1, int(round((1.0 - prune_ratio) * n_pooled)))
 
         self.token_norm = token_norm
         if token_norm == "center":  # fitted on the training tokens (fit), saved with the policy
@@ -248,18 +267,22 @@ class VGGTDPEncoder(ObservationEncoder):
 
     def projector_input(self, tokens: Tensor) -> Tensor:
         """tokens [B, To, V, 1 + N_p, D] (fp16, as stored) -> the input projection's input [B, To, V, N_in, D]:
-        pruned (training), then centred (token_norm center, in float32). Bit for bit the values of centring every
+        patch-pooled (patch_pool > 1), pruned (training), then centred (token_norm center, in float32). Bit for bit the values of centring every
         token and then pruning, at a fraction of the cost: only the kept tokens are converted from fp16 and centred."""
         center = self.token_norm == "center"
         with torch.autocast(tokens.device.type, enabled=False):  # gathers and centring: nothing to autocast
+            slot_mean = self.token_mean if center else None
+            if self.patch_pool > 1:  # pooling and centring commute: pool the tokens and the slot means alike
+                tokens = pool_patches(tokens.float(), self.patch_pool)
+                slot_mean = pool_patches(slot_mean, self.patch_pool) if center else None
             kept, slots = self._pruned(tokens)
             if not center:
                 return kept
             if slots is None:
-                mean = self.token_mean
+                mean = slot_mean
             else:  # each kept token against its own slot's mean: row r is view r % V (V is the last leading dim)
                 rows = torch.arange(len(slots), device=tokens.device)
-                mean = _take(self.token_mean, rows % self.n_views, slots).view(kept.shape)
+                mean = _take(slot_mean, rows % self.n_views, slots).view(kept.shape)
             # copy=True: a new float32 tensor even from float32 tokens, so centring in place never writes the caller's
             return kept.to(torch.float32, copy=True).sub_(mean).div_(self.token_scale)
 
