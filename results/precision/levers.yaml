@@ -37,7 +37,7 @@ levers:
   res_224: {env: {image_size: 224}, encoder: {image_size: 224}, methods: {vggt_dp: {prune_ratio: 0.875}}}
   # item 3, a cheaper step: each view's 8 x 8 patch grid average-pooled 2 x 2 (16 patches, 8 kept in training, so
   # every region of the view still reaches the projector, unlike prune_875's random 8 of 64) at half the width
-  # (results/2026-12-17-step-cost: 0.72x the state method's samples/s against the default's 0.23x)
+  # (0.42x the state method's samples/s as built, against the default's 0.22x: the methods benchmark, 2026-12-21)
   pool_2_width_64: {methods: {vggt_dp: {patch_pool: 2, width: 64}}}
   # augmentation, as DP's random crops: 4 more token copies of every demo frame, its views shifted by up to
   # 6 px; training draws one of the 5 per sample and frame (evaluation sees the views as rendered)
