@@ -144,9 +144,9 @@ class VGGTDPEncoder(ObservationEncoder):
     obs["tokens"] [B, To, V, 1 + N_p, token_dim]: per view the camera token, then N_p patch tokens.
     obs["proprio"] [B, To, 10] and obs["gripper"] [B, To, 1], normalised by the policy.
 
-    Per frame: optional average pooling of the patch grid (patch_pool) -> random token pruning (training) -> Linear to `width` -> + view and token-type
-    embeddings -> TransformerEncoder over the V * N_in tokens -> mean over tokens -> MLP -> C_t
-    [condition_dim]. The state goes through its own MLP to [proprio_dim]; the condition is
+    Per frame: the patch grid average-pooled (patch_pool > 1) -> random token pruning (training) -> Linear to
+    `width` -> + view and token-type embeddings -> TransformerEncoder over the V * N_in tokens -> mean over
+    tokens -> MLP -> C_t [condition_dim]. The state goes through its own MLP to [proprio_dim]; the condition is
     [C_t, state feature] for every frame, flattened: output_dim = To * (condition_dim + proprio_dim).
     Auxiliary "proprio" loss: a decoder D predicts the (normalised) proprio + gripper from C_t alone,
     never from the state input (that would let it copy instead of shaping the visual feature).
@@ -267,8 +267,10 @@ class VGGTDPEncoder(ObservationEncoder):
 
     def projector_input(self, tokens: Tensor) -> Tensor:
         """tokens [B, To, V, 1 + N_p, D] (fp16, as stored) -> the input projection's input [B, To, V, N_in, D]:
-        patch-pooled (patch_pool > 1), pruned (training), then centred (token_norm center, in float32). Bit for bit the values of centring every
-        token and then pruning, at a fraction of the cost: only the kept tokens are converted from fp16 and centred."""
+        patch-pooled (patch_pool > 1), pruned (training), then centred (token_norm center, in float32). Without
+        pooling, bit for bit the values of centring every token and then pruning, at a fraction of the cost: only
+        the kept tokens are converted from fp16 and centred. Pooling converts every token, and each step: the
+        reason the pooled variant runs at 0.42x the state method, not the 0.72x of tokens pooled in the store."""
         center = self.token_norm == "center"
         with torch.autocast(tokens.device.type, enabled=False):  # gathers and centring: nothing to autocast
             slot_mean = self.token_mean if center else None
