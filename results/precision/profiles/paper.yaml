@@ -81,6 +81,7 @@ methods:
     proprio_loss_weight: 1.0
     token_norm: center
     pool: mean
+    patch_pool: 1
   dp:
     cameras:
     - corner2
