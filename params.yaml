@@ -3,7 +3,7 @@
 # optimizer steps (null: train.epochs); changing one reruns only that task's stages.
 # The CPU default is a slice of the ten-task campaign (results/ten-task): disassemble at the campaign's budget
 # (1,000 steps) for VGGT-DP, DP and the state policy, the one slice where the methods lie apart outside the
-# intervals at CPU scale (57 minutes on a 2-core AVX2-only CPU with setup, README). Others as experiments, e.g.
+# intervals at CPU scale (with setup 42 minutes on a 2-core AMX CPU, 57 on AVX2 only: README). Others as experiments, e.g.
 # DP3 too (`pipeline` names what runs; every method's knobs stay under `methods`), or another task:
 #   dvc exp run -S 'pipeline.demo_methods=[dp,dp3,state]'
 #   dvc exp run -S '+tasks.pick-out-of-hole-v3={train_steps: 2250}'
