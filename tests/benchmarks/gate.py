@@ -7,8 +7,8 @@ moves both sides; higher is better for every one. A benchmark calls `check(bench
 figure goes into its pytest-benchmark record (`extra_info["gate"]`) and the test fails when the figure
 is under its limit, printing figure / reference / now / limit.
 
-The reference (tests/benchmarks/reference.json) holds, per CPU kind (`torch.backends.cpu.get_cpu_capability()`:
-AVX512 on the AMX machines, AVX2 on the others), each figure's clean runs, their median (the reference) and
+The reference (tests/benchmarks/reference.json) holds, per CPU kind (`torch.backends.cpu.get_cpu_capability()`,
+with "+AMX" where the CPU has AMX tiles: AVX512+AMX, AVX512, AVX2 here), each figure's clean runs, their median (the reference) and
 the limit: median x (1 - margin), margin = 2 x (max - min) / median of the runs, i.e. twice the spread seen
 on clean reruns, kept between MIN_MARGIN and MAX_MARGIN. A CPU kind with no clean runs of its own is not gated (its noise is
 unknown, and bf16 alone differs 12-35x between the kinds): the table shows another kind's reference beside
@@ -35,8 +35,11 @@ MAX_MARGIN = 0.5  # nor further than this: a limit at or under zero (DP's ratio 
 
 
 def cpu_kind() -> str:
-    """The reference's key: torch's CPU capability (AVX512 on the AMX machines here, AVX2 on the others)."""
-    return machine.describe()["cpu_capability"]
+    """The reference's key: torch's CPU capability, and "+AMX" where the CPU has AMX tiles. The capability alone
+    is not enough: an AVX512 AMD EPYC without AMX trains VGGT-DP at 0.16x the state method's samples/s where
+    the AVX512 Xeon with AMX gives 0.26x (2026-12-21), a difference of the CPU, not a regression."""
+    described = machine.describe()
+    return described["cpu_capability"] + ("+AMX" if described["amx"] else "")
 
 
 def _reference() -> dict:

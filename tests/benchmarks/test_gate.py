@@ -51,3 +51,9 @@ def test_a_figure_under_its_limit_is_measured_again_and_only_a_second_failure_fa
     assert again == [1]
     with pytest.raises(AssertionError, match="regressed"):  # a regression fails both measurements
         gate.check(Benchmark(), "ftr_speedup_T4", 1.2, measure_again=lambda: 1.3)
+
+
+def test_cpus_with_and_without_amx_are_different_kinds_with_the_same_capability(monkeypatch):
+    for amx, kind in [(True, "AVX512+AMX"), (False, "AVX512")]:
+        monkeypatch.setattr(gate.machine, "describe", lambda amx=amx: {"cpu_capability": "AVX512", "amx": amx})
+        assert gate.cpu_kind() == kind
