@@ -7,9 +7,9 @@ moves both sides; higher is better for every one. A benchmark calls `check(bench
 figure goes into its pytest-benchmark record (`extra_info["gate"]`) and the test fails when the figure
 is under its limit, printing figure / reference / now / limit.
 
-The reference (tests/benchmarks/reference.json) holds, per CPU kind (`torch.backends.cpu.get_cpu_capability()`,
-with "+AMX" where the CPU has AMX tiles: AVX512+AMX, AVX512, AVX2 here), each figure's clean runs, their median (the reference) and
-the limit: median x (1 - margin), margin = 2 x (max - min) / median of the runs, i.e. twice the spread seen
+The reference (tests/benchmarks/reference.json) holds, per CPU kind (`torch.backends.cpu.get_cpu_capability()`
+with "+AMX" where the CPU has AMX tiles: AVX512+AMX, AVX512 and AVX2 here), each figure's clean runs, their
+median (the reference) and the limit: median x (1 - margin), margin = 2 x (max - min) / median of the runs, i.e. twice the spread seen
 on clean reruns, kept between MIN_MARGIN and MAX_MARGIN. A CPU kind with no clean runs of its own is not gated (its noise is
 unknown, and bf16 alone differs 12-35x between the kinds): the table shows another kind's reference beside
 the figure and says "not gated". Rebuild the reference from saved runs (each a pytest-benchmark JSON under
@@ -125,7 +125,7 @@ if __name__ == "__main__":
         sys.exit(__doc__)
     reference = _reference()
     built = build_reference([Path(p) for p in sys.argv[1:]])
-    reference["cpu_kinds"].update(built["cpu_kinds"])  # a rebuild on one kind keeps the other kind's reference
+    reference["cpu_kinds"].update(built["cpu_kinds"])  # a rebuild on one kind keeps the other kinds' references
     reference.update({k: v for k, v in built.items() if k != "cpu_kinds"})
     REFERENCE.write_text(json.dumps(reference, indent=2) + "\n")
     head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
