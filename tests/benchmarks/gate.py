@@ -9,11 +9,11 @@ is under its limit, printing figure / reference / now / limit.
 
 The reference (tests/benchmarks/reference.json) holds, per CPU kind (`torch.backends.cpu.get_cpu_capability()`
 with "+AMX" where the CPU has AMX tiles: AVX512+AMX, AVX512 and AVX2 here), each figure's clean runs, their
-median (the reference) and the limit: median x (1 - margin), margin = 2 x (max - min) / median of the runs, i.e. twice the spread seen
-on clean reruns, kept between MIN_MARGIN and MAX_MARGIN. A CPU kind with no clean runs of its own is not gated (its noise is
-unknown, and bf16 alone differs 12-35x between the kinds): the table shows another kind's reference beside
-the figure and says "not gated". Rebuild the reference from saved runs (each a pytest-benchmark JSON under
-.benchmarks/) with
+median (the reference) and the limit: median x (1 - margin), margin = 2 x (max - min) / median of the
+runs, i.e. twice the spread seen on clean reruns, kept between MIN_MARGIN and MAX_MARGIN. A CPU kind with
+no clean runs of its own is not gated (its noise is unknown, and bf16 alone differs 12-35x between the
+kinds): the table shows another kind's reference beside the figure and says "not gated". Rebuild the
+reference from saved runs (each a pytest-benchmark JSON under .benchmarks/) with
 
     .venv/bin/python -m tests.benchmarks.gate .benchmarks/<cpu>/<run>.json ...
 """
