@@ -56,3 +56,83 @@ def test_the_committed_summary_is_what_the_committed_cells_give():
         for method, cell in methods.items():
             assert set(cell) == {"steps", "successes", "episodes", "demo_successes", "demo_episodes", "commit"}
             assert cell["episodes"] >= 40 and cell["demo_episodes"] >= 20, (task, method)
+
+
+def _coverage():
+    return load_script(PROJECT_ROOT / "scripts" / "goal_coverage.py")
+
+
+def test_new_goals_are_banded_by_their_distance_to_the_nearest_demo_goal():
+    script = _coverage()
+    goal_of = {0: [0.0, 0.0, 0.0], 1: [1.0, 0.0, 0.0],  # the demos' goals, 1 m apart
+               10: [0.0, 0.02, 0.0], 11: [1.0, 0.0, 0.05], 12: [0.5, 0.0, 0.0]}  # 2 cm, 5 cm, 50 cm from a demo's
+    rows = [{"seeds": "demo_seeds", "seed": 0, "success": True}, {"seeds": "demo_seeds", "seed": 1, "success": False},
+            {"seeds": "protocol", "seed": 10, "success": True}, {"seeds": "protocol", "seed": 11, "success": True},
+            {"seeds": "protocol", "seed": 12, "success": False}]
+    banded = script.with_nearest_demo(rows, goal_of, n_demos=2)
+    assert [r["nearest_demo_cm"] for r in banded] == [0.0, 0.0, 2.0, 5.0, 50.0]
+    table = script.band_table(banded, radius_cm=7.0)
+    assert [(b["band"], b["successes"], b["episodes"]) for b in table] == [
+        ("demo seeds", 1, 2), ("< 3.5 cm", 1, 1), ("3.5-7 cm", 1, 1), (">= 7 cm", 0, 1)]
+    with pytest.raises(ValueError, match="eval.demo_episodes"):  # one demo's goal not replayed: not all are known
+        script.with_nearest_demo(rows[1:], goal_of, n_demos=2)
+
+
+def test_a_seeds_goal_is_the_goal_its_episode_is_scored_against():
+    from vggtdp.config import EnvConfig
+    from vggtdp.envs.metaworld_env import MetaWorldEnv
+
+    goal_of = _coverage().goals("pick-out-of-hole-v3", [3, 4])
+    env = MetaWorldEnv("pick-out-of-hole-v3", EnvConfig(image_size=28), render=False)
+    for seed, goal in goal_of.items():
+        env.reset(seed, render=False)
+        assert goal == pytest.approx(list(env._env._target_pos))
+    env.close()
+    assert goal_of[3] != goal_of[4]  # the goal moves between episodes
+
+
+def test_coverage_reads_each_cells_episode_table_from_mlflow_and_names_the_missing(tmp_path, monkeypatch):
+    import mlflow
+
+    from vggtdp.tracking import log_rows
+
+    script = _coverage()
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)  # set_tracking_uri exports it: restored after the test
+    mlflow.set_tracking_uri(uri)
+    experiment = mlflow.create_experiment("coverage", artifact_location=(tmp_path / "artifacts").as_uri())
+    n_demos = load_params(PROJECT_ROOT / "params.yaml").demos.n_episodes  # the cells' profile: params.yaml
+    with mlflow.start_run(experiment_id=experiment) as run:
+        log_rows([{"seeds": "demo_seeds", "seed": s, "success": True, "final_obj_to_target_m": 0.05}
+                  for s in range(n_demos)]
+                 + [{"seeds": "protocol", "seed": 500007, "success": False, "final_obj_to_target_m": 0.2}], "episodes.json")
+    for lever, run_id in (("ours", run.info.run_id), ("elsewhere", "0" * 32)):
+        cell = tmp_path / "results" / lever / "vggt_dp" / "pick-out-of-hole-v3.json"
+        cell.parent.mkdir(parents=True)
+        cell.write_text(json.dumps({"mlflow_run": {"experiment_id": experiment, "run_id": run_id}, "commit": "c0ffee",
+                                    "successes": 0, "episodes": 1, "profile": "params.yaml"}))
+    result = script.collect("pick-out-of-hole-v3", uri, known={}, folder=tmp_path / "results")
+    assert list(result["cells"]) == ["ours/vggt_dp"]
+    assert result["not_in_this_store"] == [f"elsewhere/vggt_dp (run {'0' * 32})"]
+    rows = result["cells"]["ours/vggt_dp"]["episodes_by_goal"]
+    assert [(r["seeds"], r["seed"], r["success"]) for r in rows[-2:]] == [("demo_seeds", n_demos - 1, True),
+                                                                          ("protocol", 500007, False)]
+    assert rows[-1]["nearest_demo_cm"] > 0 and rows[0]["nearest_demo_cm"] == 0
+    elsewhere = f"sqlite:///{tmp_path / 'another-machine.db'}"
+    again = script.collect("pick-out-of-hole-v3", elsewhere, known=result["cells"], folder=tmp_path / "results")
+    assert again["cells"] == result["cells"]  # a cell already in the JSON is kept without its store
+
+
+def test_the_committed_goal_coverage_is_what_its_episode_rows_give():
+    script = _coverage()
+    committed = json.loads((FOLDER / "goal_coverage" / "pick-out-of-hole-v3.json").read_text())
+    assert committed["success_radius_cm"] == script.SUCCESS_RADIUS_CM["pick-out-of-hole-v3"]
+    for key, cell in committed["cells"].items():
+        lever, method = key.split("/")
+        source = json.loads((FOLDER / lever / method / "pick-out-of-hole-v3.json").read_text())
+        assert cell["run_id"] == source["mlflow_run"]["run_id"] and cell["commit"] == source["commit"]
+        new = [r for r in cell["episodes_by_goal"] if r["seeds"] == "protocol"]
+        assert (sum(r["success"] for r in new), len(new)) == (source["successes"], source["episodes"])
+    expected = script.markdown("pick-out-of-hole-v3", committed["success_radius_cm"], committed,
+                               json.loads((FOLDER / "paper" / "state" / "pick-out-of-hole-v3.json").read_text()))
+    assert (FOLDER / "goal_coverage" / "pick-out-of-hole-v3.md").read_text() == expected

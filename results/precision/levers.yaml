@@ -42,3 +42,8 @@ levers:
   # augmentation, as DP's random crops: 4 more token copies of every demo frame, its views shifted by up to
   # 6 px; training draws one of the 5 per sample and frame (evaluation sees the views as rendered)
   shift_6: {augment: {shifted_copies: 4, shift_px: 6}}
+  # a diagnostic, not a candidate default (the paper's protocol is 10 demos): pick-out-of-hole's visual policies
+  # succeed where a new goal lies near one of the ten demos' goals and never 7 cm or more from all of them
+  # (goal_coverage/), so four times the demos covers the goals more densely; every demo seed is replayed, so
+  # scripts/goal_coverage.py knows every demo's goal (the evaluation takes about twice the default's)
+  demos_40: {demos: {n_episodes: 40}, eval: {demo_episodes: 40}}
