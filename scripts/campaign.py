@@ -3,7 +3,8 @@
 A profile is a complete params file (e.g. results/ten-task/params.yaml); a cell is one (method, task) of
 it. For each cell whose result is not yet under --out, the stages run in order with `--params PROFILE`
 and their outputs under --work: demos and (for methods that read them) tokens once per task, then train
-and eval. A finished cell's eval and train metrics are copied to --out/<method>/<task>.json and, with
+and eval. A finished cell's eval and train metrics, and its eval run's episode table (from MLflow), are
+copied to --out/<method>/<task>.json and, with
 --commit, committed at once, so a stop loses at most the cell in progress; a killed train stage resumes
 from its checkpoint when the same --work is used again. Cells already under --out are never recomputed.
 With --parallel-seeds a cell's training seeds train as one process each, side by side (one torch thread
@@ -33,6 +34,7 @@ from vggtdp.config import load_params  # noqa: E402
 from vggtdp.data.demo_store import DemoStoreError, open_demo_store  # noqa: E402
 from vggtdp.data.token_store import TokenStoreError, open_token_store  # noqa: E402
 from vggtdp.policies.methods import METHODS  # noqa: E402
+from vggtdp.tracking import TableNotFound, load_rows, tracking_uri  # noqa: E402
 
 
 def cells(params, only: list[str] | None) -> list[tuple[str, str]]:
@@ -198,6 +200,11 @@ def main() -> int:
             print(f"campaign: {method}:{task} ...", flush=True)
             result = run_cell(method, task, str(args.params), args.work, log, args.parallel_seeds)
             result["profile"] = str(args.params)
+            try:  # every episode's seed, outcome and phases, kept with the cell: the MLflow store stays here
+                result["episode_table"] = load_rows(result["mlflow_run"]["run_id"], "episodes.json",
+                                                    tracking_uri(params.tracking, ROOT))
+            except TableNotFound as error:  # the cell's scores stand without it
+                print(f"campaign: {method}:{task} kept without its episode table: {error}", file=sys.stderr, flush=True)
             out.parent.mkdir(parents=True, exist_ok=True)
             tmp = out.with_name(f"{out.name}.{os.getpid()}.tmp")
             tmp.write_text(json.dumps(result, indent=2) + "\n")

@@ -1,8 +1,8 @@
 """Does a policy place the object at new goals, or only near the goals of its ten demos? (issue 26)
 
 For the committed lever cells of one task (results/precision/<lever>/<method>/<task>.json), reads each
-cell's episode table (the eval stage's `episodes.json`, an MLflow table of its run) from this machine's
-MLflow store, resets the task's environment at every episode's seed to read its goal (the state's last
+cell's episode table (the eval stage's `episodes.json`, an MLflow table of its run: kept in the cell since
+scripts/campaign.py copies it there, else read from this machine's MLflow store), resets the task's environment at every episode's seed to read its goal (the state's last
 three entries), and measures how far each evaluation goal lies from the nearest goal of the cell's demos
 (the rows scored on the demo seeds; the cell must have replayed every demo). It then tabulates success by
 that distance, in bands set by the task's success radius (pick-out-of-hole: the peg within 7 cm of the goal):
@@ -27,6 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from vggtdp.evaluation.protocol import wilson_interval  # noqa: E402
 from vggtdp.outputs import save_figure  # noqa: E402
+from vggtdp.tracking import TableNotFound, load_rows  # noqa: E402
 
 FOLDER = Path("results/precision")
 # MetaWorld's success radius, cm between object and goal (reach: hand and goal), of the tasks whose success
@@ -46,18 +47,13 @@ def goals(task: str, seeds: list[int]) -> dict[int, list[float]]:
         env.close()
 
 
-def episode_rows(run: dict, uri: str) -> list[dict]:
-    """The eval run's episode table (`run`: the cell's `mlflow_run`), a row per episode."""
-    import mlflow
-
-    from mlflow.exceptions import MlflowException
-
-    try:
-        path = mlflow.artifacts.download_artifacts(run_id=run["run_id"], artifact_path="episodes.json", tracking_uri=uri)
-    except (MlflowException, OSError) as error:  # a run this store does not hold, or one without the table
-        raise LookupError(f"no episode table of run {run['run_id']} in {uri}: {error}") from error
-    table = json.loads(Path(path).read_text())  # mlflow.log_table's JSON: {"columns": [...], "data": [[...], ...]}
-    return [dict(zip(table["columns"], row)) for row in table["data"]]
+def episode_rows(cell: dict, uri: str) -> list[dict]:
+    """The cell's episode table, a dict per episode: kept in the cell (scripts/campaign.py copies it there), or
+    else read from its eval run in the MLflow store at `uri` (TableNotFound when the store lacks it)."""
+    table = cell.get("episode_table") or load_rows(cell["mlflow_run"]["run_id"], "episodes.json", uri)
+    rows = [dict(zip(table["columns"], row)) for row in table["data"]]
+    scored = {r["train_seed"]: r["epoch"] for r in rows if r["seeds"] == "demo_seeds"}  # each seed's scored snapshot
+    return [r for r in rows if r["epoch"] == scored.get(r["train_seed"], r["epoch"])]
 
 
 def with_nearest_demo(rows: list[dict], goal_of: dict[int, list[float]], n_demos: int) -> list[dict]:
@@ -103,14 +99,13 @@ def collect(task: str, uri: str, known: dict, folder: Path = ROOT / FOLDER) -> d
     cells, missing, goal_of = {}, [], {}
     for path in sorted(folder.glob(f"*/*/{task}.json")):
         cell = json.loads(path.read_text())
-        key, run = f"{path.parent.parent.name}/{path.parent.name}", cell["mlflow_run"]
-        run_id = run["run_id"]
+        key, run_id = f"{path.parent.parent.name}/{path.parent.name}", cell["mlflow_run"]["run_id"]
         if key in known and known[key]["run_id"] == run_id:
             cells[key] = known[key]
             continue
         try:
-            rows = episode_rows(run, uri)
-        except LookupError:  # a run of another machine's store: say so, go on
+            rows = episode_rows(cell, uri)
+        except TableNotFound:  # a run of another machine's store: say so, go on
             missing.append(f"{key} (run {run_id})")
             continue
         new = [r["seed"] for r in rows if r["seed"] not in goal_of]

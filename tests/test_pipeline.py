@@ -327,6 +327,9 @@ def test_a_campaign_cell_is_committed_once_with_its_machine_and_never_recomputed
         assert "steps" in (copy / "data/campaign/logs" / f"state-reach-v3.seed_{seed}.log").read_text()
     assert log.read_text().count("resuming from") == 2  # the cell's train stage found both runs finished
     assert cell["machine"]["cpu_capability"] and cell["cell_wall_s"] > 0 and cell["profile"] == "campaign.yaml"
+    episodes = [dict(zip(cell["episode_table"]["columns"], row)) for row in cell["episode_table"]["data"]]
+    assert {e["seeds"] for e in episodes} >= {"protocol", "check_seeds"}  # its eval run's table, kept with it
+    assert sum(e["seeds"] == "check_seeds" for e in episodes) == cell["check_seeds"]["episodes"]
     assert "cells: state on reach-v3" in _run(["git", "log", "-1", "--format=%s"], copy, env)
     assert _run(["git", "status", "--porcelain", "cells"], copy, env) == ""  # nothing left uncommitted
     assert "campaign: state:reach-v3" not in _run(campaign, copy, env)  # found: not run again

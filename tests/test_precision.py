@@ -103,9 +103,9 @@ def test_coverage_reads_each_cells_episode_table_from_mlflow_and_names_the_missi
     experiment = mlflow.create_experiment("coverage", artifact_location=(tmp_path / "artifacts").as_uri())
     n_demos = load_params(PROJECT_ROOT / "params.yaml").demos.n_episodes  # the cells' profile: params.yaml
     with mlflow.start_run(experiment_id=experiment) as run:
-        log_rows([{"seeds": "demo_seeds", "seed": s, "success": True, "final_obj_to_target_m": 0.05}
-                  for s in range(n_demos)]
-                 + [{"seeds": "protocol", "seed": 500007, "success": False, "final_obj_to_target_m": 0.2}], "episodes.json")
+        log_rows([{"train_seed": 0, "epoch": 3, "seeds": "demo_seeds", "seed": s, "success": True} for s in range(n_demos)]
+                 + [{"train_seed": 0, "epoch": epoch, "seeds": "protocol", "seed": 500007, "success": epoch == 1}
+                    for epoch in (1, 3)], "episodes.json")  # epoch 1: a snapshot the cell did not score
     for lever, run_id in (("ours", run.info.run_id), ("elsewhere", "0" * 32)):
         cell = tmp_path / "results" / lever / "vggt_dp" / "pick-out-of-hole-v3.json"
         cell.parent.mkdir(parents=True)

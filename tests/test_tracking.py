@@ -7,11 +7,12 @@ import subprocess
 import sys
 
 import mlflow
+import pytest
 
 from vggtdp.config import TrackingConfig
 from vggtdp.evaluation.evaluate import episode_rows
 from vggtdp.evaluation.rollout import EpisodeResult, RolloutSummary
-from vggtdp.tracking import EXPERIMENT_KIND, ensure_experiment, log_rows, stage_run
+from vggtdp.tracking import EXPERIMENT_KIND, TableNotFound, ensure_experiment, load_rows, log_rows, stage_run
 
 STAGE = ("import sys, time\nfrom vggtdp.config import TrackingConfig\nfrom vggtdp.tracking import stage_run\n"
          "with stage_run('train@x', TrackingConfig(uri=sys.argv[1]), params={}, inputs=[]):\n"
@@ -90,3 +91,7 @@ def test_an_eval_runs_episodes_are_a_table_in_its_run(tmp_path, monkeypatch):
                                    "near_object"]
     assert table["seed"].tolist() == [1000, 1001] and table["success"].tolist() == [True, False]
     assert table["near_object"].isna().tolist() == [False, True]  # a measure the episode lacks is empty
+    kept = load_rows(run.info.run_id, "episodes.json", uri)  # the same table, as the campaign keeps it with a cell
+    assert kept["columns"] == list(table.columns) and [row[3] for row in kept["data"]] == [1000, 1001]
+    with pytest.raises(TableNotFound, match="0" * 32):
+        load_rows("0" * 32, "episodes.json", uri)

@@ -86,6 +86,24 @@ def log_rows(rows: list[dict], artifact_file: str) -> None:
     mlflow.log_table({column: [row.get(column) for row in rows] for column in columns}, artifact_file)
 
 
+class TableNotFound(LookupError):
+    """The store lacks the run or the run lacks the table."""
+
+
+def load_rows(run_id: str, artifact_file: str, uri: str) -> dict:
+    """The table `log_rows` wrote to run `run_id` of the store at `uri`, as MLflow keeps it: {"columns": [...],
+    "data": [[...], ...]}, a list per row. Read from the artifact itself (not `mlflow.load_table`, which finds
+    tables by a run tag); TableNotFound names the run and store when the store lacks either."""
+    import mlflow
+    from mlflow.exceptions import MlflowException
+
+    try:
+        path = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=artifact_file, tracking_uri=uri)
+    except (MlflowException, OSError) as error:  # a run of another store, or one without the table
+        raise TableNotFound(f"no {artifact_file} in run {run_id} of {uri}: {error}") from error
+    return json.loads(Path(path).read_text())
+
+
 def git_commit(root: Path) -> str:
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
