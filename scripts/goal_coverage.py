@@ -2,10 +2,11 @@
 
 For the committed lever cells of one task (results/precision/<lever>/<method>/<task>.json), reads each
 cell's episode table (the eval stage's `episodes.json`, an MLflow table of its run: kept in the cell since
-scripts/campaign.py copies it there, else read from this machine's MLflow store), resets the task's environment at every episode's seed to read its goal (the state's last
-three entries), and measures how far each evaluation goal lies from the nearest goal of the cell's demos
-(the rows scored on the demo seeds; the cell must have replayed every demo). It then tabulates success by
-that distance, in bands set by the task's success radius (pick-out-of-hole: the peg within 7 cm of the goal):
+scripts/campaign.py copies it there, else read from this machine's MLflow store), resets the task's
+environment at every episode's seed to read its goal (the state's last three entries), and measures how
+far each evaluation goal lies from the nearest goal of the cell's demos (the rows scored on the demo seeds;
+the cell must have replayed every demo). It then tabulates success by that distance, in bands set by the
+task's success radius (pick-out-of-hole: the peg within 7 cm of the goal):
 
     .venv/bin/python scripts/goal_coverage.py --task pick-out-of-hole-v3
 
