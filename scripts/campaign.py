@@ -5,10 +5,10 @@ it. For each cell whose result is not yet under --out, the stages run in order w
 and their outputs under --work: demos and (for methods that read them) tokens once per task, then train
 and eval. A finished cell's eval and train metrics, and its eval run's episode table (from MLflow), are
 copied to --out/<method>/<task>.json and, with --commit, committed at once, so a stop loses at most the
-cell in progress; a killed train stage resumes from its checkpoint when the same --work is used again. Cells already under --out are never recomputed.
-With --parallel-seeds a cell's training seeds train as one process each, side by side (one torch thread
-each, each its own log under <work>/logs/), before the train stage collects their finished runs: two seeds
-on two cores take the time of one.
+cell in progress; a killed train stage resumes from its checkpoint when the same --work is used again.
+Cells already under --out are never recomputed. With --parallel-seeds a cell's training seeds train as one
+process each, side by side (one torch thread each, each its own log under <work>/logs/), before the train
+stage collects their finished runs: two seeds on two cores take the time of one.
 
     .venv/bin/python scripts/campaign.py --params results/ten-task/budget-params.yaml \\
         --out results/ten-task/budget --work data/ten-task/budget --commit --hours 2
