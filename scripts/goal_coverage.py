@@ -48,7 +48,7 @@ def goals(task: str, seeds: list[int]) -> dict[int, list[float]]:
         env.close()
 
 
-def episode_rows(cell: dict, uri: str) -> list[dict]:
+def cell_episodes(cell: dict, uri: str) -> list[dict]:
     """The cell's episode table, a dict per episode: kept in the cell (scripts/campaign.py copies it there), or
     else read from its eval run in the MLflow store at `uri` (TableNotFound when the store lacks it)."""
     table = cell.get("episode_table") or load_rows(cell["mlflow_run"]["run_id"], "episodes.json", uri)
@@ -105,7 +105,7 @@ def collect(task: str, uri: str, known: dict, folder: Path = ROOT / FOLDER) -> d
             cells[key] = known[key]
             continue
         try:
-            rows = episode_rows(cell, uri)
+            rows = cell_episodes(cell, uri)
         except TableNotFound:  # a run of another machine's store: say so, go on
             missing.append(f"{key} (run {run_id})")
             continue
@@ -119,7 +119,7 @@ def collect(task: str, uri: str, known: dict, folder: Path = ROOT / FOLDER) -> d
 
 
 def markdown(task: str, radius_cm: float, result: dict, state: dict | None) -> str:
-    heads = ["its demo seeds (0 cm)"] + [f"new seeds, {b['band']}" for b in band_table([], radius_cm)[1:]]
+    heads = ["its demo seeds (0 cm)"] + [f"new seeds, {_band_name(*band)}" for band in bands(radius_cm)]
     lines = [f"# Success by how far the goal lies from the nearest demo goal: {task}", "",
              "Written by `scripts/goal_coverage.py` from the committed cells' episode tables (MLflow) and the goals "
              f"of their seeds; success radius {radius_cm:g} cm. Each cell: its new seeds and its demo seeds, each rolled "
