@@ -118,31 +118,41 @@ def collect(task: str, uri: str, known: dict, folder: Path = ROOT / FOLDER) -> d
     return {"cells": cells, "not_in_this_store": missing}
 
 
+def groups(result: dict) -> dict[tuple[str, int], list[dict]]:
+    """(method, demos) -> the rows of its cells: cells are pooled only with cells of one method and demo count."""
+    pooled = {}
+    for key, cell in result["cells"].items():
+        pooled.setdefault((key.split("/")[1], cell["demos"]), []).append(cell)
+    return {group: [r for cell in cells for r in cell["episodes_by_goal"]]
+            for group, cells in pooled.items() if len(cells) > 1}
+
+
 def markdown(task: str, radius_cm: float, result: dict, state: dict | None) -> str:
     heads = ["its demo seeds (0 cm)"] + [f"new seeds, {_band_name(*band)}" for band in bands(radius_cm)]
     lines = [f"# Success by how far the goal lies from the nearest demo goal: {task}", "",
              "Written by `scripts/goal_coverage.py` from the committed cells' episode tables (MLflow) and the goals "
              f"of their seeds; success radius {radius_cm:g} cm. Each cell: its new seeds and its demo seeds, each rolled "
              "out by every training seed; a band: the new goal's distance to the nearest of the demos' goals; "
-             "95 % Wilson intervals.", "",
-             "| lever / method | " + " | ".join(heads) + " | all new seeds | commit |", "|---|" + "---|" * (len(heads) + 2)]
+             "95 % Wilson intervals. Cells are pooled with cells of the same method and number of demos.", "",
+             "| lever / method | demos | " + " | ".join(heads) + " | all new seeds | commit |",
+             "|---|---|" + "---|" * (len(heads) + 2)]
 
     def cells_of(table):
         return " | ".join(f"{b['successes']}/{b['episodes']}" + (f" [{100 * b['ci95'][0]:.0f}-{100 * b['ci95'][1]:.0f}]"
                           if b["ci95"] else "") for b in table)
 
-    pooled = []
     for key, cell in result["cells"].items():
-        pooled += cell["episodes_by_goal"]
-        lines.append(f"| {key} | {cells_of(band_table(cell['episodes_by_goal'], radius_cm))} | "
+        lines.append(f"| {key} | {cell['demos']} | {cells_of(band_table(cell['episodes_by_goal'], radius_cm))} | "
                      f"{cell['successes']}/{cell['episodes']} | {cell['commit'][:10]} |")
-    new_pooled = [r for r in pooled if r["seeds"] == "protocol"]
-    if len(result["cells"]) > 1:
-        lines.append(f"| **pooled** | {cells_of(band_table(pooled, radius_cm))} | "
-                     f"{sum(bool(r['success']) for r in new_pooled)}/{len(new_pooled)} | |")
-    if state:  # the same seeds: the state policy's failures bound it in every band
+    for (method, demos), rows in groups(result).items():
+        new = [r for r in rows if r["seeds"] == "protocol"]
+        lines.append(f"| **{method}, pooled** | {demos} | {cells_of(band_table(rows, radius_cm))} | "
+                     f"{sum(bool(r['success']) for r in new)}/{len(new)} | |")
+    has_state = any(key.endswith("/state") for key in result["cells"])
+    if state and not has_state:  # the same seeds: the state policy's failures bound it in every band
         failures = state["episodes"] - state["successes"]
-        first = next(iter(result["cells"].values()))["episodes_by_goal"]  # every cell scores the same seeds
+        demos = yaml.safe_load((ROOT / state["profile"]).read_text())["demos"]["n_episodes"]
+        first = next(c for c in result["cells"].values() if c["demos"] == demos)["episodes_by_goal"]  # same seeds
         counts = [b["episodes"] for b in band_table(first, radius_cm)[1:]]
         lines += ["", f"The state policy (paper lever) on the same new seeds: {state['successes']}/{state['episodes']}; "
                   f"with {failures} failures in all it succeeds on at least n - {failures} of the n episodes of any "
@@ -176,15 +186,15 @@ def write_figure(task: str, radius_cm: float, result: dict, path: Path) -> None:
         per_seed.scatter(xs, [100 * np.mean(v) for v in by_seed.values()], s=18, alpha=0.7, color=f"C{i}", label=key)
         for j, b in enumerate(band_table(cell["episodes_by_goal"], radius_cm)):
             _bar(banded, j + 0.12 * (i - len(result["cells"]) / 2), b, fmt="o", color=f"C{i}")
-    pooled = band_table([r for cell in result["cells"].values() for r in cell["episodes_by_goal"]], radius_cm)
-    if len(result["cells"]) > 1:
-        for j, b in enumerate(pooled):
-            _bar(banded, j + 0.06 * len(result["cells"]), b, fmt="s", color="black", label="pooled" if j == 0 else None)
+    for g, ((method, demos), rows) in enumerate(groups(result).items()):
+        for j, b in enumerate(band_table(rows, radius_cm)):
+            _bar(banded, j + 0.06 * len(result["cells"]) + 0.12 * g, b, fmt="s", color="black" if g == 0 else "dimgrey",
+                 label=f"{method}, {demos} demos, pooled" if j == 0 else None)
     per_seed.axvline(radius_cm, color="grey", ls="--", lw=1)
     per_seed.set_xlabel("goal's distance to the nearest demo goal, cm")
     per_seed.set_ylabel("success % (per evaluation seed)")
     per_seed.legend(fontsize=7)
-    labels = ["its demo\nseeds"] + [f"new seeds\n{b['band']}" for b in pooled[1:]]
+    labels = ["its demo\nseeds"] + [f"new seeds\n{_band_name(*band)}" for band in bands(radius_cm)]
     banded.set_xticks(range(len(labels)), labels, fontsize=8)
     banded.set_xlabel("goal's distance to the nearest demo goal")
     if len(result["cells"]) > 1:

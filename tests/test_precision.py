@@ -23,7 +23,7 @@ def test_every_lever_writes_a_profile_that_loads(lever, tmp_path):
     script.write_profile(spec, lever, budgets, tmp_path / "profile.yaml")
     params = load_params(tmp_path / "profile.yaml")
     assert set(params.tasks) <= set(spec["tasks"]) and params.train.seeds == [0, 1]
-    assert params.eval.snapshots == 1 and params.eval.seed == 500_000  # seeds no other protocol scores
+    assert params.eval.snapshots == 1 and params.eval.seed in (500_000, 600_000)  # seeds no other protocol scores
 
 
 def test_only_levers_that_change_evaluation_alone_share_the_default_policies():
@@ -76,6 +76,14 @@ def test_new_goals_are_banded_by_their_distance_to_the_nearest_demo_goal():
         ("demo seeds", 1, 2), ("< 3.5 cm", 1, 1), ("3.5-7 cm", 1, 1), (">= 7 cm", 0, 1)]
     with pytest.raises(ValueError, match="eval.demo_episodes"):  # one demo's goal not replayed: not all are known
         script.with_nearest_demo(rows[1:], goal_of, n_demos=2)
+
+
+def test_cells_pool_only_with_cells_of_their_method_and_demo_count():
+    row = {"seeds": "protocol", "seed": 10, "success": True, "nearest_demo_cm": 1.0}
+    cells = {key: {"demos": demos, "episodes_by_goal": [row]} for key, demos in
+             (("a/vggt_dp", 10), ("b/vggt_dp", 10), ("c/vggt_dp", 40), ("a/state", 10), ("b/state", 10))}
+    assert {group: len(rows) for group, rows in _coverage().groups({"cells": cells}).items()} == {
+        ("vggt_dp", 10): 2, ("state", 10): 2}  # the 40-demo cell stands alone
 
 
 def test_a_seeds_goal_is_the_goal_its_episode_is_scored_against():

@@ -47,3 +47,7 @@ levers:
   # (goal_coverage/), so four times the demos covers the goals more densely; every demo seed is replayed, so
   # scripts/goal_coverage.py knows every demo's goal (the evaluation takes about twice the default's)
   demos_40: {demos: {n_episodes: 40}, eval: {demo_episodes: 40}}
+  # fresh evaluation seeds (600000..), scored by no lever before: the default's policies rolled out there, a check
+  # of its rates and goal bands away from the seeds the levers were read on (and the first state cell that keeps
+  # its episode table, so goal_coverage can band the state policy too)
+  fresh_seeds: {eval: {seed: 600000}}
