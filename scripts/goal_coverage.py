@@ -167,7 +167,8 @@ def _bar(ax, x: float, band: dict, **style) -> None:
     """A band's success rate with its 95 % interval."""
     if band["episodes"]:
         rate = band["successes"] / band["episodes"]
-        ax.errorbar(x, 100 * rate, yerr=[[100 * (rate - band["ci95"][0])], [100 * (band["ci95"][1] - rate)]],
+        low, high = band["ci95"]  # max(): at 0 or n of n the bound and the rate differ by rounding alone
+        ax.errorbar(x, 100 * rate, yerr=[[100 * max(rate - low, 0)], [100 * max(high - rate, 0)]],
                     capsize=3, **style)
 
 

@@ -86,6 +86,14 @@ def test_cells_pool_only_with_cells_of_their_method_and_demo_count():
         ("vggt_dp", 10): 2, ("state", 10): 2}  # the 40-demo cell stands alone
 
 
+def test_the_figure_draws_bands_of_every_success_and_of_none(tmp_path):
+    rows = [{"seeds": seeds, "seed": seed, "success": seeds == "demo_seeds", "nearest_demo_cm": 1.0 * seed}
+            for seeds, seed in (("demo_seeds", 0), ("demo_seeds", 0), ("protocol", 1), ("protocol", 9))]
+    cells = {"a/state": {"demos": 1, "episodes_by_goal": rows}, "b/state": {"demos": 1, "episodes_by_goal": rows}}
+    _coverage().write_figure("pick-out-of-hole-v3", 7.0, {"cells": cells}, tmp_path / "coverage.png")
+    assert (tmp_path / "coverage.png").stat().st_size > 0
+
+
 def test_a_seeds_goal_is_the_goal_its_episode_is_scored_against():
     from vggtdp.config import EnvConfig
     from vggtdp.envs.metaworld_env import MetaWorldEnv
