@@ -127,7 +127,7 @@ def groups(result: dict) -> dict[tuple[str, int], list[dict]]:
             for group, cells in pooled.items() if len(cells) > 1}
 
 
-def markdown(task: str, radius_cm: float, result: dict, state: dict | None) -> str:
+def markdown(task: str, radius_cm: float, result: dict) -> str:
     heads = ["its demo seeds (0 cm)"] + [f"new seeds, {_band_name(*band)}" for band in bands(radius_cm)]
     lines = [f"# Success by how far the goal lies from the nearest demo goal: {task}", "",
              "Written by `scripts/goal_coverage.py` from the committed cells' episode tables (MLflow) and the goals "
@@ -148,15 +148,6 @@ def markdown(task: str, radius_cm: float, result: dict, state: dict | None) -> s
         new = [r for r in rows if r["seeds"] == "protocol"]
         lines.append(f"| **{method}, pooled** | {demos} | {cells_of(band_table(rows, radius_cm))} | "
                      f"{sum(bool(r['success']) for r in new)}/{len(new)} | |")
-    has_state = any(key.endswith("/state") for key in result["cells"])
-    if state and not has_state:  # the same seeds: the state policy's failures bound it in every band
-        failures = state["episodes"] - state["successes"]
-        demos = yaml.safe_load((ROOT / state["profile"]).read_text())["demos"]["n_episodes"]
-        first = next(c for c in result["cells"].values() if c["demos"] == demos)["episodes_by_goal"]  # same seeds
-        counts = [b["episodes"] for b in band_table(first, radius_cm)[1:]]
-        lines += ["", f"The state policy (paper lever) on the same new seeds: {state['successes']}/{state['episodes']}; "
-                  f"with {failures} failures in all it succeeds on at least n - {failures} of the n episodes of any "
-                  f"band (the bands hold {', '.join(map(str, counts))} episodes a cell)."]
     if result["not_in_this_store"]:
         lines += ["", "Cells whose episode tables are not in this machine's MLflow store (run it where they ran): "
                   + "; ".join(result["not_in_this_store"]) + "."]
@@ -225,9 +216,7 @@ def main() -> int:
     radius_cm = SUCCESS_RADIUS_CM[args.task]
     known_file.parent.mkdir(parents=True, exist_ok=True)
     known_file.write_text(json.dumps({"task": args.task, "success_radius_cm": radius_cm} | result, indent=1) + "\n")
-    state_path = ROOT / FOLDER / "paper" / "state" / f"{args.task}.json"
-    state = json.loads(state_path.read_text()) if state_path.exists() else None
-    out.with_suffix(".md").write_text(markdown(args.task, radius_cm, result, state))
+    out.with_suffix(".md").write_text(markdown(args.task, radius_cm, result))
     write_figure(args.task, radius_cm, result, out.with_suffix(".png"))
     print(f"{len(result['cells'])} cells -> {args.out / args.task}.md")
     return 0

@@ -149,6 +149,5 @@ def test_the_committed_goal_coverage_is_what_its_episode_rows_give():
         assert cell["run_id"] == source["mlflow_run"]["run_id"] and cell["commit"] == source["commit"]
         new = [r for r in cell["episodes_by_goal"] if r["seeds"] == "protocol"]
         assert (sum(r["success"] for r in new), len(new)) == (source["successes"], source["episodes"])
-    expected = script.markdown("pick-out-of-hole-v3", committed["success_radius_cm"], committed,
-                               json.loads((FOLDER / "paper" / "state" / "pick-out-of-hole-v3.json").read_text()))
+    expected = script.markdown("pick-out-of-hole-v3", committed["success_radius_cm"], committed)
     assert (FOLDER / "goal_coverage" / "pick-out-of-hole-v3.md").read_text() == expected
