@@ -86,6 +86,8 @@ methods:                     # a method = an observation encoder and its setting
     pool: mean               # tokens -> one vector: mean (paper) or attention (a learned query per head)
     patch_pool: 1            # k: each view's 8 x 8 patch grid average-pooled over k x k blocks before pruning
                              # (1: off, the paper; 2: 16 patches a view, a cheaper step: results/precision)
+    position_embed: false    # a learned embedding per view and token slot, so the projector knows where a centred
+                             # token sits in its view (false: the paper's projector; results/precision)
   # The baselines, on the same train/eval/report stages. They train their encoders end to end, which a
   # 2-core CPU cannot afford at the paper's size (DP's three full-width ResNet-18s: about 11 s per batch
   # of 64), so the CPU default gives DP one camera and a quarter-width ResNet-18 (the paper's:

@@ -51,3 +51,8 @@ levers:
   # of its rates and goal bands away from the seeds the levers were read on (and the first state cell that keeps
   # its episode table, so goal_coverage can band the state policy too)
   fresh_seeds: {eval: {seed: 600000}}
+  # where in the view a token sits: centring takes each slot's static part away, which is where the aggregator's
+  # tokens carry their position, so the projector sees each view's tokens as a set and its mean cannot say which
+  # patch the goal marker changed (failures grasp and lift but end 12-16 cm from the goal); a learned embedding
+  # per view and slot gives the position back, for one gather and add a step (the methods benchmark)
+  position_embed: {methods: {vggt_dp: {position_embed: true}}}

@@ -25,9 +25,11 @@ from vggtdp.runtime import bf16_is_fast
 PARAMS = load_params(PROJECT_ROOT / "params.yaml")
 P = PARAMS.policy
 SIZE = PARAMS.env.image_size
-# Variants measured beside the default methods: the cheaper VGGT-DP step of issue 26 item 3 (lever
-# pool_2_width_64 of results/precision/levers.yaml: the patch grid pooled 2 x 2, the projector at half width).
-VARIANTS = {"vggt_dp_pool_2_width_64": ("vggt_dp", {"patch_pool": 2, "width": 64})}
+# Variants measured beside the default methods, levers of results/precision/levers.yaml: the cheaper VGGT-DP step
+# of issue 26 item 3 (pool_2_width_64: the patch grid pooled 2 x 2, the projector at half width), and the cost of
+# position_embed (a learned embedding per view and token slot).
+VARIANTS = {"vggt_dp_pool_2_width_64": ("vggt_dp", {"patch_pool": 2, "width": 64}),
+            "vggt_dp_position_embed": ("vggt_dp", {"position_embed": True})}
 
 
 def _method_and_params(variant: str):

@@ -155,6 +155,29 @@ class TestVGGTDPEncoder:
         cond, _ = enc.encode(observation())
         assert cond.shape == (B, enc.output_dim)
 
+    def test_without_a_position_embedding_a_view_is_a_set_and_with_it_a_token_s_slot_counts(self):
+        obs = observation()
+        shuffled = dict(obs, tokens=obs["tokens"][..., torch.cat([torch.zeros(1, dtype=torch.long),
+                                                                   1 + torch.randperm(NP)]), :])
+        for position_embed, invariant in ((False, True), (True, False)):
+            enc = encoder(token_norm="none", position_embed=position_embed).eval()
+            assert torch.allclose(enc(obs), enc(shuffled), atol=1e-5) == invariant, position_embed
+
+    def test_each_kept_token_gets_its_own_view_and_slot_embedding(self):
+        enc = encoder(position_embed=True).train()
+        with torch.no_grad():  # only the slot embedding reaches the output, and it says which slot and view
+            for param in (enc.input_proj.weight, enc.input_proj.bias, enc.view_embed, enc.type_embed):
+                param.zero_()
+            enc.slot_embed.zero_()
+            enc.slot_embed[..., 0] = torch.arange(NP + 1).float()
+            enc.slot_embed[..., 1] = torch.arange(V).float()[:, None]
+            kept, slots = enc._projector_input(labelled_tokens())
+            x = enc.embed(kept, slots)
+        assert slots is not None and kept.shape[-2] < NP + 1
+        torch.testing.assert_close(x[..., :2], kept[..., :2].flatten(2, 3).flatten(0, 1))
+        assert torch.equal(enc.eval().embed(*enc._projector_input(labelled_tokens()))[..., :2],
+                           labelled_tokens()[..., :2].flatten(2, 3).flatten(0, 1))
+
     def test_holds_no_vggt_weights(self):
         enc = encoder(token_dim=768, width=128, layers=2, heads=4, n_patch_tokens=64,
                       condition_dim=64, proprio_dim=64)

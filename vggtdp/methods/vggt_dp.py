@@ -20,7 +20,7 @@ def _build(cfg, n_obs_steps, data):
         n_patch_tokens=tokens.shape[2] - 1, width=cfg.width, layers=cfg.layers, heads=cfg.heads,
         condition_dim=cfg.condition_dim, proprio_dim=cfg.proprio_dim, prune_ratio=cfg.prune_ratio,
         prune_at_inference=cfg.prune_at_inference, token_norm=cfg.token_norm, pool=cfg.pool,
-        patch_pool=cfg.patch_pool)
+        patch_pool=cfg.patch_pool, position_embed=cfg.position_embed)
 
 
 @register("vggt_dp", obs_keys=("tokens", "proprio", "gripper"), build_encoder=_build, encoder_class=_encoder_class,
@@ -40,6 +40,7 @@ class VGGTDPMethodConfig:
     token_norm: Literal["none", "center"] = "center"  # subtract each token slot's training mean; none: the paper's raw tokens
     pool: Literal["mean", "attention"] = "mean"  # tokens -> one vector: the mean (paper) or learned attention
     patch_pool: int = 1  # each view's patch grid average-pooled over k x k blocks before pruning (1: off, the paper)
+    position_embed: bool = False  # a learned embedding per view and token slot (off: the paper's projector)
 
     def __post_init__(self):
         for name in ("width", "layers", "heads", "condition_dim", "proprio_dim", "patch_pool"):

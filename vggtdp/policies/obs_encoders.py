@@ -164,7 +164,7 @@ class VGGTDPEncoder(ObservationEncoder):
                  condition_dim: int = _V.condition_dim, proprio_dim: int = _V.proprio_dim,
                  prune_ratio: float = _V.prune_ratio, prune_at_inference: bool = _V.prune_at_inference,
                  proprio_input_dim: int = 11, token_norm: str = _V.token_norm, pool: str = _V.pool,
-                 patch_pool: int = _V.patch_pool):
+                 patch_pool: int = _V.patch_pool, position_embed: bool = _V.position_embed):
         super().__init__()
         if not 0.0 <= prune_ratio < 1.0:
             raise ValueError(f"prune_ratio must be in [0, 1), got {prune_ratio}")
@@ -182,7 +182,7 @@ class VGGTDPEncoder(ObservationEncoder):
                             n_patch_tokens=n_patch_tokens, width=width, layers=layers, heads=heads,
                             condition_dim=condition_dim, proprio_dim=proprio_dim, prune_ratio=prune_ratio,
                             prune_at_inference=prune_at_inference, proprio_input_dim=proprio_input_dim,
-                            token_norm=token_norm, pool=pool, patch_pool=patch_pool)
+                            token_norm=token_norm, pool=pool, patch_pool=patch_pool, position_embed=position_embed)
         self.token_dim, self.n_views, self.n_obs_steps = token_dim, n_views, n_obs_steps
         self.n_patch_tokens, self.prune_ratio = n_patch_tokens, prune_ratio
         self.prune_at_inference = prune_at_inference
@@ -201,6 +201,10 @@ class VGGTDPEncoder(ObservationEncoder):
         # The transformer has no other way to know a token's view, or which token is the camera token.
         self.view_embed = nn.Parameter(torch.randn(n_views, width) * 0.02)
         self.type_embed = nn.Parameter(torch.randn(2, width) * 0.02)  # 0: camera token, 1: patch
+        # Centring subtracts each slot's static part, which is where the aggregator's tokens carry their
+        # position; without this the transformer sees each view's tokens as a set and the mean pools away where
+        # in the view a change (the goal marker) sits. One embedding per view and slot (camera token, patches).
+        self.slot_embed = nn.Parameter(torch.randn(n_views, n_pooled + 1, width) * 0.02) if position_embed else None
         layer = _TransformerLayer(width, heads, dim_feedforward=4 * width, dropout=0.0,
                                   activation="gelu", batch_first=True, norm_first=True)
         # Pre-norm layers leave the residual stream unnormalised: the final LayerNorm closes it.
@@ -271,6 +275,10 @@ class VGGTDPEncoder(ObservationEncoder):
         pooling, bit for bit the values of centring every token and then pruning, at a fraction of the cost: only
         the kept tokens are converted from fp16 and centred. Pooling converts every token, and each step: the
         reason the pooled variant runs at 0.42x the state method, not the 0.72x of tokens pooled in the store."""
+        return self._projector_input(tokens)[0]
+
+    def _projector_input(self, tokens: Tensor) -> tuple[Tensor, Tensor | None]:
+        """`projector_input`'s tokens and the slots pruning kept ([rows, N_in], None when pruning is off)."""
         center = self.token_norm == "center"
         with torch.autocast(tokens.device.type, enabled=False):  # gathers and centring: nothing to autocast
             slot_mean = self.token_mean if center else None
@@ -279,18 +287,19 @@ class VGGTDPEncoder(ObservationEncoder):
                 slot_mean = pool_patches(slot_mean, self.patch_pool) if center else None
             kept, slots = self._pruned(tokens)
             if not center:
-                return kept
+                return kept, slots
             if slots is None:
                 mean = slot_mean
             else:  # each kept token against its own slot's mean: row r is view r % V (V is the last leading dim)
                 rows = torch.arange(len(slots), device=tokens.device)
                 mean = _take(slot_mean, rows % self.n_views, slots).view(kept.shape)
             # copy=True: a new float32 tensor even from float32 tokens, so centring in place never writes the caller's
-            return kept.to(torch.float32, copy=True).sub_(mean).div_(self.token_scale)
+            return kept.to(torch.float32, copy=True).sub_(mean).div_(self.token_scale), slots
 
-    def embed(self, tokens: Tensor) -> Tensor:
+    def embed(self, tokens: Tensor, slots: Tensor | None = None) -> Tensor:
         """projector_input's [B, To, V, N_in, D] -> the transformer's input [B * To, V * N_in, width]:
-        the input projection plus the view and token-type embeddings."""
+        the input projection plus the view and token-type embeddings, and (position_embed) each token's slot
+        embedding: `slots` [B * To * V, N_in] are the slots pruning kept, None when every slot is there."""
         # one cast, to what the projection computes in (bf16 under autocast)
         device = tokens.device.type
         dtype = torch.get_autocast_dtype(device) if torch.is_autocast_enabled(device) else self.view_embed.dtype
@@ -299,6 +308,12 @@ class VGGTDPEncoder(ObservationEncoder):
         token_type[0] = 0
         # both embeddings summed first ([V, N_in, W]): one pass over x, and one reduction of its gradient
         x = x + (self.view_embed[:, None, :] + self.type_embed[token_type])
+        if self.slot_embed is not None:
+            if slots is None:
+                x = x + self.slot_embed
+            else:  # row r of slots is view r % V (V is the last leading dim), as in projector_input
+                views = torch.arange(len(slots), device=slots.device) % self.n_views
+                x = x + self.slot_embed[views[:, None], slots].view(x.shape)
         return x.flatten(2, 3).flatten(0, 1)  # one sequence of V * N_in tokens per frame
 
     def visual_condition(self, tokens: Tensor) -> Tensor:
@@ -307,7 +322,7 @@ class VGGTDPEncoder(ObservationEncoder):
         if tokens.ndim != 5 or tuple(tokens.shape[1:]) != expected:
             raise ValueError(f"obs['tokens'] must be [B, {', '.join(map(str, expected))}] "
                              f"(B, To, V, 1 + N_p, D), got {tuple(tokens.shape)}")
-        x = self.transformer(self.embed(self.projector_input(tokens)))
+        x = self.transformer(self.embed(*self._projector_input(tokens)))
         pooled = x.mean(dim=1) if self.pool == "mean" else self.attention_pool(x)  # mean: camera tokens included (paper)
         return self.condition_mlp(pooled).reshape(tokens.shape[0], self.n_obs_steps, -1)
 
