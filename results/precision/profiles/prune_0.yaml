@@ -82,6 +82,7 @@ methods:
     token_norm: center
     pool: mean
     patch_pool: 1
+    position_embed: false
   dp:
     cameras:
     - corner2
