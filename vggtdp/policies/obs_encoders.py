@@ -145,9 +145,10 @@ class VGGTDPEncoder(ObservationEncoder):
     obs["proprio"] [B, To, 10] and obs["gripper"] [B, To, 1], normalised by the policy.
 
     Per frame: the patch grid average-pooled (patch_pool > 1) -> random token pruning (training) -> Linear to
-    `width` -> + view and token-type embeddings -> TransformerEncoder over the V * N_in tokens -> mean over
-    tokens -> MLP -> C_t [condition_dim]. The state goes through its own MLP to [proprio_dim]; the condition is
-    [C_t, state feature] for every frame, flattened: output_dim = To * (condition_dim + proprio_dim).
+    `width` -> + view and token-type embeddings (position_embed: and each token's slot's) -> TransformerEncoder
+    over the V * N_in tokens -> mean over tokens -> MLP -> C_t [condition_dim]. The state goes through its own MLP
+    to [proprio_dim]; the condition is [C_t, state feature] for every frame, flattened:
+    output_dim = To * (condition_dim + proprio_dim).
     Auxiliary "proprio" loss: a decoder D predicts the (normalised) proprio + gripper from C_t alone,
     never from the state input (that would let it copy instead of shaping the visual feature).
     """
