@@ -305,16 +305,18 @@ class VGGTDPEncoder(ObservationEncoder):
         device = tokens.device.type
         dtype = torch.get_autocast_dtype(device) if torch.is_autocast_enabled(device) else self.view_embed.dtype
         x = self.input_proj(tokens.to(dtype))  # [B, To, V, N_in, W]
-        token_type = torch.ones(x.shape[-2], dtype=torch.long, device=x.device)
-        token_type[0] = 0
-        # both embeddings summed first ([V, N_in, W]): one pass over x, and one reduction of its gradient
-        x = x + (self.view_embed[:, None, :] + self.type_embed[token_type])
-        if self.slot_embed is not None:
-            if slots is None:
-                x = x + self.slot_embed
-            else:  # row r of slots is view r % V (V is the last leading dim), as in projector_input
-                views = torch.arange(len(slots), device=slots.device) % self.n_views
-                x = x + self.slot_embed[views[:, None], slots].view(x.shape)
+        # the embeddings summed first ([V, N, W]): one pass over x, and one reduction of its gradient
+        n_types = x.shape[-2] if self.slot_embed is None else self.slot_embed.shape[1]
+        token_type = torch.ones(n_types, dtype=torch.long, device=x.device)
+        token_type[0] = 0  # the camera token: the first kept token, and slot 0
+        if self.slot_embed is None:
+            x = x + (self.view_embed[:, None, :] + self.type_embed[token_type])
+        else:  # every slot's sum, before pruning's kept slots pick theirs
+            table = self.slot_embed + self.view_embed[:, None, :] + self.type_embed[token_type]  # [V, slots, W]
+            if slots is not None:  # row r of slots is view r % V (V is the last leading dim), as in projector_input
+                rows = torch.arange(len(slots), device=slots.device)
+                table = _take(table, rows % self.n_views, slots).view(x.shape)
+            x = x + table
         return x.flatten(2, 3).flatten(0, 1)  # one sequence of V * N_in tokens per frame
 
     def visual_condition(self, tokens: Tensor) -> Tensor:
