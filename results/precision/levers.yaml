@@ -56,3 +56,8 @@ levers:
   # patch the goal marker changed (failures grasp and lift but end 12-16 cm from the goal); a learned embedding
   # per view and slot gives the position back, for one gather and add a step (the methods benchmark)
   position_embed: {methods: {vggt_dp: {position_embed: true}}}
+  # a replication on training seeds nothing was read on (2 and 3) and fresh evaluation seeds (600000..): on reach
+  # position_embed replayed 19/20 demos against the default's 14/20 (inside the intervals, on seeds 0 and 1);
+  # the two levers below train the default and position_embed anew, so the four seeds pooled can tell them apart
+  seeds_23: {train: {seeds: [2, 3]}, eval: {seed: 600000}}
+  position_embed_seeds_23: {methods: {vggt_dp: {position_embed: true}}, train: {seeds: [2, 3]}, eval: {seed: 600000}}

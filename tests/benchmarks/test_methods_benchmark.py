@@ -26,9 +26,10 @@ PARAMS = load_params(PROJECT_ROOT / "params.yaml")
 P = PARAMS.policy
 SIZE = PARAMS.env.image_size
 # Variants measured beside the default methods, levers of results/precision/levers.yaml: the cheaper VGGT-DP step
-# of issue 26 item 3 (pool_2_width_64: the patch grid pooled 2 x 2, the projector at half width), and the cost of
-# position_embed (a learned embedding per view and token slot).
+# of issue 26 item 3 (pool_2_width_64: the patch grid pooled 2 x 2, the projector at half width; prune_875: 8 of
+# 64 patches a view kept in training), and the cost of position_embed (a learned embedding per view and token slot).
 VARIANTS = {"vggt_dp_pool_2_width_64": ("vggt_dp", {"patch_pool": 2, "width": 64}),
+            "vggt_dp_prune_875": ("vggt_dp", {"prune_ratio": 0.875}),
             "vggt_dp_position_embed": ("vggt_dp", {"position_embed": True})}
 
 
