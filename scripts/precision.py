@@ -6,8 +6,9 @@ three tasks at their ten-task budgets) and runs its cells with scripts/campaign.
 lands under results/precision/LEVER/<method>/<task>.json; a lever that overrides only `eval` keys shares
 the default lever's work folder, so it re-evaluates the default's trained policies instead of retraining.
 `summary` reads every finished cell and writes levers.{json,md,png} (success and demo replays with 95 %
-intervals, each lever against the default, and how far failing episodes got) and summary.json, the
-default lever's cells in the issue's shape.
+intervals, each lever against the default, and how far failing episodes got), pooled.json (the file's
+`replications`: a design's levers on different seeds, pooled) and summary.json, the default lever's cells
+in the issue's shape.
 
     .venv/bin/python scripts/precision.py run paper --methods vggt_dp state --hours 2
     .venv/bin/python scripts/precision.py summary
@@ -132,7 +133,14 @@ def cell_summary(cell: dict) -> dict:
             "ci95": wilson_interval(cell["successes"], cell["episodes"]),
             "demo_successes": demo["successes"], "demo_episodes": demo["episodes"],
             "actions_per_call": cell.get("actions_per_call"), "training_seeds": cell["n_seeds"],
-            "failures": phases, "commit": cell["commit"]}
+            "seeds": _seeds(cell), "failures": phases, "commit": cell["commit"]}
+
+
+def _seeds(cell: dict) -> str:
+    """The cell's training seeds and the first of its new evaluation seeds, e.g. "0, 1; 500000..": a
+    replication lever trains and scores on seeds of its own."""
+    first = cell.get("seed_ranges", {}).get("protocol", [500_000])[0]
+    return f"{', '.join(sorted(cell['train']['seeds']))}; {first}.."
 
 
 def table(folder: Path = FOLDER) -> dict:
@@ -143,16 +151,26 @@ def table(folder: Path = FOLDER) -> dict:
         for path in sorted((ROOT / folder / lever).glob("*/*.json")):
             cell = cell_summary(json.loads(path.read_text()))
             result.setdefault(lever, {}).setdefault(path.stem, {})[path.parent.name] = cell
+    for cell, base in _against_default(spec, result):
+        cell["against_default"] = _against(cell, base)
+    return result
+
+
+def _against_default(spec: dict, result: dict):
+    """(cell, the default's cell of its task and method) for every other lever's (or design's) cell."""
     default = result.get(spec["default"], {})
     for lever, tasks in result.items():
         for task, methods in tasks.items():
             for method, cell in methods.items():
                 base = default.get(task, {}).get(method)
                 if base and lever != spec["default"]:
-                    cell["against_default"] = ("inside the intervals" if intervals_overlap(cell["ci95"], base["ci95"])
-                                               else "above" if cell["successes"] / cell["episodes"] >
-                                               base["successes"] / base["episodes"] else "below")
-    return result
+                    yield cell, base
+
+
+def _against(cell: dict, base: dict, ci: str = "ci95", n: str = "successes", d: str = "episodes") -> str:
+    if intervals_overlap(cell[ci], base[ci]):
+        return "inside the intervals"
+    return "above" if cell[n] / cell[d] > base[n] / base[d] else "below"
 
 
 def summary_of(spec: dict, result: dict) -> dict:
@@ -160,6 +178,27 @@ def summary_of(spec: dict, result: dict) -> dict:
     keys = ("steps", "successes", "episodes", "demo_successes", "demo_episodes", "commit")
     return {"lever": spec["default"], "tasks": {t: {m: {k: c[k] for k in keys} for m, c in ms.items()}
                                                for t, ms in result.get(spec["default"], {}).items()}}
+
+
+def pooled(spec: dict, result: dict) -> dict:
+    """levers.yaml's `replications` (a design: the levers that run it on different seeds) pooled:
+    {design: {task: {method: successes, episodes, ci95, demos, levers}}} wherever every lever of a design has the
+    cell, each design against the default's pool (the intervals of 80 episodes where two replications hold 40)."""
+    pools = {}
+    for design, names in spec.get("replications", {}).items():
+        for task in spec["tasks"]:
+            for method in sorted({m for name in names for m in result.get(name, {}).get(task, {})}):
+                cells = [result.get(name, {}).get(task, {}).get(method) for name in names]
+                if not all(cells):
+                    continue
+                pool = {k: sum(c[k] for c in cells) for k in ("successes", "episodes", "demo_successes", "demo_episodes")}
+                pool.update(ci95=wilson_interval(pool["successes"], pool["episodes"]),
+                            demo_ci95=wilson_interval(pool["demo_successes"], pool["demo_episodes"]), levers=names)
+                pools.setdefault(design, {}).setdefault(task, {})[method] = pool
+    for pool, base in _against_default(spec, pools):
+        pool["against_default"] = {"success": _against(pool, base),
+                                   "demos": _against(pool, base, "demo_ci95", "demo_successes", "demo_episodes")}
+    return pools
 
 
 def _rate(c: dict) -> str:
@@ -170,11 +209,12 @@ def _rate(c: dict) -> str:
 def markdown(spec: dict, table: dict) -> str:
     lines = ["# Levers on the precision gap", "",
              "Written by `scripts/precision.py summary` from the committed cells; each cell: the final EMA snapshot "
-             "of each training seed on the 20 seeds 500000.. and on 10 demo seeds, pooled over seeds, 95 % Wilson "
-             "intervals. `vs default`: outside or inside the default lever's interval.", "",
-             "| lever | task | method | steps | replan every | success | demos | vs default | failures: near object / "
-             "grasped | object moved, cm (per seed) | final distance to goal, cm (per seed) | commit |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "of each training seed on 20 new seeds and on 10 demo seeds, pooled over seeds, 95 % Wilson "
+             "intervals. `vs default`: outside or inside the default lever's interval. `seeds`: the training seeds; the "
+             "first new evaluation seed.", "",
+             "| lever | task | method | steps | seeds | replan every | success | demos | vs default | failures: near "
+             "object / grasped | object moved, cm (per seed) | final distance to goal, cm (per seed) | commit |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for lever, tasks in table.items():
         for task in spec["tasks"]:
             for method, c in sorted(tasks.get(task, {}).items()):
@@ -183,9 +223,24 @@ def markdown(spec: dict, table: dict) -> str:
                                    for k in ("near_object", "grasp_success"))
                 moved, final = (", ".join("-" if v is None else f"{v}" for v in f[k])
                                 for k in ("object_moved_cm", "final_to_goal_cm"))
-                lines.append(f"| {lever} | {task} | {method} | {c['steps']} | {c['actions_per_call']} | {_rate(c)} | "
+                lines.append(f"| {lever} | {task} | {method} | {c['steps']} | {c['seeds']} | {c['actions_per_call']} | "
+                             f"{_rate(c)} | "
                              f"{c['demo_successes']}/{c['demo_episodes']} | {c.get('against_default', '-')} | "
                              f"{f['episodes']} failed: {grasp} | {moved} | {final} | {c['commit'][:10]} |")
+    pools = pooled(spec, table)
+    if pools:
+        lines += ["", "## Replications pooled", "",
+                  "Each design (levers.yaml `replications`) pooled over the levers that run it on different training and "
+                  "evaluation seeds; `vs default`: success and demos against the default design's pool.", "",
+                  "| design | levers | task | method | success | demos | vs default (success; demos) |",
+                  "|---|---|---|---|---|---|---|"]
+        for design, tasks in pools.items():
+            for task, methods in tasks.items():
+                for method, p in methods.items():
+                    demos = _rate({"successes": p["demo_successes"], "episodes": p["demo_episodes"], "ci95": p["demo_ci95"]})
+                    against = "; ".join(p["against_default"].values()) if "against_default" in p else "-"
+                    lines.append(f"| {design} | {', '.join(p['levers'])} | {task} | {method} | {_rate(p)} | {demos} | "
+                                 f"{against} |")
     return "\n".join(lines) + "\n"
 
 
@@ -230,6 +285,7 @@ def main() -> int:
                    parallel_seeds=args.parallel_seeds)
     spec, result, out = levers(), table(), ROOT / FOLDER
     (out / "levers.json").write_text(json.dumps(result, indent=2) + "\n")
+    (out / "pooled.json").write_text(json.dumps(pooled(spec, result), indent=2) + "\n")
     (out / "summary.json").write_text(json.dumps(summary_of(spec, result), indent=2) + "\n")
     (out / "levers.md").write_text(markdown(spec, result))
     write_figure(spec, result, out / "levers.png")

@@ -22,7 +22,7 @@ def test_every_lever_writes_a_profile_that_loads(lever, tmp_path):
     budgets = json.loads((PROJECT_ROOT / script.BUDGETS).read_text())
     script.write_profile(spec, lever, budgets, tmp_path / "profile.yaml")
     params = load_params(tmp_path / "profile.yaml")
-    assert set(params.tasks) <= set(spec["tasks"]) and params.train.seeds == [0, 1]
+    assert set(params.tasks) <= set(spec["tasks"]) and params.train.seeds in ([0, 1], [2, 3])
     assert params.eval.snapshots == 1 and params.eval.seed in (500_000, 600_000)  # seeds no other protocol scores
 
 
@@ -49,6 +49,7 @@ def test_the_committed_summary_is_what_the_committed_cells_give():
     spec, result = script.levers(), script.table()
     assert script.markdown(spec, result) == (FOLDER / "levers.md").read_text()
     assert json.loads((FOLDER / "levers.json").read_text()) == json.loads(json.dumps(result))
+    assert json.loads((FOLDER / "pooled.json").read_text()) == json.loads(json.dumps(script.pooled(spec, result)))
     summary = json.loads((FOLDER / "summary.json").read_text())
     assert summary == script.summary_of(spec, result)
     for task, methods in summary["tasks"].items():
@@ -56,6 +57,24 @@ def test_the_committed_summary_is_what_the_committed_cells_give():
         for method, cell in methods.items():
             assert set(cell) == {"steps", "successes", "episodes", "demo_successes", "demo_episodes", "commit"}
             assert cell["episodes"] >= 40 and cell["demo_episodes"] >= 20, (task, method)
+
+
+def test_a_design_run_on_two_seed_pairs_pools_its_episodes_and_meets_the_default_s_pool():
+    script = _script()
+    spec = {"default": "paper", "tasks": ["reach-v3"],
+            "replications": {"paper": ["paper", "paper_23"], "embed": ["embed", "embed_23"], "half": ["embed", "gone"]}}
+
+    def cell(successes, demos):
+        return {"successes": successes, "episodes": 40, "demo_successes": demos, "demo_episodes": 20}
+
+    result = {"paper": {"reach-v3": {"vggt_dp": cell(7, 14)}}, "paper_23": {"reach-v3": {"vggt_dp": cell(8, 13)}},
+              "embed": {"reach-v3": {"vggt_dp": cell(9, 19)}}, "embed_23": {"reach-v3": {"vggt_dp": cell(10, 20)}}}
+    pools = script.pooled(spec, result)
+    assert "half" not in pools  # a design pools only where every one of its levers has the cell
+    embed = pools["embed"]["reach-v3"]["vggt_dp"]
+    assert (embed["successes"], embed["episodes"], embed["demo_successes"], embed["demo_episodes"]) == (19, 80, 39, 40)
+    assert embed["against_default"] == {"success": "inside the intervals", "demos": "above"}  # 39/40 against 27/40
+    assert "against_default" not in pools["paper"]["reach-v3"]["vggt_dp"]
 
 
 def _coverage():

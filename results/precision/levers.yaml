@@ -14,6 +14,10 @@ base:
   encoder: {threads: 1}
   eval: {snapshots: 1, top_k: 1, n_episodes: 20, seed: 500000, demo_episodes: 10, check_episodes: 0,
          diagnostics: false, video_episodes: 2}
+# designs run on more than one pair of seeds, pooled by `summary` (pooled.json, levers.md): 80 episodes a cell
+replications:
+  paper: [paper, seeds_23]
+  position_embed: [position_embed, position_embed_seeds_23]
 levers:
   paper: {}
   # closed-loop correction: the same weights, replanning every 4 or 2 env steps instead of 8
