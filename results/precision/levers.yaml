@@ -14,6 +14,10 @@ base:
   encoder: {threads: 1}
   eval: {snapshots: 1, top_k: 1, n_episodes: 20, seed: 500000, demo_episodes: 10, check_episodes: 0,
          diagnostics: false, video_episodes: 2}
+# designs run on more than one pair of seeds, pooled by `summary` (pooled.json, levers.md): 80 episodes a cell
+replications:
+  paper: [paper, seeds_23]
+  position_embed: [position_embed, position_embed_seeds_23]
 levers:
   paper: {}
   # closed-loop correction: the same weights, replanning every 4 or 2 env steps instead of 8
@@ -56,3 +60,8 @@ levers:
   # patch the goal marker changed (failures grasp and lift but end 12-16 cm from the goal); a learned embedding
   # per view and slot gives the position back, for one gather and add a step (the methods benchmark)
   position_embed: {methods: {vggt_dp: {position_embed: true}}}
+  # a replication on training seeds nothing was read on (2 and 3) and fresh evaluation seeds (600000..): on reach
+  # position_embed replayed 19/20 demos against the default's 14/20 (inside the intervals, on seeds 0 and 1);
+  # the two levers below train the default and position_embed anew, so the four seeds pooled can tell them apart
+  seeds_23: {train: {seeds: [2, 3]}, eval: {seed: 600000}}
+  position_embed_seeds_23: {methods: {vggt_dp: {position_embed: true}}, train: {seeds: [2, 3]}, eval: {seed: 600000}}
