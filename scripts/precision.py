@@ -139,8 +139,7 @@ def cell_summary(cell: dict) -> dict:
 def _seeds(cell: dict) -> str:
     """The cell's training seeds and the first of its new evaluation seeds, e.g. "0, 1; 500000..": a
     replication lever trains and scores on seeds of its own."""
-    first = cell.get("seed_ranges", {}).get("protocol", [500_000])[0]
-    return f"{', '.join(sorted(cell['train']['seeds']))}; {first}.."
+    return f"{', '.join(sorted(cell['train']['seeds'], key=int))}; {cell['seed_ranges']['protocol'][0]}.."
 
 
 def table(folder: Path = FOLDER) -> dict:
