@@ -243,26 +243,49 @@ def markdown(spec: dict, table: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def figure_rows(spec: dict, table: dict, task: str) -> list[tuple[str, str, dict]]:
+    """(label, method, cell) for one task's panel, top to bottom: the default's cells, then every other lever's
+    cells in levers.yaml order, then the pooled replications (labelled with their episode count)."""
+    rows = [(lever, method, cell) for lever, tasks in table.items() for method, cell in sorted(tasks.get(task, {}).items())]
+    rows.sort(key=lambda row: row[0] != spec["default"])  # stable: the default first, the rest as committed
+    for design, tasks in pooled(spec, table).items():
+        rows += [(f"{design}, pooled ({p['episodes']} ep.)", method, p) for method, p in tasks.get(task, {}).items()]
+    return rows
+
+
 def write_figure(spec: dict, table: dict, path: Path) -> None:
+    """A forest plot per task: each cell's success with its 95 % interval, one row a cell, one colour a method, the
+    default VGGT-DP's interval shaded so a lever outside it shows at a glance."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(spec["tasks"]), figsize=(4.2 * len(spec["tasks"]), 3.2), squeeze=False, sharey=True)
-    rows = [(lever, m) for lever, tasks in table.items() for m in sorted({m for ms in tasks.values() for m in ms})]
-    colour = {m: f"C{i}" for i, m in enumerate(sorted({m for _, m in rows}))}  # one colour per method
-    for ax, task in zip(axes[0], spec["tasks"]):
-        for i, (lever, method) in enumerate(rows):
-            c = table[lever].get(task, {}).get(method)
-            if c:
-                rate = c["successes"] / c["episodes"]
-                ax.errorbar(i, 100 * rate, yerr=[[100 * (rate - c["ci95"][0])], [100 * (c["ci95"][1] - rate)]],
-                            fmt="o", capsize=3, color=colour[method])
-        ax.set_xticks(range(len(rows)), [f"{m}\n{lever}" for lever, m in rows], fontsize=7, rotation=60)
+    panels = {task: figure_rows(spec, table, task) for task in spec["tasks"]}
+    methods = sorted({m for rows in panels.values() for _, m, _ in rows})
+    colour = {m: f"C{i}" for i, m in enumerate(methods)}
+    longest = max(len(rows) for rows in panels.values())
+    height = 0.22 * longest + 1.3
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), height), squeeze=False)
+    for ax, (task, rows) in zip(axes[0], panels.items()):
+        base = table.get(spec["default"], {}).get(task, {}).get("vggt_dp")
+        if base:
+            ax.axvspan(100 * base["ci95"][0], 100 * base["ci95"][1], color=colour.get("vggt_dp", "grey"), alpha=0.12)
+        for y, (label, method, c) in enumerate(rows):
+            rate = c["successes"] / c["episodes"]
+            ax.errorbar(100 * rate, y, xerr=[[100 * (rate - c["ci95"][0])], [100 * (c["ci95"][1] - rate)]],
+                        fmt="s" if "pooled" in label else "o", ms=4, capsize=2, color=colour[method])
+        ax.set_yticks(range(len(rows)), [f"{label} · {method}" for label, method, _ in rows], fontsize=7)
+        ax.set_ylim(longest - 0.5, -0.5)  # the same row spacing in every panel, top to bottom
+        ax.set_xlim(0, 100)
+        ax.grid(axis="x", alpha=0.3)
         ax.set_title(task, fontsize=9)
-        ax.set_ylim(0, 100)
-    axes[0][0].set_ylabel("success % (final snapshot, 95 % CI)")
+        ax.set_xlabel("success % on new seeds (final EMA snapshot, 95 % Wilson)", fontsize=7)
+    handles = [plt.Line2D([], [], marker="o", ls="", color=colour[m], label=m) for m in methods]
+    handles.append(matplotlib.patches.Patch(color=colour.get("vggt_dp", "grey"), alpha=0.12,
+                                            label=f"{spec['default']} vggt_dp's interval"))
+    emptiest = min(range(len(panels)), key=lambda i: len(list(panels.values())[i]))
+    axes[0][emptiest].legend(handles=handles, loc="lower right", fontsize=7)
     save_figure(fig, path)
 
 

@@ -77,6 +77,25 @@ def test_a_design_run_on_two_seed_pairs_pools_its_episodes_and_meets_the_default
     assert "against_default" not in pools["paper"]["reach-v3"]["vggt_dp"]
 
 
+def test_the_lever_figure_has_a_row_per_cell_of_its_task_default_first_pools_last(tmp_path):
+    script = _script()
+    spec = {"default": "paper", "tasks": ["reach-v3", "stick-pull-v3"], "replications": {"paper": ["paper", "paper_23"]}}
+
+    def cell(successes):
+        return {"successes": successes, "episodes": 40, "demo_successes": 10, "demo_episodes": 20,
+                "ci95": script.wilson_interval(successes, 40)}
+
+    result = {"layer_1": {"reach-v3": {"vggt_dp": cell(7)}},
+              "paper": {"reach-v3": {"vggt_dp": cell(8), "state": cell(11)}, "stick-pull-v3": {"vggt_dp": cell(16)}},
+              "paper_23": {"reach-v3": {"vggt_dp": cell(9)}}}
+    rows = [(label, method) for label, method, _ in script.figure_rows(spec, result, "reach-v3")]
+    assert rows == [("paper", "state"), ("paper", "vggt_dp"), ("layer_1", "vggt_dp"), ("paper_23", "vggt_dp"),
+                    ("paper, pooled (80 ep.)", "vggt_dp")]
+    assert [label for label, _, _ in script.figure_rows(spec, result, "stick-pull-v3")] == ["paper"]
+    script.write_figure(spec, result, tmp_path / "levers.png")
+    assert (tmp_path / "levers.png").read_bytes()[:4] == b"\x89PNG"
+
+
 def _coverage():
     return load_script(PROJECT_ROOT / "scripts" / "goal_coverage.py")
 
