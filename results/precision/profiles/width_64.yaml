@@ -81,6 +81,8 @@ methods:
     proprio_loss_weight: 1.0
     token_norm: center
     pool: mean
+    patch_pool: 1
+    position_embed: false
   dp:
     cameras:
     - corner2
