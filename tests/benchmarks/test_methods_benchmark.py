@@ -27,9 +27,11 @@ P = PARAMS.policy
 SIZE = PARAMS.env.image_size
 # Variants measured beside the default methods, levers of results/precision/levers.yaml: the cheaper VGGT-DP step
 # of issue 26 item 3 (pool_2_width_64: the patch grid pooled 2 x 2, the projector at half width; prune_875: 8 of
-# 64 patches a view kept in training), and the cost of position_embed (a learned embedding per view and token slot).
+# 64 patches a view kept in training; width_64: the projector at half width alone), and the cost of position_embed
+# (a learned embedding per view and token slot).
 VARIANTS = {"vggt_dp_pool_2_width_64": ("vggt_dp", {"patch_pool": 2, "width": 64}),
             "vggt_dp_prune_875": ("vggt_dp", {"prune_ratio": 0.875}),
+            "vggt_dp_width_64": ("vggt_dp", {"width": 64}),
             "vggt_dp_position_embed": ("vggt_dp", {"position_embed": True})}
 
 
