@@ -243,12 +243,12 @@ def markdown(spec: dict, table: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def figure_rows(spec: dict, table: dict, task: str) -> list[tuple[str, str, dict]]:
+def figure_rows(spec: dict, table: dict, pools: dict, task: str) -> list[tuple[str, str, dict]]:
     """(label, method, cell) for one task's panel, top to bottom: the default's cells, then every other lever's
-    cells in levers.yaml order, then the pooled replications (labelled with their episode count)."""
+    cells in levers.yaml order, then the pooled replications (`pooled`; labelled with their episode count)."""
     rows = [(lever, method, cell) for lever, tasks in table.items() for method, cell in sorted(tasks.get(task, {}).items())]
     rows.sort(key=lambda row: row[0] != spec["default"])  # stable: the default first, the rest as committed
-    for design, tasks in pooled(spec, table).items():
+    for design, tasks in pools.items():
         rows += [(f"{design}, pooled ({p['episodes']} ep.)", method, p) for method, p in tasks.get(task, {}).items()]
     return rows
 
@@ -261,7 +261,8 @@ def write_figure(spec: dict, table: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    panels = {task: figure_rows(spec, table, task) for task in spec["tasks"]}
+    pools = pooled(spec, table)
+    panels = {task: figure_rows(spec, table, pools, task) for task in spec["tasks"]}
     methods = sorted({m for rows in panels.values() for _, m, _ in rows})
     colour = {m: f"C{i}" for i, m in enumerate(methods)}
     longest = max(len(rows) for rows in panels.values())
@@ -274,7 +275,7 @@ def write_figure(spec: dict, table: dict, path: Path) -> None:
         for y, (label, method, c) in enumerate(rows):
             rate = c["successes"] / c["episodes"]
             ax.errorbar(100 * rate, y, xerr=[[100 * (rate - c["ci95"][0])], [100 * (c["ci95"][1] - rate)]],
-                        fmt="s" if "pooled" in label else "o", ms=4, capsize=2, color=colour[method])
+                        fmt="s" if "levers" in c else "o", ms=4, capsize=2, color=colour[method])
         ax.set_yticks(range(len(rows)), [f"{label} · {method}" for label, method, _ in rows], fontsize=7)
         ax.set_ylim(longest - 0.5, -0.5)  # the same row spacing in every panel, top to bottom
         ax.set_xlim(0, 100)
@@ -284,8 +285,8 @@ def write_figure(spec: dict, table: dict, path: Path) -> None:
     handles = [plt.Line2D([], [], marker="o", ls="", color=colour[m], label=m) for m in methods]
     handles.append(matplotlib.patches.Patch(color=colour.get("vggt_dp", "grey"), alpha=0.12,
                                             label=f"{spec['default']} vggt_dp's interval"))
-    emptiest = min(range(len(panels)), key=lambda i: len(list(panels.values())[i]))
-    axes[0][emptiest].legend(handles=handles, loc="lower right", fontsize=7)
+    lengths = [len(rows) for rows in panels.values()]  # the legend goes where the rows leave room
+    axes[0][lengths.index(min(lengths))].legend(handles=handles, loc="lower right", fontsize=7)
     save_figure(fig, path)
 
 

@@ -88,10 +88,10 @@ def test_the_lever_figure_has_a_row_per_cell_of_its_task_default_first_pools_las
     result = {"layer_1": {"reach-v3": {"vggt_dp": cell(7)}},
               "paper": {"reach-v3": {"vggt_dp": cell(8), "state": cell(11)}, "stick-pull-v3": {"vggt_dp": cell(16)}},
               "paper_23": {"reach-v3": {"vggt_dp": cell(9)}}}
-    rows = [(label, method) for label, method, _ in script.figure_rows(spec, result, "reach-v3")]
+    rows = [(label, method) for label, method, _ in script.figure_rows(spec, result, script.pooled(spec, result), "reach-v3")]
     assert rows == [("paper", "state"), ("paper", "vggt_dp"), ("layer_1", "vggt_dp"), ("paper_23", "vggt_dp"),
                     ("paper, pooled (80 ep.)", "vggt_dp")]
-    assert [label for label, _, _ in script.figure_rows(spec, result, "stick-pull-v3")] == ["paper"]
+    assert [label for label, _, _ in script.figure_rows(spec, result, {}, "stick-pull-v3")] == ["paper"]
     script.write_figure(spec, result, tmp_path / "levers.png")
     assert (tmp_path / "levers.png").read_bytes()[:4] == b"\x89PNG"
 
