@@ -7,8 +7,8 @@ lands under results/precision/LEVER/<method>/<task>.json; a lever that overrides
 the default lever's work folder, so it re-evaluates the default's trained policies instead of retraining.
 `summary` reads every finished cell and writes levers.{json,md,png} (success and demo replays with 95 %
 intervals, each lever against the default, and how far failing episodes got), pooled.json (the file's
-`replications`: a design's levers on different seeds, pooled) and summary.json, the default lever's cells
-in the issue's shape.
+`replications`: a design's levers on different seeds, pooled) and summary.json, the default design's cells
+in the issue's shape, pooled over its replications (levers.md opens with them set against the issue's targets).
 
     .venv/bin/python scripts/precision.py run paper --methods vggt_dp state --hours 2
     .venv/bin/python scripts/precision.py summary
@@ -172,11 +172,58 @@ def _against(cell: dict, base: dict, ci: str = "ci95", n: str = "successes", d: 
     return "above" if cell[n] / cell[d] > base[n] / base[d] else "below"
 
 
+# The issue's targets set VGGT-DP against the state policy (a ratio) and the other visual methods (intervals).
+SUBJECT, REFERENCE = "vggt_dp", "state"
+COUNTS = ("successes", "episodes", "demo_successes", "demo_episodes")
+
+
+def default_cells(spec: dict, result: dict) -> dict:
+    """{task: {method: cell}}: the default design's cells, each pooled over the default's replications
+    (levers.yaml `replications`) where every one of them has it, else the default lever's own cell.
+    `levers` names the commit of each cell pooled."""
+    pools = pooled(spec, result).get(spec["default"], {})
+    cells = {}
+    for task, methods in result.get(spec["default"], {}).items():
+        for method, cell in methods.items():
+            names = pools.get(task, {}).get(method, {}).get("levers", [spec["default"]])
+            group = {name: result[name][task][method] for name in names}
+            steps = {c["steps"] for c in group.values()}
+            if len(steps) != 1:
+                raise ValueError(f"{task} {method}: replications {names} trained for different steps {sorted(steps)}")
+            cells.setdefault(task, {})[method] = {
+                "steps": steps.pop(), **{k: sum(c[k] for c in group.values()) for k in COUNTS},
+                "commit": cell["commit"], "levers": {name: c["commit"] for name, c in group.items()}}
+    return cells
+
+
 def summary_of(spec: dict, result: dict) -> dict:
-    """The default lever's cells in the issue's shape: tasks.<task>.<method>."""
-    keys = ("steps", "successes", "episodes", "demo_successes", "demo_episodes", "commit")
-    return {"lever": spec["default"], "tasks": {t: {m: {k: c[k] for k in keys} for m, c in ms.items()}
-                                               for t, ms in result.get(spec["default"], {}).items()}}
+    """The default design's cells in the issue's shape: tasks.<task>.<method>, pooled over its replications."""
+    return {"lever": spec["default"], "tasks": default_cells(spec, result)}
+
+
+def default_table(spec: dict, result: dict) -> str:
+    """The default design against the issue's targets, one row a task: each method's success and demo replays
+    (95 % Wilson), VGGT-DP's ratio to the state policy, and VGGT-DP against each other visual method."""
+    cells = default_cells(spec, result)
+    methods = sorted({m for ms in cells.values() for m in ms}, key=lambda m: (m != SUBJECT, m != REFERENCE, m))
+    others = [m for m in methods if m not in (SUBJECT, REFERENCE)]
+    lines = [f"| task (steps) | {' | '.join(methods)} | {SUBJECT} / {REFERENCE} | {SUBJECT} against "
+             f"{', '.join(others)} |", "|---" * (len(methods) + 3) + "|"]
+    for task in spec["tasks"]:
+        ms = {m: {**c, "ci95": wilson_interval(c["successes"], c["episodes"]),
+                  "demo_ci95": wilson_interval(c["demo_successes"], c["demo_episodes"])}
+              for m, c in cells.get(task, {}).items()}
+        if not ms:
+            continue
+        steps = sorted({c["steps"] for c in ms.values()})
+        text = [f"{ms[m]['successes']}/{ms[m]['episodes']}, {_share(ms[m])}; demos {ms[m]['demo_successes']}/"
+                f"{ms[m]['demo_episodes']}" if m in ms else "-" for m in methods]
+        subject, reference = ms.get(SUBJECT), ms.get(REFERENCE)
+        ratio = (f"{(subject['successes'] / subject['episodes']) / (reference['successes'] / reference['episodes']):.2f}x"
+                 if subject and reference and reference["successes"] else "-")
+        against = "; ".join(f"{m}: {_against(subject, ms[m])}" for m in others if subject and m in ms) or "-"
+        lines.append(f"| {task} ({', '.join(f'{s:,}' for s in steps)}) | {' | '.join(text)} | {ratio} | {against} |")
+    return "\n".join(lines) + "\n"
 
 
 def pooled(spec: dict, result: dict) -> dict:
@@ -200,13 +247,22 @@ def pooled(spec: dict, result: dict) -> dict:
     return pools
 
 
-def _rate(c: dict) -> str:
+def _share(c: dict) -> str:
     lo, hi = c["ci95"]
-    return f"{c['successes']}/{c['episodes']} ({100 * c['successes'] / c['episodes']:.0f} % [{100 * lo:.0f}-{100 * hi:.0f}])"
+    return f"{100 * c['successes'] / c['episodes']:.0f} % [{100 * lo:.0f}-{100 * hi:.0f}]"
+
+
+def _rate(c: dict) -> str:
+    return f"{c['successes']}/{c['episodes']} ({_share(c)})"
 
 
 def markdown(spec: dict, table: dict) -> str:
     lines = ["# Levers on the precision gap", "",
+             "## The default against the targets", "",
+             f"The default design (`{spec['default']}`) pooled over its replications (summary.json): success on new "
+             "seeds and demo replays, 95 % Wilson intervals.", "",
+             default_table(spec, table).rstrip("\n"), "",
+             "## Every cell", "",
              "Written by `scripts/precision.py summary` from the committed cells; each cell: the final EMA snapshot "
              "of each training seed on 20 new seeds and on 10 demo seeds, pooled over seeds, 95 % Wilson "
              "intervals. `vs default`: outside or inside the default lever's interval. `seeds`: the training seeds; the "

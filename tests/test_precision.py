@@ -55,8 +55,36 @@ def test_the_committed_summary_is_what_the_committed_cells_give():
     for task, methods in summary["tasks"].items():
         assert task in spec["tasks"]
         for method, cell in methods.items():
-            assert set(cell) == {"steps", "successes", "episodes", "demo_successes", "demo_episodes", "commit"}
+            assert set(cell) == {"steps", "successes", "episodes", "demo_successes", "demo_episodes", "commit", "levers"}
             assert cell["episodes"] >= 40 and cell["demo_episodes"] >= 20, (task, method)
+
+
+def test_the_readme_shows_the_committed_default_table():
+    script = _script()
+    table = script.default_table(script.levers(), script.table())
+    assert table in (PROJECT_ROOT / "README.md").read_text(), "rerun scripts/precision.py summary, copy levers.md's table"
+
+
+def test_the_default_is_pooled_over_its_replications_and_set_against_the_targets():
+    script = _script()
+    spec = {"default": "paper", "tasks": ["reach-v3"], "replications": {"paper": ["paper", "paper_23"]}}
+
+    def cell(successes, commit):
+        return {"steps": 999, "successes": successes, "episodes": 40, "demo_successes": 15, "demo_episodes": 20,
+                "ci95": script.wilson_interval(successes, 40), "commit": commit}
+
+    result = {"paper": {"reach-v3": {"vggt_dp": cell(20, "a"), "state": cell(10, "b"), "dp": cell(2, "c")}},
+              "paper_23": {"reach-v3": {"vggt_dp": cell(16, "d"), "state": cell(14, "e")}}}
+    cells = script.default_cells(spec, result)["reach-v3"]
+    assert (cells["vggt_dp"]["successes"], cells["vggt_dp"]["episodes"]) == (36, 80)
+    assert cells["vggt_dp"]["levers"] == {"paper": "a", "paper_23": "d"}
+    assert (cells["dp"]["episodes"], cells["dp"]["levers"]) == (40, {"paper": "c"})  # no replication: its own cell
+    header, _, row = script.default_table(spec, result).splitlines()
+    assert header.startswith("| task (steps) | vggt_dp | state | dp |")
+    assert row.endswith("| 1.50x | dp: above |")  # 36/80 against 24/80; [34-56] against [1-17]
+    result["paper_23"]["reach-v3"]["state"]["steps"] = 500
+    with pytest.raises(ValueError, match="different steps"):
+        script.default_cells(spec, result)
 
 
 def test_a_design_run_on_two_seed_pairs_pools_its_episodes_and_meets_the_default_s_pool():
