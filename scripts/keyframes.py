@@ -21,6 +21,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+from vggtdp.config import TASKS_WITHOUT_PHASE_FLAGS  # noqa: E402
 from vggtdp.outputs import save_figure  # noqa: E402
 
 # write_videos keeps every k-th env step and shows it for 100 * k ms (a GIF writer may merge identical frames
@@ -50,7 +51,8 @@ def read_video(path: Path, view: int | None = None) -> tuple[np.ndarray, np.ndar
 
 def episode_phases(video: Path, cell: Path) -> str:
     """A line of the video's episode phases from its cell's episode table, found by the GIF's name
-    (`trainseed<t>_epoch<e>_seed<s>_<outcome>.gif`, as write_videos names it)."""
+    (`trainseed<t>_epoch<e>_seed<s>_<outcome>.gif`, as write_videos names it); the cell's file is named by
+its task (results/precision/<lever>/<method>/<task>.json)."""
     match = re.fullmatch(r"trainseed(\d+)_epoch(\d+)_seed(\d+)_\w+\.gif", video.name)
     if not match:
         raise ValueError(f"{video.name}: not an eval-stage video name (trainseed<t>_epoch<e>_seed<s>_<outcome>.gif)")
@@ -61,9 +63,12 @@ def episode_phases(video: Path, cell: Path) -> str:
     for row in table["data"]:
         e = dict(zip(table["columns"], row))
         if (e["train_seed"], e["epoch"], e["seed"]) == (train_seed, epoch, seed):
+            outcome = f"{'success' if e['success'] else 'failure'} at step {e['length']}"
+            ended = f"ended {100 * e['final_obj_to_target_m']:.0f} cm from the goal"
+            if cell.stem in TASKS_WITHOUT_PHASE_FLAGS:  # reach: no object, the hand's distance is the measure
+                return f"{outcome}: the hand {ended}"
             grasped = "grasped" if e.get("grasp_success") else "no grasp"
-            return (f"{'success' if e['success'] else 'failure'} at step {e['length']}: {grasped}, object moved "
-                    f"{100 * e['object_moved_m']:.0f} cm, ended {100 * e['final_obj_to_target_m']:.0f} cm from the goal")
+            return f"{outcome}: {grasped}, object moved {100 * e['object_moved_m']:.0f} cm, {ended}"
     raise ValueError(f"{cell}: no episode of training seed {train_seed}, epoch {epoch}, seed {seed}")
 
 

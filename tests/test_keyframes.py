@@ -53,12 +53,15 @@ def test_a_row_is_labelled_with_its_episode_s_phases_from_the_cell(tmp_path):
     script = _script()
     columns = ["train_seed", "epoch", "seed", "success", "length", "grasp_success", "object_moved_m",
                "final_obj_to_target_m"]
-    cell = tmp_path / "cell.json"
-    cell.write_text(json.dumps({"episode_table": {"columns": columns, "data": [
-        [1, 112, 600000, False, 200, 1.0, 0.26, 0.14], [0, 112, 600000, True, 121, 1.0, 0.26, 0.07]]}}))
+    table = {"episode_table": {"columns": columns, "data": [
+        [1, 112, 600000, False, 200, 1.0, 0.26, 0.14], [0, 112, 600000, True, 121, 1.0, 0.26, 0.07]]}}
+    cell, reach = tmp_path / "pick-out-of-hole-v3.json", tmp_path / "reach-v3.json"
+    cell.write_text(json.dumps(table))
+    reach.write_text(json.dumps(table))
     video = tmp_path / "trainseed1_epoch00112_seed600000_failure.gif"
     assert script.episode_phases(video, cell) == (
         "failure at step 200: grasped, object moved 26 cm, ended 14 cm from the goal")
+    assert script.episode_phases(video, reach) == "failure at step 200: the hand ended 14 cm from the goal"
     with pytest.raises(ValueError, match="no episode of training seed 2"):
         script.episode_phases(tmp_path / "trainseed2_epoch00112_seed600000_failure.gif", cell)
     with pytest.raises(ValueError, match="not an eval-stage video name"):
