@@ -32,14 +32,14 @@ MS_PER_STEP = 100
 def read_video(path: Path, view: int | None = None) -> tuple[np.ndarray, np.ndarray, int]:
     """(frames, the env step each frame starts at, the env steps the video spans) of one of the eval stage's
     GIFs; with `view`, that view alone."""
-    import imageio.v3 as iio
     from PIL import Image, ImageSequence
 
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such video (the eval stage writes them under its videos folder)")
-    frames = iio.imread(path)
-    with Image.open(path) as gif:
-        durations = [frame.info.get("duration", MS_PER_STEP) for frame in ImageSequence.Iterator(gif)]
+    with Image.open(path) as gif:  # one decoding gives the frames and their durations
+        pairs = [(np.asarray(frame.convert("RGB")), frame.info.get("duration", MS_PER_STEP))
+                 for frame in ImageSequence.Iterator(gif)]
+    frames, durations = np.stack([f for f, _ in pairs]), [d for _, d in pairs]
     if view is not None:
         size, views = frames.shape[1], frames.shape[2] // frames.shape[1]
         if view >= views:

@@ -237,7 +237,7 @@ def pooled(spec: dict, result: dict) -> dict:
                 cells = [result.get(name, {}).get(task, {}).get(method) for name in names]
                 if not all(cells):
                     continue
-                pool = {k: sum(c[k] for c in cells) for k in ("successes", "episodes", "demo_successes", "demo_episodes")}
+                pool = {k: sum(c[k] for c in cells) for k in COUNTS}
                 pool.update(ci95=wilson_interval(pool["successes"], pool["episodes"]),
                             demo_ci95=wilson_interval(pool["demo_successes"], pool["demo_episodes"]), levers=names)
                 pools.setdefault(design, {}).setdefault(task, {})[method] = pool
