@@ -17,7 +17,7 @@ stages:
       - vggtdp/envs/metaworld_env.py
       - vggtdp/envs/pointcloud.py
       - vggtdp/headlines.py
-      - vggtdp/methods
+      - vggtdp/methods/__init__.py
       - vggtdp/outputs.py
       - vggtdp/params_convert.py
       - vggtdp/params_rules.py
@@ -59,7 +59,7 @@ stages:
         - vggtdp/envs/metaworld_env.py
         - vggtdp/envs/pointcloud.py
         - vggtdp/headlines.py
-        - vggtdp/methods
+        - vggtdp/methods/__init__.py
         - vggtdp/outputs.py
         - vggtdp/params_convert.py
         - vggtdp/params_rules.py
@@ -99,7 +99,7 @@ stages:
         - vggtdp/data/zarr_io.py
         - vggtdp/encoders
         - vggtdp/headlines.py
-        - vggtdp/methods
+        - vggtdp/methods/__init__.py
         - vggtdp/outputs.py
         - vggtdp/params_convert.py
         - vggtdp/params_rules.py
@@ -139,18 +139,16 @@ stages:
         - vggtdp/evaluation/__init__.py
         - vggtdp/evaluation/first_frames.py
         - vggtdp/evaluation/probes.py
+        - vggtdp/evaluation/projector_probe.py
         - vggtdp/headlines.py
-        - vggtdp/methods
+        - vggtdp/methods/__init__.py
+        - vggtdp/methods/vggt_dp
         - vggtdp/outputs.py
         - vggtdp/params_convert.py
         - vggtdp/params_rules.py
         - vggtdp/pipeline.py
         - vggtdp/policies/__init__.py
-        - vggtdp/policies/baseline_encoders.py
-        - vggtdp/policies/diffusion.py
-        - vggtdp/policies/normalizer.py
-        - vggtdp/policies/obs_encoders.py
-        - vggtdp/policies/unet.py
+        - vggtdp/policies/encoders.py
         - vggtdp/pretraining/__init__.py
         - vggtdp/pretraining/probe.py
         - vggtdp/runtime.py
@@ -191,7 +189,7 @@ stages:
       - vggtdp/data/zarr_io.py
       - vggtdp/encoders
       - vggtdp/headlines.py
-      - vggtdp/methods
+      - vggtdp/methods/__init__.py
       - vggtdp/outputs.py
       - vggtdp/params_convert.py
       - vggtdp/params_rules.py
@@ -201,6 +199,7 @@ stages:
       - vggtdp/stage_cli.py
       - vggtdp/tracking.py
       - vggtdp/training
+      - vggtdp/methods/${item.method}
       - data/demos/${item.task}.zarr
     params:
       - policy
@@ -238,7 +237,7 @@ stages:
       - vggtdp/data/zarr_io.py
       - vggtdp/encoders
       - vggtdp/headlines.py
-      - vggtdp/methods
+      - vggtdp/methods/__init__.py
       - vggtdp/outputs.py
       - vggtdp/params_convert.py
       - vggtdp/params_rules.py
@@ -248,6 +247,7 @@ stages:
       - vggtdp/stage_cli.py
       - vggtdp/tracking.py
       - vggtdp/training
+      - vggtdp/methods/${item.method}
       - data/demos/${item.task}.zarr
       - data/tokens/${item.task}.zarr
       - models/pretrained/cpu-small-geometry.safetensors   # the default encoder.checkpoint (its tokens are checked)
@@ -297,18 +297,24 @@ stages:
       - vggtdp/evaluation/protocol.py
       - vggtdp/evaluation/rollout.py
       - vggtdp/headlines.py
-      - vggtdp/methods
+      - vggtdp/methods/__init__.py
       - vggtdp/outputs.py
       - vggtdp/params_convert.py
       - vggtdp/params_rules.py
       - vggtdp/pipeline.py
-      - vggtdp/policies
+      - vggtdp/policies/__init__.py
+      - vggtdp/policies/diffusion.py
+      - vggtdp/policies/encoders.py
+      - vggtdp/policies/normalizer.py
+      - vggtdp/policies/unet.py
       - vggtdp/pretraining/__init__.py
       - vggtdp/pretraining/probe.py
       - vggtdp/runtime.py
       - vggtdp/stage_cli.py
       - vggtdp/tracking.py
-      - vggtdp/training
+      - vggtdp/training/__init__.py
+      - vggtdp/training/trainer.py
+      - vggtdp/methods/${item.method}
       - models/${item.method}/${item.task}
       - data/demos/${item.task}.zarr                       # its demo seeds, replayed, and the open loop
       - data/probe/${item.task}.npz                        # first frames its condition is probed on
@@ -358,18 +364,24 @@ stages:
       - vggtdp/evaluation/protocol.py
       - vggtdp/evaluation/rollout.py
       - vggtdp/headlines.py
-      - vggtdp/methods
+      - vggtdp/methods/__init__.py
       - vggtdp/outputs.py
       - vggtdp/params_convert.py
       - vggtdp/params_rules.py
       - vggtdp/pipeline.py
-      - vggtdp/policies
+      - vggtdp/policies/__init__.py
+      - vggtdp/policies/diffusion.py
+      - vggtdp/policies/encoders.py
+      - vggtdp/policies/normalizer.py
+      - vggtdp/policies/unet.py
       - vggtdp/pretraining/__init__.py
       - vggtdp/pretraining/probe.py
       - vggtdp/runtime.py
       - vggtdp/stage_cli.py
       - vggtdp/tracking.py
-      - vggtdp/training
+      - vggtdp/training/__init__.py
+      - vggtdp/training/trainer.py
+      - vggtdp/methods/${item.method}
       - models/${item.method}/${item.task}
       - data/demos/${item.task}.zarr
       - data/tokens/${item.task}.zarr
@@ -418,18 +430,24 @@ stages:
       - vggtdp/evaluation/protocol.py
       - vggtdp/evaluation/rollout.py
       - vggtdp/headlines.py
-      - vggtdp/methods
+      - vggtdp/methods/__init__.py
       - vggtdp/outputs.py
       - vggtdp/params_convert.py
       - vggtdp/params_rules.py
       - vggtdp/pipeline.py
-      - vggtdp/policies
+      - vggtdp/policies/__init__.py
+      - vggtdp/policies/diffusion.py
+      - vggtdp/policies/encoders.py
+      - vggtdp/policies/normalizer.py
+      - vggtdp/policies/unet.py
       - vggtdp/pretraining/__init__.py
       - vggtdp/pretraining/probe.py
       - vggtdp/runtime.py
       - vggtdp/stage_cli.py
       - vggtdp/tracking.py
-      - vggtdp/training
+      - vggtdp/training/__init__.py
+      - vggtdp/training/trainer.py
+      - vggtdp/methods/${viewpoint.method}
       - details/eval/${viewpoint.method}/${viewpoint.task}.json
       - models/${viewpoint.method}/${viewpoint.task}
       - models/pretrained/cpu-small-geometry.safetensors   # the default encoder.checkpoint
@@ -463,7 +481,7 @@ stages:
       - vggtdp/config.py
       - vggtdp/encoders
       - vggtdp/headlines.py
-      - vggtdp/methods
+      - vggtdp/methods/__init__.py
       - vggtdp/outputs.py
       - vggtdp/params_convert.py
       - vggtdp/params_rules.py
@@ -514,7 +532,7 @@ stages:
       - vggtdp/envs/pointcloud.py
       - vggtdp/evaluation/__init__.py
       - vggtdp/evaluation/protocol.py
-      - vggtdp/methods
+      - vggtdp/methods/__init__.py
       - vggtdp/outputs.py
       - vggtdp/params_convert.py
       - vggtdp/params_rules.py

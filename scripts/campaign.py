@@ -32,7 +32,7 @@ from vggtdp import machine  # noqa: E402
 from vggtdp.config import load_params  # noqa: E402
 from vggtdp.data.demo_store import DemoStoreError, open_demo_store  # noqa: E402
 from vggtdp.data.token_store import TokenStoreError, open_token_store  # noqa: E402
-from vggtdp.policies.methods import METHODS  # noqa: E402
+from vggtdp import methods  # noqa: E402
 from vggtdp.tracking import TableNotFound, load_rows, tracking_uri  # noqa: E402
 
 
@@ -131,7 +131,7 @@ def run_cell(method: str, task: str, profile: str, work: Path, log, parallel_see
     if demos_problem:
         print(f"campaign: recording {demos}: {demos_problem}", file=log, flush=True)
         run_stage(["stages/demos.py", *common, "--store", str(demos), *outputs("demos", task)], log)
-    reads_tokens = METHODS[method].reads_tokens
+    reads_tokens = methods.get(method).reads_tokens
     tokens_problem = reads_tokens and (
         "its demos were recorded again" if demos_problem else
         store_problem(tokens, records["tokens"][1] / f"{task}.json", demos))

@@ -28,8 +28,8 @@ def timed(fn, repeats=5):
     return (time.perf_counter() - start) / repeats
 
 from vggtdp.policies.diffusion import DiffusionPolicy
-from vggtdp.policies.obs_encoders import LowDimEncoder
-policy = DiffusionPolicy(LowDimEncoder(n_obs_steps=2, state_dim=11, feature_dim=64), down_dims=(512, 1024, 2048),
+from vggtdp.methods.state.modeling import LowDimEncoder
+policy = DiffusionPolicy(LowDimEncoder.of(n_obs_steps=2, state_dim=11, feature_dim=64), down_dims=(512, 1024, 2048),
                          prediction_type="sample").to(device)
 policy.fit_normalizer({"action": torch.rand(100, 4) * 2 - 1, "proprio": torch.randn(100, 10), "gripper": torch.rand(100, 1)})
 optimizer = torch.optim.AdamW(policy.parameters(), lr=1e-4, fused=True)

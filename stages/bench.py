@@ -13,7 +13,7 @@ from vggtdp.encoders.tokens import encoder_from_config
 from vggtdp.runtime import resolve_device
 from vggtdp.outputs import write_json
 from vggtdp.tracking import stage_run
-from vggtdp.stage_cli import parse, stage_parser
+from vggtdp.stage_cli import parse, run, stage_parser
 
 
 def main() -> int:
@@ -61,4 +61,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run(main))

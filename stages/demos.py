@@ -12,7 +12,7 @@ from vggtdp.data.demo_store import open_demo_store
 from vggtdp.data.demos import generate_demos
 from vggtdp.report.figures import demo_preview
 from vggtdp.tracking import stage_run
-from vggtdp.stage_cli import parse, stage_parser
+from vggtdp.stage_cli import parse, run, stage_parser
 
 
 def main() -> int:
@@ -43,4 +43,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run(main))

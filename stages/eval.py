@@ -10,11 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
-from vggtdp import headlines
+from vggtdp import headlines, methods
 from vggtdp.data.demo_store import open_demo_store
 from vggtdp.evaluation.evaluate import run_protocol
-from vggtdp.policies.methods import METHODS
-from vggtdp.stage_cli import parse, stage_parser, token_store
+from vggtdp.stage_cli import parse, run, stage_parser, token_store
 from vggtdp.tracking import log_rows, stage_run
 
 
@@ -30,12 +29,12 @@ def main() -> int:
         parser.error("eval.diagnostics probes the policy's condition on the probe stage's first frames: pass --probe")
     frames = dict(np.load(args.probe)) if params.eval.diagnostics else None
     shutil.rmtree(videos, ignore_errors=True)  # the GIFs of this evaluation only
-    name = METHODS[args.method].stage("eval", args.task)
+    name = methods.get(args.method).stage("eval", args.task)
 
     import mlflow
 
     with stage_run(name, params.tracking, params={"method": args.method, "task": args.task,
-                                                  "eval": asdict(params.eval)}, inputs=[args.params, str(models)]) as run:
+                                                  "eval": asdict(params.eval)}, inputs=[args.params, str(models)], method=args.method) as mlflow_run:
         episodes = []  # every rolled-out episode, one row each: the run's episode table
         result = run_protocol(params, args.method, args.task, models=models, demos=demos, tokens_path=tokens,
                               probe_frames=frames, videos=videos if params.eval.video_episodes else None,
@@ -48,7 +47,7 @@ def main() -> int:
                             **{f"success_{kind}": v["rate"] for kind, v in pooled.items()}})
         if videos.is_dir():
             mlflow.log_artifacts(str(videos), artifact_path="videos")
-        result["mlflow_run"] = {"experiment_id": run.info.experiment_id, "run_id": run.info.run_id}  # the report links it
+        result["mlflow_run"] = {"experiment_id": mlflow_run.info.experiment_id, "run_id": mlflow_run.info.run_id}  # the report links it
         headlines.write(result, headlines.evaluation(result), details=args.details, metrics=args.metrics)
     low, high = result["ci95"]
     print(f"{name}: success {100 * result['success_mean']:.1f} +- {100 * result['success_std']:.1f} % "
@@ -59,4 +58,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run(main))

@@ -13,9 +13,10 @@ import torch
 from vggtdp import headlines
 from vggtdp.encoders.tokens import encoder_from_config
 from vggtdp.evaluation import probes
+from vggtdp.evaluation.projector_probe import projector_r2, projector_shape
 from vggtdp.evaluation.first_frames import first_frames
 from vggtdp.tracking import stage_run
-from vggtdp.stage_cli import parse, stage_parser
+from vggtdp.stage_cli import parse, run, stage_parser
 
 
 def main() -> int:
@@ -44,10 +45,9 @@ def main() -> int:
             tokens = probes.encode_frames(encoder, frames["rgb"][:, views])
             result["ridge"][label] = probes.ridge_r2(probes.token_ridge_features(tokens), targets, cfg.n_train)
             if label == "tokens" and cfg.projector_steps:
-                m = params.methods.get("vggt_dp")
-                shape = dict(width=m.width, layers=m.layers, heads=m.heads) if m else {}
+                shape = projector_shape(params)
                 for norm in ("none", "center"):
-                    result["projector"][f"tokens_{norm}"] = probes.projector_r2(
+                    result["projector"][f"tokens_{norm}"] = projector_r2(
                         tokens, targets, cfg.n_train, steps=cfg.projector_steps, token_norm=norm, **shape)
         result["ridge"]["pixels"] = probes.pixel_ridge_r2(frames["rgb"], targets, cfg.n_train)
         result["wall_s"] = round(time.perf_counter() - start, 1)
@@ -61,4 +61,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run(main))

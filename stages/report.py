@@ -6,11 +6,12 @@ import shutil
 import sys
 from pathlib import Path
 
+from vggtdp import methods as registry
 from vggtdp.report.results import (diagnostics_table, learning_curve_figure, learning_curves, markdown, phase_lines,
                                    results_table, success_figure, viewpoint_figure)
 from vggtdp.outputs import write_json, write_text_atomic
 from vggtdp.tracking import stage_run
-from vggtdp.stage_cli import parse, stage_parser
+from vggtdp.stage_cli import parse, run, stage_parser
 
 
 def main() -> int:
@@ -34,7 +35,8 @@ def main() -> int:
     checkpoint = Path(params.encoder.checkpoint).name if params.encoder.checkpoint else None
     label = "; ".join(f"{checkpoint} ({w[:len('sha256:') + 12]})" if w.startswith("sha256:") and checkpoint else w
                       for w in sorted(weights))
-    labels = {"vggt_dp": f"[{params.encoder.arch}, {label}]"} if weights else {}
+    # the encoder the token-reading methods' columns come from
+    labels = {m: f"[{params.encoder.arch}, {label}]" for m in methods if registry.get(m).reads_tokens} if weights else {}
     geometry = json.loads(Path(args.geometry).read_text()) if Path(args.geometry).exists() else None
     notes = [f"VGGT encoder: `{params.encoder.arch}` with weights {', '.join(sorted(weights)) or 'n/a'}"
              + (" (random: no pretrained geometry)" if any(w.startswith("random") for w in weights) else
@@ -78,4 +80,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run(main))

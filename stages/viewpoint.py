@@ -11,7 +11,7 @@ from vggtdp import headlines
 from vggtdp.evaluation.evaluate import Evaluator, snapshot_epochs
 from vggtdp.outputs import write_json
 from vggtdp.tracking import stage_run
-from vggtdp.stage_cli import parse, stage_parser
+from vggtdp.stage_cli import parse, run, stage_parser
 
 
 def main() -> int:
@@ -31,7 +31,7 @@ def main() -> int:
 
     curve = []
     with stage_run("viewpoint", params.tracking, params={"viewpoint": asdict(cfg), "checkpoint": str(checkpoint)},
-                   inputs=[args.params, str(checkpoint)]):
+                   inputs=[args.params, str(checkpoint)], method=cfg.method):
         for degrees in cfg.degrees:
             if degrees == 0 and cfg.n_episodes == params.eval.n_episodes:
                 # the eval stage already rolled this snapshot out, unperturbed, on the same seeds
@@ -56,4 +56,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run(main))

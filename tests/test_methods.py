@@ -1,42 +1,29 @@
-"""A method is declared once (vggtdp.methods): a toy one, declared the way a new file there would,
-trains with the one trainer and is evaluated in MetaWorld by the one evaluator, with nothing else to edit."""
+"""A method is one folder (tests/toy_method/ here, laid out as vggtdp/methods/<name>/ is): a toy one trains
+with the one trainer and is evaluated in MetaWorld by the one evaluator, with nothing else to edit."""
 
-from dataclasses import dataclass
+import importlib
+import sys
 
 import pytest
 
 from tests.training.test_trainer import SMALL, _params
+from vggtdp import methods
 from vggtdp.data.demo_store import open_demo_store
 from vggtdp.data.sequence import WindowDataset
-from vggtdp.methods import METHODS, register
-from vggtdp.policies.methods import build_policy
-from vggtdp.policies.obs_encoders import LowDimEncoder
+from vggtdp.policies.factory import build_policy
 from vggtdp.training.trainer import FINAL_POLICY, train_policy
-
-
-class GripperOnlyEncoder(LowDimEncoder):
-    """Sees only the gripper opening and the arm's proprioception: a method nobody would ship."""
-
-    name = "gripper_only"
 
 
 @pytest.fixture
 def toy_method():
-    def build(cfg, n_obs_steps, data):
-        return GripperOnlyEncoder(n_obs_steps=n_obs_steps, state_dim=11, feature_dim=cfg.feature_dim,
-                                  keys=("proprio", "gripper"))
-
-    @register("gripper_only", obs_keys=("proprio", "gripper"), build_encoder=build,
-              encoder_class=lambda: GripperOnlyEncoder, cameras=lambda params: list(params.env.cameras[:1]))
-    @dataclass
-    class GripperOnlyConfig:
-        feature_dim: int = 8
-
+    for module in ("tests.toy_method.configuration", "tests.toy_method.modeling"):
+        sys.modules.pop(module, None)  # a fresh import registers it, as a folder in vggtdp/methods is found
+    importlib.import_module("tests.toy_method.configuration")
     yield "gripper_only"
-    del METHODS["gripper_only"]
+    methods.unregister("gripper_only")
 
 
-def test_a_new_method_is_one_declaration_plus_its_params_entry(toy_method, synthetic_task, tmp_path):
+def test_a_new_method_is_one_folder_plus_its_params_entry(toy_method, synthetic_task, tmp_path):
     from vggtdp.evaluation.evaluate import Evaluator
 
     demos, _ = synthetic_task
@@ -47,10 +34,11 @@ def test_a_new_method_is_one_declaration_plus_its_params_entry(toy_method, synth
                       "eval": {"n_envs": 2, "max_steps": 10, "demo_episodes": 1, "check_episodes": 0},
                       "train": {**SMALL["train"], "epochs": 1}})
     assert params.method(toy_method).feature_dim == 8
-    method = METHODS[toy_method]
+    method = methods.get(toy_method)
     data = WindowDataset(open_demo_store(demos), method.obs_keys, horizon=params.policy.horizon,
                          n_obs_steps=params.policy.n_obs_steps, n_action_steps=params.policy.n_action_steps)
     policy = build_policy(toy_method, params, data)
+    assert type(policy.obs_encoder).__module__ == "tests.toy_method.modeling"
     train_policy(policy, data, params.train, tmp_path, data_identity={}, progress=False)
     evaluator = Evaluator(params, toy_method, "reach-v3")
     try:

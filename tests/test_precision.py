@@ -59,10 +59,10 @@ def test_the_committed_summary_is_what_the_committed_cells_give():
             assert cell["episodes"] >= 40 and cell["demo_episodes"] >= 20, (task, method)
 
 
-def test_the_readme_shows_the_committed_default_table():
+def test_the_precision_readme_shows_the_committed_default_table():
     script = _script()
     table = script.default_table(script.levers(), script.table())
-    assert table in (PROJECT_ROOT / "README.md").read_text(), "rerun scripts/precision.py summary, copy levers.md's table"
+    assert table in (FOLDER / "README.md").read_text(), "rerun scripts/precision.py summary, copy levers.md's table"
 
 
 def test_the_default_is_pooled_over_its_replications_and_set_against_the_targets():

@@ -22,8 +22,9 @@ from vggtdp.checks import check as _check
 from vggtdp.checks import check_cameras as _check_cameras
 from vggtdp.checks import check_device as _check_device
 from vggtdp.checks import positive as _positive
-from vggtdp.methods import METHODS
+from vggtdp import methods as _methods
 from vggtdp.params_convert import PROJECT_PARAMS, build  # noqa: F401  (PROJECT_PARAMS: callers import it from here)
+from vggtdp.params_rules import check_params
 
 PAPER_TASKS = (
     "disassemble-v3",
@@ -43,12 +44,6 @@ TASKS_WITHOUT_PHASE_FLAGS = frozenset({"reach-v3"})
 # MetaWorld's SawyerXYZEnv refuses to step past its max_path_length.
 METAWORLD_MAX_PATH_LENGTH = 500
 VGGT_PATCH_SIZE = 14
-
-
-def metaworld_task_names() -> list[str]:
-    from metaworld.env_dict import ALL_V3_ENVIRONMENTS  # heavy import (mujoco): only when needed
-
-    return list(ALL_V3_ENVIRONMENTS)
 
 
 @dataclass
@@ -370,7 +365,7 @@ class PipelineConfig:
     """The methods that run, each under the DVC stage family that reads what it reads: `train_on_tokens@`
     and `eval_on_tokens@` depend on the token store and the encoder; `train@`/`eval@` on the demo store
     only, so an encoder change leaves those methods' results up to date. (DVC cannot compute these lists;
-    they are checked against each method's declaration in vggtdp.methods.) A method configured under
+    they are checked against each method's declaration in vggtdp/methods/<name>/configuration.py.) A method configured under
     `methods` but in neither list does not run."""
 
     token_methods: list[str] = field(default_factory=lambda: ["vggt_dp"])
@@ -562,9 +557,7 @@ class Params:
     pipeline: PipelineConfig = field(default_factory=PipelineConfig)
 
     def __post_init__(self):
-        from vggtdp.params_rules import check_params  # the rules between sections, each naming its key
-
-        check_params(self)
+        check_params(self)  # the rules between sections, each naming its key
 
     @property
     def run_methods(self) -> list[str]:
@@ -578,7 +571,7 @@ class Params:
 
     def method(self, name: str) -> Any:
         """The config of method `name` (`methods.<name>`); a ConfigError, not a KeyError, when it is absent."""
-        _check(name in METHODS, f"methods.{name}", name, f"unknown method; choose from {sorted(METHODS)}")
+        _methods.get(name)  # a ConfigError naming the method folders when there is none of that name
         if name not in self.methods:
             raise ConfigError(f"methods.{name}", MISSING, f"the params file configures only the methods "
                               f"{sorted(self.methods)}; add a methods.{name} section (see the project's params.yaml)")

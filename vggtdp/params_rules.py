@@ -5,31 +5,26 @@ must not overlap. Each broken rule is a ConfigError naming the key to change."""
 from __future__ import annotations
 
 import dataclasses
-from typing import TYPE_CHECKING
 
+from vggtdp import methods
 from vggtdp.checks import check as _check
 from vggtdp.checks import check_cameras as _check_cameras
-from vggtdp.methods import METHODS
 from vggtdp.params_convert import convert
 
-if TYPE_CHECKING:
-    from vggtdp.config import Params
 
-
-def check_params(params: Params) -> None:
-    """Check `params` across sections (the method sections are built into their dataclasses here)."""
-    from vggtdp.config import metaworld_task_names
-
+def check_params(params) -> None:
+    """Check `params` (a vggtdp.config.Params) across sections; the method sections are built into their
+    dataclasses here, each from its own folder's configuration.py. MetaWorld itself is not imported: a
+    task's name is checked where its env is made (vggtdp.envs.metaworld_env.check_task)."""
     _check(len(params.tasks) > 0, "tasks", params.tasks, "list at least one MetaWorld v3 task")
-    _check(len(params.methods) > 0, "methods", params.methods, f"list at least one of {sorted(METHODS)}")
+    _check(len(params.methods) > 0, "methods", params.methods, f"list at least one of {methods.available()}")
     for name, raw in list(params.methods.items()):
-        _check(name in METHODS, f"methods.{name}", name, f"unknown method; choose from {sorted(METHODS)}")
         if not dataclasses.is_dataclass(raw):
-            params.methods[name] = convert(METHODS[name].config, raw, f"methods.{name}")
+            params.methods[name] = convert(methods.get(name).config, raw, f"methods.{name}")
     for group in ("token_methods", "demo_methods"):  # what runs; a method under `methods` in neither does not
         for name in getattr(params.pipeline, group):
             _check(name in params.methods, f"pipeline.{group}", name, f"is not under `methods` {sorted(params.methods)}")
-            reads_tokens = METHODS[name].reads_tokens
+            reads_tokens = methods.get(name).reads_tokens
             right = "token_methods" if reads_tokens else "demo_methods"
             _check(group == right, f"pipeline.{group}", name,
                    f"{name} {'reads' if reads_tokens else 'does not read'} the token store: list it under "
@@ -38,22 +33,15 @@ def check_params(params: Params) -> None:
            f"list at least one of the methods {sorted(params.methods)} under token_methods or demo_methods")
     if params.encoder.cameras is not None:
         _check_cameras("encoder.cameras", params.encoder.cameras, params.env.cameras, "the recorded env.cameras")
-    known = set(metaworld_task_names())
     for task in params.tasks:
-        _check(task in known, f"tasks.{task}", task,
-               f"not a MetaWorld v3 env; choose from {sorted(known)}")
-    for task in params.pretrain.tasks + [params.pretrain.probe.task]:
-        _check(task in known, "pretrain.tasks" if task in params.pretrain.tasks else "pretrain.probe.task", task,
-               f"not a MetaWorld v3 env; choose from {sorted(known)}")
+        _check(task.endswith("-v3"), f"tasks.{task}", task, "must be a MetaWorld v3 task (its name ends in -v3)")
     _check(params.viewpoint.task in params.tasks, "viewpoint.task", params.viewpoint.task,
            f"must be one of the pipeline's tasks {sorted(params.tasks)}")
     _check(params.viewpoint.method in params.run_methods, "viewpoint.method", params.viewpoint.method,
            f"must be one of the methods that run {params.run_methods} (pipeline)")
-    if "dp" in params.methods and params.method("dp").cameras is not None:
-        _check_cameras("methods.dp.cameras", params.method("dp").cameras, params.env.cameras,
-                       "the recorded env.cameras")
-    if "dp3" in params.methods and params.method("dp3").use_rgb:
-        _check(params.point_cloud.use_rgb, "methods.dp3.use_rgb", True, "needs point_cloud.use_rgb: true")
+    for name, config in params.methods.items():  # a method's own rules against other sections
+        if hasattr(config, "check_with"):
+            config.check_with(params)
     if params.eval.n_action_steps is not None:
         limit = params.policy.horizon - params.policy.n_obs_steps + 1
         _check(params.eval.n_action_steps <= limit, "eval.n_action_steps", params.eval.n_action_steps,

@@ -6,12 +6,19 @@ each stage's list; `--write` puts them into dvc.yaml (data deps and comments sta
 tests/test_dvc_deps.py fails when dvc.yaml and the imports disagree.
 
 A folder stands for all its files when the stage imports every module in it, so a stage that uses
-the whole of vggtdp/policies depends on `vggtdp/policies` and a new file there counts too.
+the whole of vggtdp/encoders depends on `vggtdp/encoders` and a new file there counts too.
+
+Methods are found by name at run time (vggtdp.methods.get), not imported: a stage for one method (its cmd
+names `${item.method}` or `${viewpoint.method}`) depends on that method's folder,
+`vggtdp/methods/${item.method}`, and on no other method's, so a new or edited method reruns only its own
+stages. Loading params builds every configured method's config (validation only: it can refuse a params
+file, never change an output), so the stages that do not read a method's section do not depend on it.
 """
 
 from __future__ import annotations
 
 import ast
+import re
 import sys
 from pathlib import Path
 
@@ -26,20 +33,16 @@ def _module_file(name: str) -> Path | None:
     return path.with_suffix(".py") if path.with_suffix(".py").is_file() else None
 
 
-# Packages that import every module of theirs by convention (pkgutil): importing one imports them all.
-# Their modules' function-level imports are not followed: a method module's encoder import runs only when
-# a policy is built, and every stage that builds one imports vggtdp.policies, which imports every encoder.
-REGISTRIES = (f"{PACKAGE}/methods",)
+METHODS = f"{PACKAGE}/methods"
+METHOD_VARIABLE = re.compile(r"\$\{([\w.]+\.method)\}")  # ${item.method}, ${viewpoint.method}
 
 
-def _imported(file: Path) -> set[str]:
+def imported_modules(file: Path) -> set[str]:
     """Project modules `file` imports, at module level and inside functions (an imported name that is
     itself a module counts as one)."""
     tree = ast.parse(file.read_text(), str(file))
-    in_registry = any(file.is_relative_to(ROOT / r) for r in REGISTRIES)
-    nodes = tree.body if in_registry else list(ast.walk(tree))
     names = set()
-    for node in nodes:
+    for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             names |= {a.name for a in node.names if a.name.split(".")[0] == PACKAGE}
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and (node.module or "").split(".")[0] == PACKAGE:
@@ -57,12 +60,9 @@ def imported_files(script: str | Path) -> set[Path]:
         if file in seen:
             continue
         seen.add(file)
-        for name in _imported(file):
+        for name in imported_modules(file):
             parts = name.split(".")
             todo += [f for i in range(1, len(parts) + 1) if (f := _module_file(".".join(parts[:i])))]
-        for registry in REGISTRIES:
-            if file == ROOT / registry / "__init__.py":
-                todo += sorted(_python_files(ROOT / registry))
     return seen
 
 
@@ -70,8 +70,14 @@ def _python_files(folder: Path) -> set[Path]:
     return {p for p in folder.rglob("*.py") if "__pycache__" not in p.parts}
 
 
-def code_deps(script: str | Path) -> list[str]:
-    """The stage's code deps as dvc.yaml lists them: files, or a folder whose every module is imported."""
+def method_folder(method: str) -> str:
+    """The code of one method, as a dep: `vggtdp/methods/<method>` (or its `${...}` variable in dvc.yaml)."""
+    return f"{METHODS}/{method}"
+
+
+def code_deps(script: str | Path, method: str | None = None) -> list[str]:
+    """The stage's code deps as dvc.yaml lists them: files, or a folder whose every module is imported, then
+    the folder of the method the stage is for (`method`: a name, or dvc.yaml's `${item.method}`)."""
     files = imported_files(script)
     deps: set[Path] = set()
     for file in files:
@@ -83,7 +89,11 @@ def code_deps(script: str | Path) -> list[str]:
                 covered = folder
         deps.add(covered)
     deps = {d for d in deps if not any(p in deps for p in d.parents)}  # a folder covers its files
-    return sorted(d.relative_to(ROOT).as_posix() for d in deps)
+    listed = sorted(d.relative_to(ROOT).as_posix() for d in deps)
+    if method is not None:
+        folder = method_folder(method)
+        listed = [d for d in listed if not d.startswith(folder + "/") and d != folder] + [folder]
+    return listed
 
 
 def is_code(dep: str) -> bool:
@@ -97,6 +107,15 @@ def stage_scripts(dvc_yaml: dict) -> dict[str, str]:
         stage = stage.get("do", stage)
         scripts[name] = next(w for w in stage["cmd"].split() if w.startswith("stages/") and w.endswith(".py"))
     return scripts
+
+
+def stage_method(dvc_yaml: dict, name: str) -> str | None:
+    """The `${...method}` variable the stage's cmd is for, as dvc.yaml writes it, or None."""
+    stage = dvc_yaml["stages"][name]
+    found = set(METHOD_VARIABLE.findall(stage.get("do", stage)["cmd"]))
+    if len(found) > 1:
+        raise ValueError(f"dvc.yaml stage {name}'s cmd names several methods: {sorted(found)}")
+    return "${" + found.pop() + "}" if found else None
 
 
 def write_dvc_yaml(path: Path = ROOT / "dvc.yaml") -> bool:
@@ -113,7 +132,7 @@ def write_dvc_yaml(path: Path = ROOT / "dvc.yaml") -> bool:
         deps = stage.get("do", stage)["deps"]
         # data deps keep their place after the code and their end-of-line comments
         kept = [(d, deps.ca.items.get(i)) for i, d in enumerate(deps) if not is_code(str(d))]
-        code = code_deps(script)
+        code = code_deps(script, stage_method(data, name))
         deps.clear()
         deps.ca.items.clear()
         deps.extend(code + [d for d, _ in kept])
@@ -136,5 +155,6 @@ if __name__ == "__main__":
     if "--write" in sys.argv:
         print("dvc.yaml " + ("updated" if write_dvc_yaml() else "already matches the imports"))
     else:
-        for stage, script in stage_scripts(pyyaml.safe_load((ROOT / "dvc.yaml").read_text())).items():
-            print(f"{stage}: {' '.join(code_deps(script))}")
+        dvc_yaml = pyyaml.safe_load((ROOT / "dvc.yaml").read_text())
+        for stage, script in stage_scripts(dvc_yaml).items():
+            print(f"{stage}: {' '.join(code_deps(script, stage_method(dvc_yaml, stage)))}")

@@ -6,10 +6,16 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
+import sys
 from pathlib import Path
+from typing import Callable
 
+from vggtdp import methods
+from vggtdp.checks import ConfigError
 from vggtdp.config import Params, load_params
-from vggtdp.methods import METHODS
+
+DEBUG = "VGGTDP_DEBUG"  # set to 1: a refusal prints its traceback too
 
 
 def stage_parser(doc: str, *, method: bool = False, task: bool = False, record: str | None = None,
@@ -19,7 +25,7 @@ def stage_parser(doc: str, *, method: bool = False, task: bool = False, record: 
     parser = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--params", default="params.yaml", help="the params file (default: params.yaml)")
     if method:
-        parser.add_argument("--method", required=True, choices=sorted(METHODS))
+        parser.add_argument("--method", required=True, help="a method under `methods` in the params")
     if task:
         parser.add_argument("--task", required=True, help="a MetaWorld v3 task under `tasks` in the params")
     if record:
@@ -36,12 +42,32 @@ def parse(parser: argparse.ArgumentParser) -> tuple[argparse.Namespace, Params]:
     """The command line and its params file (validated); the library's progress and warnings on stderr."""
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    return args, load_params(args.params)
+    params = load_params(args.params)
+    # what the stage is for must be in the params, before anything runs
+    if getattr(args, "task", None) is not None and args.task not in params.tasks:
+        raise ConfigError(f"tasks.{args.task}", args.task, f"--task must be one of the params' tasks "
+                                                          f"{sorted(params.tasks)} ({args.params})")
+    if getattr(args, "method", None) is not None:
+        params.method(args.method)
+    return args, params
+
+
+def run(main: Callable[[], int]) -> int:
+    """Run a stage's main: a refusal (bad params, a missing or damaged input) is one line naming the key
+    or file and the fix, and exit code 1; the traceback only with VGGTDP_DEBUG=1."""
+    if os.environ.get(DEBUG) == "1":
+        return main()
+    try:
+        return main()
+    except (ConfigError, OSError, ValueError, KeyError, RuntimeError) as err:
+        name = Path(sys.argv[0]).stem
+        print(f"{name}: {type(err).__name__}: {err}\n{name}: ({DEBUG}=1 shows the traceback)", file=sys.stderr)
+        return 1
 
 
 def token_store(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path | None:
     """--tokens for a method that reads tokens (an error naming the flag when it is missing), else None."""
-    if not METHODS[args.method].reads_tokens:
+    if not methods.get(args.method).reads_tokens:
         return None
     if args.tokens is None:
         parser.error(f"method {args.method} reads tokens: pass its token store with --tokens")

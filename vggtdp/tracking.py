@@ -143,16 +143,18 @@ def flatten(data: Any, prefix: str = "") -> dict[str, Any]:
 
 @contextlib.contextmanager
 def stage_run(stage: str, cfg: TrackingConfig, *, params: dict, inputs: list[str | Path],
-              root: Path | None = None, tags: dict | None = None, script: str | Path | None = None) -> Iterator[Any]:
+              root: Path | None = None, tags: dict | None = None, script: str | Path | None = None,
+              method: str | None = None) -> Iterator[Any]:
     """One MLflow run for one stage execution, tagged with the hash of each of `inputs` (data, params) and
-    of the stage's code (`script`, default: the running one, and the project modules it imports: the
-    code deps dvc.yaml lists). A stage that raises ends its run FAILED; one stopped by a signal, KILLED."""
+    of the stage's code (`script`, default: the running one, the project modules it imports and the folder
+    of the `method` it is for: the code deps dvc.yaml lists). A stage that raises ends its run FAILED; one
+    stopped by a signal, KILLED."""
     import mlflow
 
     root = root or Path.cwd()
     script = Path(script or sys.argv[0]).resolve()
     if script.suffix == ".py" and script.is_relative_to(PROJECT_ROOT / "stages"):
-        inputs = [*inputs, *code_deps(script)]
+        inputs = [*inputs, *code_deps(script, method)]
     experiment_id = ensure_experiment(cfg, root)
     run_tags = {"stage": stage, "git_commit": git_commit(root), **(tags or {})}
     if os.environ.get("DVC_EXP_NAME"):  # set by `dvc exp run` (queued or not): which experiment ran this

@@ -18,8 +18,9 @@ from tests.benchmarks.timing import median_seconds
 from tests.conftest import PROJECT_ROOT
 from vggtdp.config import load_params
 from vggtdp.encoders.tokens import FrameTokenCache, build_frozen_encoder
-from vggtdp.policies.methods import METHODS, build_policy
-from vggtdp.policies.obs_encoders import _TransformerLayer
+from vggtdp import methods
+from vggtdp.methods.vggt_dp.modeling import _TransformerLayer
+from vggtdp.policies.factory import build_policy
 from vggtdp.runtime import bf16_is_fast
 
 PARAMS = load_params(PROJECT_ROOT / "params.yaml")
@@ -48,7 +49,7 @@ class _Shapes:
     """What `build_encoder` reads from a dataset: the shapes of its arrays."""
 
     def __init__(self, method, encoder, params=PARAMS):
-        views = len(METHODS[method].cameras(params))
+        views = len(methods.get(method).cameras(params))
         self.arrays = {"tokens": torch.zeros(1, views, encoder.num_tokens, encoder.token_dim),
                        "rgb": torch.zeros(1, views, SIZE, SIZE, 3, dtype=torch.uint8), "state": torch.zeros(1, 39)}
 
@@ -74,7 +75,7 @@ def encoder():
 
 
 def _policy(method, encoder, params=PARAMS):
-    views = len(METHODS[method].cameras(params))
+    views = len(methods.get(method).cameras(params))
     policy = build_policy(method, params, _Shapes(method, encoder, params))
     policy.fit_normalizer({"action": torch.rand(100, 4) * 2 - 1, "proprio": torch.randn(100, 10),
                            "gripper": torch.rand(100, 1), "state": torch.randn(100, 39),

@@ -7,7 +7,7 @@ import torch
 from vggtdp.config import load_params
 from vggtdp.encoders.tokens import FrameTokenCache, build_frozen_encoder
 from vggtdp.policies.diffusion import DiffusionPolicy
-from vggtdp.policies.methods import METHODS
+from vggtdp import methods
 from tests.benchmarks import gate
 from tests.benchmarks.timing import median_seconds
 from tests.conftest import PROJECT_ROOT
@@ -30,7 +30,7 @@ def encoder():
 @pytest.fixture(scope="module")
 def policy(encoder):
     p = PARAMS.policy
-    obs_encoder = METHODS["vggt_dp"].build_encoder(PARAMS.methods["vggt_dp"], p.n_obs_steps, _Tokens(encoder))
+    obs_encoder = methods.get("vggt_dp").encoder_class().from_config(PARAMS.methods["vggt_dp"], p.n_obs_steps, _Tokens(encoder))
     policy = DiffusionPolicy(obs_encoder, horizon=p.horizon, n_obs_steps=p.n_obs_steps,
                              n_action_steps=p.n_action_steps, down_dims=tuple(p.down_dims),
                              num_inference_steps=p.num_inference_steps, prediction_type=p.prediction_type)

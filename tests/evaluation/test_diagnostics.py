@@ -8,10 +8,11 @@ import torch
 from tests.training.test_trainer import _setup
 from vggtdp.evaluation.first_frames import hidden, marker_pixels
 from vggtdp.evaluation.policy_checks import condition_vectors, open_loop
-from vggtdp.evaluation.probes import episode_targets, projector_r2, ridge_r2, token_ridge_features
+from vggtdp.evaluation.probes import episode_targets, ridge_r2, token_ridge_features
+from vggtdp.evaluation.projector_probe import projector_r2
 from vggtdp.config import EnvConfig
 from vggtdp.envs.metaworld_env import MetaWorldEnv
-from vggtdp.policies.methods import build_policy
+from vggtdp.policies.factory import build_policy
 
 
 def _episodes(n=100, seed=0):

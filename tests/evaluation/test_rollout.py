@@ -9,7 +9,8 @@ from vggtdp.encoders.tokens import build_frozen_encoder
 from vggtdp.evaluation.protocol import aggregate_seeds, intervals_overlap, rate_summary, seed_score, wilson_interval
 from vggtdp.evaluation.rollout import make_vector_env, run_episodes
 from vggtdp.policies.diffusion import DiffusionPolicy
-from vggtdp.policies.obs_encoders import LowDimEncoder, VGGTDPEncoder
+from vggtdp.methods.state.modeling import LowDimEncoder
+from vggtdp.methods.vggt_dp.modeling import VGGTDPEncoder
 
 
 def _policy(encoder, n_action_steps=4, **arrays):
@@ -47,7 +48,7 @@ class SucceedsAtStep(gym.Env):
 def test_success_reached_mid_chunk_is_counted_at_that_step():
     vec = gym.vector.SyncVectorEnv([lambda: SucceedsAtStep({1: 3, 2: 6, 3: 0})] * 2,
                                    autoreset_mode=gym.vector.AutoresetMode.DISABLED)
-    policy = _policy(LowDimEncoder(n_obs_steps=2))
+    policy = _policy(LowDimEncoder.of(n_obs_steps=2))
     summary = run_episodes(policy, ("proprio", "gripper"), vec, seeds=[1, 2, 3])
     by_seed = {e.seed: e for e in summary.episodes}
     assert by_seed[1].success and by_seed[1].success_step == 3 and by_seed[1].length == 3  # inside chunk 1 of 4
@@ -58,7 +59,7 @@ def test_success_reached_mid_chunk_is_counted_at_that_step():
 
 def test_replanning_more_often_calls_the_policy_more_often_with_the_same_weights():
     vec = gym.vector.SyncVectorEnv([lambda: SucceedsAtStep({})] * 2, autoreset_mode=gym.vector.AutoresetMode.DISABLED)
-    policy = _policy(LowDimEncoder(n_obs_steps=2), n_action_steps=4)
+    policy = _policy(LowDimEncoder.of(n_obs_steps=2), n_action_steps=4)
     weights = {k: v.clone() for k, v in policy.state_dict().items()}
     calls = {}
     for every in (4, 2, 1):
@@ -71,7 +72,7 @@ def test_replanning_more_often_calls_the_policy_more_often_with_the_same_weights
 
 def test_a_short_real_rollout_through_the_eval_code_path():
     encoder = build_frozen_encoder(TINY_AGGREGATOR, None, seed=0, image_size=28, dtype="fp32")
-    obs_encoder = VGGTDPEncoder(token_dim=encoder.token_dim, n_views=2, n_obs_steps=2,
+    obs_encoder = VGGTDPEncoder.of(token_dim=encoder.token_dim, n_views=2, n_obs_steps=2,
                                 n_patch_tokens=encoder.num_tokens - 1, width=16, layers=1, heads=2,
                                 condition_dim=8, proprio_dim=8)
     # the training tokens the default centred tokens are fitted on
@@ -134,7 +135,7 @@ def test_a_policy_is_refused_tokens_of_another_encoder_than_it_was_trained_on(tm
 
     encoder = build_frozen_encoder(TINY_AGGREGATOR, None, seed=0, image_size=28, dtype="fp32")
     other = build_frozen_encoder(TINY_AGGREGATOR, None, seed=0, image_size=28, dtype="fp32", layer=0)
-    policy = _policy(LowDimEncoder(n_obs_steps=2, state_dim=10, feature_dim=8, keys=("proprio",)))
+    policy = _policy(LowDimEncoder.of(n_obs_steps=2, state_dim=10, feature_dim=8, keys=("proprio",)))
     policy.provenance = {"data": {"tokens": encoder.fingerprint_hash()}}
     save_policy(policy, tmp_path / "policy.pt")
     saved = load_policy(tmp_path / "policy.pt")
@@ -148,7 +149,7 @@ def test_a_damaged_policy_file_is_named_with_the_fix(tmp_path):
     from vggtdp.policies.diffusion import load_policy, save_policy
 
     path = tmp_path / "policy.pt"
-    save_policy(_policy(LowDimEncoder(n_obs_steps=2, state_dim=10, feature_dim=8, keys=("proprio",))), path)
+    save_policy(_policy(LowDimEncoder.of(n_obs_steps=2, state_dim=10, feature_dim=8, keys=("proprio",))), path)
     path.write_bytes(path.read_bytes()[:500])
     with pytest.raises(ValueError, match=rf"policy file {path} is damaged .*delete it and rerun its train stage"):
         load_policy(path)
@@ -157,7 +158,7 @@ def test_a_damaged_policy_file_is_named_with_the_fix(tmp_path):
 def test_episodes_carry_their_phases_and_recorded_ones_come_back_as_videos(tmp_path):
     from vggtdp.evaluation.evaluate import phase_table, write_videos
 
-    policy = _policy(LowDimEncoder(n_obs_steps=2))
+    policy = _policy(LowDimEncoder.of(n_obs_steps=2))
     vec = make_vector_env("pick-out-of-hole-v3", EnvConfig(image_size=28), ["corner2", "topview"], n_envs=2,
                           max_steps=12)
     try:

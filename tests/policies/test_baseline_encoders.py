@@ -8,16 +8,11 @@ import pytest
 import torch
 from torch import nn
 
-from vggtdp.policies.baseline_encoders import (
-    CameraEncoder,
-    DP3PointEncoder,
-    DPImageEncoder,
-    ResNet18GN,
-    SpatialSoftmax,
-)
+from vggtdp import methods
+from vggtdp.methods.dp.modeling import CameraEncoder, DPImageEncoder, ResNet18GN, SpatialSoftmax
+from vggtdp.methods.dp3.modeling import DP3PointEncoder
 from vggtdp.policies.diffusion import DiffusionPolicy, policy_from_hparams
-from vggtdp.methods import METHODS
-from vggtdp.policies.obs_encoders import build_obs_encoder
+from vggtdp.policies.encoders import build_obs_encoder
 
 B, TO, V, SIZE, P = 2, 2, 2, 56, 128
 
@@ -42,7 +37,7 @@ def dp_encoder(**overrides) -> DPImageEncoder:
     torch.manual_seed(0)
     kwargs = dict(n_views=V, n_obs_steps=TO, image_size=SIZE)
     kwargs.update(overrides)
-    return DPImageEncoder(**kwargs)
+    return DPImageEncoder.of(**kwargs)
 
 
 def n_params(module: nn.Module) -> int:
@@ -170,14 +165,14 @@ class TestDPImageEncoder:
 
 class TestDP3PointEncoder:
     def test_condition_is_the_point_feature_plus_the_state_feature_per_frame(self):
-        enc = DP3PointEncoder(n_obs_steps=TO)
+        enc = DP3PointEncoder.of(n_obs_steps=TO)
         assert enc.output_dim == TO * (64 + 64)
         cond, aux = enc.encode(point_obs())
         assert cond.shape == (B, enc.output_dim) and aux == {}
         assert enc.normalized_keys == ("proprio", "gripper")
 
     def test_is_dp3s_pointnet_layout(self):
-        enc = DP3PointEncoder(n_obs_steps=TO)
+        enc = DP3PointEncoder.of(n_obs_steps=TO)
         linears = [m for m in enc.point_mlp if isinstance(m, nn.Linear)]
         assert [(m.in_features, m.out_features) for m in linears] == [(3, 64), (64, 128), (128, 256)]
         assert sum(isinstance(m, nn.LayerNorm) for m in enc.point_mlp) == 3
@@ -185,12 +180,12 @@ class TestDP3PointEncoder:
         assert [m.out_features for m in enc.state_mlp if isinstance(m, nn.Linear)] == [64, 64]
 
     def test_gradients_reach_every_parameter(self):
-        enc = DP3PointEncoder(n_obs_steps=TO)
+        enc = DP3PointEncoder.of(n_obs_steps=TO)
         backward_through(enc(point_obs()))
         assert zero_grad_names(enc) == []
 
     def test_the_order_of_the_points_does_not_matter(self):
-        enc, obs = DP3PointEncoder(n_obs_steps=TO), point_obs()
+        enc, obs = DP3PointEncoder.of(n_obs_steps=TO), point_obs()
         shuffled = dict(obs, point_cloud=obs["point_cloud"][:, :, torch.randperm(P)])
         torch.testing.assert_close(enc(shuffled), enc(obs))
 
@@ -198,23 +193,23 @@ class TestDP3PointEncoder:
         obs = point_obs(channels=6)
         recoloured = dict(obs, point_cloud=torch.cat([obs["point_cloud"][..., :3],
                                                       torch.rand(B, TO, P, 3)], dim=-1))
-        xyz_only = DP3PointEncoder(n_obs_steps=TO)
+        xyz_only = DP3PointEncoder.of(n_obs_steps=TO)
         assert torch.equal(xyz_only(recoloured), xyz_only(obs))
         torch.testing.assert_close(xyz_only(obs), xyz_only(dict(obs, point_cloud=obs["point_cloud"][..., :3])))
-        with_rgb = DP3PointEncoder(n_obs_steps=TO, use_rgb=True)
+        with_rgb = DP3PointEncoder.of(n_obs_steps=TO, use_rgb=True)
         assert not torch.allclose(with_rgb(recoloured), with_rgb(obs))
         with pytest.raises(ValueError, match="xyzrgb"):
             with_rgb(point_obs(channels=3))
 
     def test_normalize_points_asks_the_policy_to_normalise_the_cloud(self):
-        assert DP3PointEncoder(n_obs_steps=TO, normalize_points=True).normalized_keys == (
+        assert DP3PointEncoder.of(n_obs_steps=TO, normalize_points=True).normalized_keys == (
             "point_cloud", "proprio", "gripper")
 
 
 def test_both_are_registered_and_rebuilt_from_their_hparams():
-    assert METHODS["dp"].encoder_class() is DPImageEncoder and METHODS["dp3"].encoder_class() is DP3PointEncoder
-    for enc in (dp_encoder(widths=(16, 32)), DP3PointEncoder(n_obs_steps=TO, use_rgb=True)):
-        rebuilt = build_obs_encoder(enc.name, **enc.hparams)
+    assert methods.get("dp").encoder_class() is DPImageEncoder and methods.get("dp3").encoder_class() is DP3PointEncoder
+    for enc in (dp_encoder(widths=(16, 32)), DP3PointEncoder.of(n_obs_steps=TO, use_rgb=True)):
+        rebuilt = build_obs_encoder(enc.name, enc.hparams)
         assert type(rebuilt) is type(enc) and rebuilt.hparams == enc.hparams
         assert rebuilt.state_dict().keys() == enc.state_dict().keys()
 
@@ -280,7 +275,7 @@ def test_dp_memorises_a_demo_whose_actions_follow_a_bright_square():
     # by that much (MAE ~0.08 without the marker); its position relative to the marker is not.
     action = actions_from((x - 2) / 22, (y - 2) / 22)
     # a small ResNet (two stages) keeps a 4 x 4 map for the keypoints on 29 px crops
-    encoder = DPImageEncoder(n_views=1, n_obs_steps=TO, image_size=size, feature_dim=16, num_keypoints=8,
+    encoder = DPImageEncoder.of(n_views=1, n_obs_steps=TO, image_size=size, feature_dim=16, num_keypoints=8,
                              widths=(16, 32))
     history, error, baseline = overfit(encoder, {"rgb": rgb, **constant_state()}, action, steps=200)
     assert sum(history[-20:]) < sum(history[:20]) / 5
@@ -294,7 +289,7 @@ def test_dp3_memorises_a_demo_whose_actions_follow_the_point_clouds_centroid():
     centroid = torch.stack([torch.cos(math.pi * s), torch.sin(math.pi * s), s], dim=-1)  # [LENGTH, 3]
     cloud = centroid[:, None, :] + 0.1 * torch.randn(LENGTH, 32, 3, generator=g)  # a fresh blob every frame
     action = actions_from(s, s ** 2)
-    encoder = DP3PointEncoder(n_obs_steps=TO)
+    encoder = DP3PointEncoder.of(n_obs_steps=TO)
     history, error, baseline = overfit(encoder, {"point_cloud": cloud, **constant_state()}, action, steps=200)
     assert sum(history[-20:]) < sum(history[:20]) / 5
     assert baseline > 0.3

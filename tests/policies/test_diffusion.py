@@ -13,7 +13,8 @@ from vggtdp.policies.diffusion import (
     save_policy,
 )
 from vggtdp.policies.normalizer import NotFittedError
-from vggtdp.policies.obs_encoders import LowDimEncoder, VGGTDPEncoder
+from vggtdp.methods.state.modeling import LowDimEncoder
+from vggtdp.methods.vggt_dp.modeling import VGGTDPEncoder
 
 H, TO, TA, V, NP, D = 16, 2, 8, 2, 8, 16
 
@@ -47,10 +48,10 @@ def demo(length=40, seed=0):
     return windows, arrays
 
 
-def tiny_vggt_dp_policy(**overrides):
+def tiny_vggt_dp_policy(proprio_loss_weight=1.0, **overrides):
     torch.manual_seed(0)
-    enc = VGGTDPEncoder(token_dim=D, n_views=V, n_obs_steps=TO, n_patch_tokens=NP, width=32, layers=1,
-                        heads=2, condition_dim=16, proprio_dim=16)
+    enc = VGGTDPEncoder.of(token_dim=D, n_views=V, n_obs_steps=TO, n_patch_tokens=NP, width=32, layers=1,
+                           heads=2, condition_dim=16, proprio_dim=16, proprio_loss_weight=proprio_loss_weight)
     kwargs = dict(horizon=H, n_obs_steps=TO, n_action_steps=TA, down_dims=(32, 64), diffusion_step_embed_dim=32)
     kwargs.update(overrides)
     return DiffusionPolicy(enc, **kwargs)
@@ -60,7 +61,7 @@ def tiny_state_policy(**overrides):
     torch.manual_seed(0)
     kwargs = dict(horizon=H, n_obs_steps=TO, n_action_steps=TA, down_dims=(32, 64), diffusion_step_embed_dim=32)
     kwargs.update(overrides)
-    return DiffusionPolicy(LowDimEncoder(n_obs_steps=TO, feature_dim=32), **kwargs)
+    return DiffusionPolicy(LowDimEncoder.of(n_obs_steps=TO, feature_dim=32), **kwargs)
 
 
 def batch_of(windows, n):
@@ -100,7 +101,7 @@ class TestLoss:
     def test_centred_tokens_need_the_training_tokens_to_fit(self):
         windows, arrays = demo()
         arrays.pop("tokens")
-        policy = DiffusionPolicy(VGGTDPEncoder(token_dim=D, n_views=V, n_obs_steps=TO, n_patch_tokens=NP, width=32,
+        policy = DiffusionPolicy(VGGTDPEncoder.of(token_dim=D, n_views=V, n_obs_steps=TO, n_patch_tokens=NP, width=32,
                                                layers=1, heads=2, token_norm="center"),
                                  horizon=H, n_obs_steps=TO, n_action_steps=TA, down_dims=(32, 64))
         with pytest.raises(KeyError, match=r"missing \['tokens'\].*token_norm 'center'.*methods.vggt_dp.token_norm: none"):
@@ -181,7 +182,7 @@ class TestConstruction:
 
     def test_refuses_an_encoder_built_for_another_window(self):
         with pytest.raises(ValueError, match="n_obs_steps"):
-            DiffusionPolicy(LowDimEncoder(n_obs_steps=3), n_obs_steps=2)
+            DiffusionPolicy(LowDimEncoder.of(n_obs_steps=3), n_obs_steps=2)
 
     def test_parameter_counts_add_up(self):
         counts = tiny_vggt_dp_policy().parameter_counts()

@@ -4,7 +4,12 @@ size, and a proprioception loss that trains the visual projector and its decoder
 import pytest
 import torch
 
-from vggtdp.policies.obs_encoders import LowDimEncoder, VGGTDPEncoder, build_obs_encoder, pool_patches
+from vggtdp import methods
+from vggtdp.checks import ConfigError
+
+from vggtdp.methods.state.modeling import LowDimEncoder
+from vggtdp.methods.vggt_dp.modeling import VGGTDPEncoder, pool_patches
+from vggtdp.policies.encoders import build_obs_encoder
 
 B, TO, V, NP, D = 6, 2, 3, 16, 8
 
@@ -14,7 +19,7 @@ def encoder(**overrides) -> VGGTDPEncoder:
     kwargs = dict(token_dim=D, n_views=V, n_obs_steps=TO, n_patch_tokens=NP, width=32, layers=1,
                   heads=2, condition_dim=16, proprio_dim=16, prune_ratio=0.5)
     kwargs.update(overrides)
-    return VGGTDPEncoder(**kwargs)
+    return VGGTDPEncoder.of(**kwargs)
 
 
 def labelled_tokens() -> torch.Tensor:
@@ -208,27 +213,29 @@ class TestVGGTDPEncoder:
 
 
 class TestRegistry:
-    def test_methods_are_registered_by_name_and_rebuilt_from_hparams(self):
-        from vggtdp.methods import METHODS
-
-        assert METHODS["vggt_dp"].encoder_class() is VGGTDPEncoder and METHODS["state"].encoder_class() is LowDimEncoder
-        assert VGGTDPEncoder.name == "vggt_dp" and LowDimEncoder.name == "state"
+    def test_methods_are_found_by_name_and_rebuilt_from_hparams(self):
+        assert methods.get("vggt_dp").encoder_class() is VGGTDPEncoder
+        assert methods.get("state").encoder_class() is LowDimEncoder
         enc = encoder()
-        rebuilt = build_obs_encoder(enc.name, **enc.hparams)
+        rebuilt = build_obs_encoder(enc.name, enc.hparams)
         assert isinstance(rebuilt, VGGTDPEncoder) and rebuilt.hparams == enc.hparams
+        assert rebuilt.hparams["config"]["width"] == 32  # the config object, saved whole
+
+    def test_a_policy_file_of_the_flat_format_still_loads(self):
+        enc = encoder()
+        flat = {**enc.hparams["config"], **{k: v for k, v in enc.hparams.items() if k != "config"}}
+        assert build_obs_encoder("vggt_dp", flat).hparams == enc.hparams
 
     def test_unknown_names_are_refused_with_the_known_ones(self):
-        with pytest.raises(ValueError, match=r"unknown observation encoder 'resnet'.*state.*vggt_dp"):
-            build_obs_encoder("resnet")
+        with pytest.raises(ConfigError, match=r"unknown method.*'dp'.*'state'.*'vggt_dp'.*vggtdp/methods/<name>/"):
+            build_obs_encoder("resnet", {})
 
     def test_a_name_cannot_be_declared_twice(self):
-        from vggtdp.methods import register
-
         with pytest.raises(ValueError, match="method 'state' is declared twice"):
-            register("state", obs_keys=("state",), build_encoder=None, encoder_class=None, cameras=None)(type("C", (), {}))
+            methods.register("state", obs_keys=("state",), cameras=None)(type("C", (), {}))
 
     def test_low_dim_encoder_encodes_the_state_of_each_frame(self):
-        enc = LowDimEncoder(n_obs_steps=TO, feature_dim=8)
+        enc = LowDimEncoder.of(n_obs_steps=TO, feature_dim=8)
         cond, aux = enc.encode(observation())
         assert cond.shape == (B, TO * 8) and aux == {}
         assert enc.normalized_keys == ("proprio", "gripper")

@@ -11,7 +11,8 @@ from vggtdp.data.sequence import WindowDataset
 from vggtdp.data.token_store import precompute_tokens
 from vggtdp.encoders.tokens import build_frozen_encoder
 from vggtdp.policies.diffusion import load_policy
-from vggtdp.policies.methods import METHODS, build_policy
+from vggtdp import methods
+from vggtdp.policies.factory import build_policy
 from vggtdp.training.trainer import FINAL_POLICY, train_policy
 from tests.training.test_trainer import SMALL
 
@@ -23,7 +24,7 @@ def test_one_demo_is_memorised(tmp_path):
     params = parse_params({**SMALL, "methods": {"vggt_dp": {**SMALL["methods"]["vggt_dp"], "prune_ratio": 0.0}}},
                           defaults=PROJECT_PARAMS)
     p = params.policy
-    data = WindowDataset(demos, METHODS["vggt_dp"].obs_keys, horizon=p.horizon, n_obs_steps=p.n_obs_steps,
+    data = WindowDataset(demos, methods.get("vggt_dp").obs_keys, horizon=p.horizon, n_obs_steps=p.n_obs_steps,
                          n_action_steps=p.n_action_steps, tokens_path=tmp_path / "tokens.zarr")
     torch.manual_seed(0)
     losses = []

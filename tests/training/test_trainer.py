@@ -13,7 +13,8 @@ from vggtdp.config import PROJECT_PARAMS, parse_params, to_dict
 from vggtdp.data.demo_store import open_demo_store
 from vggtdp.data.sequence import WindowDataset, window_indices
 from vggtdp.policies.diffusion import load_policy
-from vggtdp.policies.methods import METHODS, build_policy
+from vggtdp import methods
+from vggtdp.policies.factory import build_policy
 from vggtdp.training.trainer import CHECKPOINT, FINAL_POLICY, train_policy
 
 SMALL = {"tasks": {"reach-v3": {}}, "viewpoint": {"task": "reach-v3"},
@@ -32,7 +33,7 @@ def _setup(synthetic_task):
     demos_path, tokens_path = synthetic_task
     params = _params(SMALL)
     p = params.policy
-    data = WindowDataset(open_demo_store(demos_path), METHODS["vggt_dp"].obs_keys, horizon=p.horizon,
+    data = WindowDataset(open_demo_store(demos_path), methods.get("vggt_dp").obs_keys, horizon=p.horizon,
                          n_obs_steps=p.n_obs_steps, n_action_steps=p.n_action_steps, tokens_path=tokens_path)
     return params, data
 
@@ -125,7 +126,7 @@ def test_other_settings_start_over_instead_of_resuming(synthetic_task, tmp_path)
     changed = dataclasses.replace(params.train, lr=5e-4)
     result = _train(params, data, tmp_path, cfg=changed)
     assert result.resumed_from_epoch == 0
-    assert list(tmp_path.glob("checkpoint.stale-*.pt"))
+    assert not list(tmp_path.glob("checkpoint.stale-*.pt"))  # out of the DVC-tracked folder
 
 
 def test_bf16_training_on_a_cpu_that_emulates_it_warns_and_names_the_key(synthetic_task, tmp_path, monkeypatch):
@@ -195,13 +196,13 @@ def test_two_process_torchrun_completes_on_cpu(synthetic_task, tmp_path):
     assert policy.hparams["horizon"] == 8
 
 
-@pytest.mark.parametrize("method", sorted(METHODS))
+@pytest.mark.parametrize("method", methods.available())
 def test_every_method_trains_and_reloads_through_the_one_trainer(synthetic_task, tmp_path, method):
     demos_path, tokens_path = synthetic_task
     params = _params({**SMALL, "env": {"cameras": ["corner2"], "image_size": 28},
                            "methods": {**SMALL["methods"], "dp": {"widths": [8, 16]}, "dp3": {}, "state": {}},
                            "train": {**SMALL["train"], "epochs": 1}})
-    p, spec = params.policy, METHODS[method]
+    p, spec = params.policy, methods.get(method)
     data = WindowDataset(open_demo_store(demos_path), spec.obs_keys, horizon=p.horizon, n_obs_steps=p.n_obs_steps,
                          n_action_steps=p.n_action_steps, tokens_path=tokens_path, cameras=spec.cameras(params))
     policy = build_policy(method, params, data)

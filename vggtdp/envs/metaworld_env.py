@@ -8,13 +8,21 @@ import gymnasium as gym
 import metaworld  # noqa: F401  (registers the Meta-World/* gymnasium ids)
 import mujoco
 import numpy as np
+from metaworld.env_dict import ALL_V3_ENVIRONMENTS
 from metaworld.policies import ENV_POLICY_MAP
 
+from vggtdp.checks import check
 from vggtdp.config import EnvConfig, PointCloudConfig
 from vggtdp.envs.cameras import CameraRig
 from vggtdp.envs.pointcloud import fused_point_cloud
 
 ARM_JOINTS = tuple(f"right_j{i}" for i in range(7))
+
+
+def check_task(task: str, key: str | None = None) -> None:
+    """A ConfigError naming the params key (`tasks.<task>`) when MetaWorld has no v3 env of that name."""
+    check(task in ALL_V3_ENVIRONMENTS, key or f"tasks.{task}", task,
+          f"not a MetaWorld v3 env; choose from {sorted(ALL_V3_ENVIRONMENTS)}")
 
 
 @dataclass
@@ -38,6 +46,7 @@ class MetaWorldEnv:
 
     def __init__(self, task: str, env_cfg: EnvConfig, point_cloud: PointCloudConfig | None = None,
                  *, render: bool = True, depth: bool = True):
+        check_task(task)
         self.task = task
         made = gym.make("Meta-World/MT1", env_name=task, seed=0, disable_env_checker=True)
         made.reset()  # MetaWorld's wrapper sets the task (goal visible to the expert) on reset
@@ -117,5 +126,6 @@ class MetaWorldEnv:
 
 def default_render_env(task: str, camera: str, image_size: int) -> gym.Env:
     """MetaWorld's own rendering path (MSAA, shadows, reflections), for the render benchmark."""
+    check_task(task)
     return gym.make("Meta-World/MT1", env_name=task, seed=0, render_mode="rgb_array", camera_name=camera,
                     width=image_size, height=image_size, disable_env_checker=True)

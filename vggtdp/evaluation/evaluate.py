@@ -4,23 +4,31 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import imageio.v3 as iio
 import numpy as np
 import torch
+import zarr
 
+from vggtdp import methods
 from vggtdp.config import Params
+from vggtdp.data.sequence import WindowDataset
 from vggtdp.data.token_store import TokenStoreError
 from vggtdp.encoders.tokens import FrozenVGGTEncoder, encoder_from_config
+from vggtdp.evaluation.policy_checks import policy_diagnostics
+from vggtdp.evaluation.protocol import aggregate_seeds, rate_summary, seed_score
 from vggtdp.evaluation.rollout import RolloutSummary, make_vector_env, run_episodes
 from vggtdp.policies.diffusion import DiffusionPolicy, load_policy
-from vggtdp.policies.methods import METHODS
 from vggtdp.runtime import resolve_device
+from vggtdp.tracking import git_commit
 from vggtdp.training.trainer import SNAPSHOTS
+
+
+class PolicyMismatch(ValueError):
+    """A policy file of another method or task than the evaluation is for."""
 
 
 def closed_loop_encoder(params: Params, tokens_path: str | Path | None) -> FrozenVGGTEncoder:
     """The frozen encoder for rollouts; refuses one whose tokens differ from those the policy learned on."""
-    import zarr
-
     encoder = encoder_from_config(params.encoder)
     if tokens_path is not None:
         trained_on = zarr.open_group(tokens_path, mode="r").attrs["fingerprint_hash"]
@@ -38,6 +46,15 @@ def require_same_encoder(policy: DiffusionPolicy, encoder: FrozenVGGTEncoder, ch
                               f"encoder is {encoder.fingerprint_hash()}: rerun its tokens and train stages")
 
 
+def require_policy_for(policy: DiffusionPolicy, method: str, task: str, checkpoint: Path) -> None:
+    """The policy at `checkpoint` was trained for `method` on `task` (its file records both)."""
+    learned = policy.obs_encoder.name
+    trained_task = policy.provenance.get("data", {}).get("task")  # absent in policies saved before it was recorded
+    if learned != method or trained_task not in (None, task):
+        raise PolicyMismatch(f"{checkpoint} is a {learned} policy trained on {trained_task or 'an unrecorded task'}, "
+                             f"but this evaluation is of {method} on {task}: pass --models models/{method}/{task}")
+
+
 def snapshot_epochs(seed_dir: Path) -> dict[int, Path]:
     snapshots = sorted((seed_dir / SNAPSHOTS).glob("epoch_*.pt"))
     if not snapshots:
@@ -51,9 +68,9 @@ class Evaluator:
     def __init__(self, params: Params, method: str, task: str, *, tokens_path: str | Path | None = None,
                  noise_degrees: float = 0.0, noise_cameras: list[str] | None = None):
         torch.set_num_threads(params.eval.threads)
-        self.params, self.method = params, METHODS[method]
-        needs_cloud = "point_cloud" in self.method.obs_keys
-        self.encoder = closed_loop_encoder(params, tokens_path) if "tokens" in self.method.obs_keys else None
+        self.params, self.method, self.task = params, methods.get(method), task
+        needs_cloud = self.method.reads_point_cloud
+        self.encoder = closed_loop_encoder(params, tokens_path) if self.method.reads_tokens else None
         self.vec_env = make_vector_env(task, params.env, self.method.cameras(params), n_envs=params.eval.n_envs,
                                        max_steps=params.eval.max_steps,
                                        point_cloud=params.point_cloud if needs_cloud else None,
@@ -66,6 +83,7 @@ class Evaluator:
     def load(self, checkpoint: Path) -> DiffusionPolicy:
         """The policy at `checkpoint` as evaluation runs it (eval.n_action_steps, if set, per call)."""
         policy = load_policy(checkpoint, map_location=resolve_device(self.params.eval.device))
+        require_policy_for(policy, self.method.name, self.task, checkpoint)
         if self.params.eval.n_action_steps is not None:
             policy.replan_every(self.params.eval.n_action_steps)
         return policy
@@ -112,8 +130,6 @@ def episode_rows(summary: RolloutSummary, **columns) -> list[dict]:
 def write_videos(summary: RolloutSummary, folder: Path, prefix: str, every: int = 2) -> list[Path]:
     """The summary's recorded episodes as GIFs `<prefix>_seed<s>_<success|failure>.gif` (every `every`-th
     frame, 10 frames/s), the policy's views side by side."""
-    import imageio.v3 as iio
-
     folder.mkdir(parents=True, exist_ok=True)
     outcome = {e.seed: "success" if e.success else "failure" for e in summary.episodes}
     paths = []
@@ -132,12 +148,7 @@ def run_protocol(params: Params, method: str, task: str, *, models: Path, demos,
     nothing was chosen on; each set's phase table; the first `eval.video_episodes` episodes of every
     snapshot recorded as GIFs under `videos`; with `eval.diagnostics`, the best snapshot's open loop and
     condition probe; `log_episodes` gets each evaluation's `episode_rows`. Returns the eval JSON."""
-    from vggtdp.data.sequence import WindowDataset
-    from vggtdp.evaluation.policy_checks import policy_diagnostics
-    from vggtdp.evaluation.protocol import aggregate_seeds, rate_summary, seed_score
-    from vggtdp.tracking import git_commit
-
-    cfg, p, spec = params.eval, params.policy, METHODS[method]
+    cfg, p, spec = params.eval, params.policy, methods.get(method)
     snapshots = {seed: snapshot_epochs(models / f"seed_{seed}") for seed in params.train.seeds}
     demo_seeds = demos["meta/episode_seeds"][:].tolist()
     other_seeds = {"demo_seeds": demo_seeds[:cfg.demo_episodes],

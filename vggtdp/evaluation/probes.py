@@ -1,7 +1,7 @@
 """Episode probes: from the first frames of many episodes, can a regression recover what differs between
 them (MetaWorld's object and goal positions)? Fitted on some episodes, scored (R^2) on the others, from
 frozen features (VGGT tokens, raw pixels, tokens of a random-weight aggregator; a ridge probe and one
-shaped like VGGT-DP's projector). Information the tokens have and a policy's condition lacks was lost
+and one shaped like VGGT-DP's projector, vggtdp.evaluation.projector_probe). Information the tokens have and a policy's condition lacks was lost
 in the projector (vggtdp.evaluation.policy_checks).
 """
 
@@ -55,56 +55,6 @@ def ridge_r2(features: dict[str, np.ndarray], targets: dict[str, np.ndarray], n_
         setting, lam = min(((k, lam) for k in sets for lam in RIDGE_LAMBDAS), key=cv_error)
         predict = ridge_fit(sets[setting][:n_train], Y[:n_train], lam)
         out[name] = round(r2_score(Y[n_train:], predict(sets[setting][n_train:])), 4)
-    return out
-
-
-class _ProjectorProbe(nn.Module):
-    """VGGT-DP's projector (Linear in, view and token-type embeddings, Transformer, mean pool, MLP) with a
-    linear read-out: can a model of the policy's shape pull the targets out of the tokens?"""
-
-    def __init__(self, token_shape: tuple[int, int, int], out_dim: int, **projector):
-        super().__init__()
-        from vggtdp.policies.obs_encoders import VGGTDPEncoder
-
-        n_views, n_tokens, token_dim = token_shape
-        self.encoder = VGGTDPEncoder(token_dim, n_views, n_obs_steps=1, n_patch_tokens=n_tokens - 1,
-                                     prune_ratio=0.0, **projector)
-        self.head = nn.Linear(self.encoder.condition_mlp[-1].out_features, out_dim)
-
-    def forward(self, tokens):  # [B, V, T, D]
-        return self.head(self.encoder.visual_condition(tokens[:, None])[:, 0])
-
-
-def projector_r2(tokens: np.ndarray, targets: dict[str, np.ndarray], n_train: int, *, steps: int = 300,
-                 width: int = 128, layers: int = 2, heads: int = 4, token_norm: str = "none", pool: str = "mean",
-                 seed: int = 0) -> dict:
-    """Train a projector-shaped probe on the first n_train episodes' tokens [N, V, T, D] -> R^2 on the rest."""
-    torch.manual_seed(seed)
-    names = list(targets)
-    Y = np.concatenate([targets[n] for n in names], axis=1).astype(np.float32)
-    mean, std = Y[:n_train].mean(0), Y[:n_train].std(0) + 1e-8
-    x = torch.from_numpy(tokens.astype(np.float32))
-    y = torch.from_numpy((Y - mean) / std)
-    model = _ProjectorProbe(tuple(x.shape[1:]), y.shape[1], width=width, layers=layers, heads=heads,
-                            token_norm=token_norm, pool=pool)
-    model.encoder.fit({"tokens": x[:n_train]})
-    optimizer = torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=1e-4)
-    generator = torch.Generator().manual_seed(seed)
-    model.train()
-    for _ in range(steps):
-        batch = torch.randint(0, n_train, (min(32, n_train),), generator=generator)
-        loss = nn.functional.mse_loss(model(x[batch]), y[batch])
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-    model.eval()
-    with torch.no_grad():
-        pred = model(x[n_train:]).numpy() * std + mean
-    out, col = {}, 0
-    for name in names:
-        d = targets[name].shape[1]
-        out[name] = round(r2_score(Y[n_train:, col:col + d], pred[:, col:col + d]), 4)
-        col += d
     return out
 
 

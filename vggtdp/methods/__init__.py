@@ -1,50 +1,107 @@
-"""Methods by name, each declared once, in one module of this package: its config dataclass (the params
-section `methods.<name>`, checked when params are loaded), the observations it reads, the views it sees
-in closed loop and how its observation encoder is built. Every module here is a method, found by
-convention, so adding one is a new file here plus its entry under `methods:` in params.yaml (and
-`pipeline:`); nothing else lists methods. Importing this package does not import torch: a method's
-`build_encoder` imports its encoder when it is called.
+"""Methods by name, each one folder of this package, found by convention (as LeRobot's policy factory):
+
+    vggtdp/methods/<name>/configuration.py   its params section `methods.<name>` (a dataclass, every field
+                                             documented, validated once), registered with `register`: what
+                                             it reads and which views it sees in closed loop
+    vggtdp/methods/<name>/modeling.py        its observation encoder, built from that config object
+
+Imports run one way: modeling imports configuration, never the reverse, and this module imports neither
+until a method is asked for by name (`get`), so loading params imports no method's model, and a new
+folder here changes nothing that does not name it. A stage for one method depends on that method's
+folder only (dvc.yaml: `vggtdp/methods/${item.method}`).
 """
 
 from __future__ import annotations
 
 import importlib
-import pkgutil
 from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
 from typing import Any, Callable
+
+from vggtdp.checks import ConfigError
+
+FOLDER = Path(__file__).resolve().parent
 
 
 @dataclass(frozen=True)
 class Method:
     name: str
     config: type  # the dataclass of methods.<name>
-    obs_keys: tuple[str, ...]  # what the dataset provides it ("tokens" come from the token store)
-    build_encoder: Callable[[Any, int, Any], Any]  # (its config, n_obs_steps, WindowDataset) -> ObservationEncoder
-    encoder_class: Callable[[], type]  # the ObservationEncoder class, to rebuild a saved policy
+    # what the dataset and the closed loop provide it: "tokens" (the token store; the closed loop runs the
+    # frozen encoder), "point_cloud" (fused depth), "rgb" (the views), "proprio", "gripper", "state"
+    obs_keys: tuple[str, ...]
     cameras: Callable[[Any], list[str]]  # (Params) -> the views rendered for it in closed loop
+    label: str  # its name in tables and figures
+
+    @property
+    def package(self) -> str:
+        """The package its configuration module is in (vggtdp.methods.<name>, or a test's own folder)."""
+        return self.config.__module__.rpartition(".")[0]
 
     @property
     def reads_tokens(self) -> bool:
         """Its stages depend on the token store and the encoder (pipeline.token_methods)."""
         return "tokens" in self.obs_keys
 
+    @property
+    def reads_point_cloud(self) -> bool:
+        """The closed loop fuses the depth of its cameras into a point cloud."""
+        return "point_cloud" in self.obs_keys
+
     def stage(self, family: str, task: str) -> str:
         """Its DVC stage (and MLflow run) name: `train@dp-reach-v3`, `train_on_tokens@vggt_dp-reach-v3`."""
         return f"{family}{'_on_tokens' if self.reads_tokens else ''}@{self.name}-{task}"
 
+    def modeling(self) -> ModuleType:
+        """Its modeling module (imported on first use: torch and the encoder's code)."""
+        return importlib.import_module(f"{self.package}.modeling")
 
-METHODS: dict[str, Method] = {}
+    def encoder_class(self) -> type:
+        """The ObservationEncoder subclass of its modeling module whose `name` is the method's."""
+        module = self.modeling()
+        found = [c for c in vars(module).values() if isinstance(c, type) and getattr(c, "name", None) == self.name
+                 and hasattr(c, "from_config")]
+        if len(found) != 1:
+            raise TypeError(f"{module.__name__} must define one observation encoder with name = {self.name!r} "
+                            f"(found {len(found)})")
+        return found[0]
 
 
-def register(name: str, *, obs_keys, build_encoder, encoder_class, cameras):
-    """Class decorator on a method's config dataclass: declares the method `name`."""
+_REGISTERED: dict[str, Method] = {}
+
+
+def register(name: str, *, obs_keys: tuple[str, ...], cameras: Callable[[Any], list[str]], label: str | None = None):
+    """Class decorator on a method's config dataclass (in its configuration.py): declares the method `name`
+    (`label`: its name in tables, default `name`)."""
     def declare(config: type) -> type:
-        if name in METHODS:
-            raise ValueError(f"method {name!r} is declared twice ({METHODS[name].config} and {config})")
-        METHODS[name] = Method(name, config, tuple(obs_keys), build_encoder, encoder_class, cameras)
+        if name in _REGISTERED and _REGISTERED[name].config.__qualname__ != config.__qualname__:
+            raise ValueError(f"method {name!r} is declared twice ({_REGISTERED[name].config} and {config})")
+        _REGISTERED[name] = Method(name, config, tuple(obs_keys), cameras, label or name)
         return config
     return declare
 
 
-for _module in pkgutil.iter_modules(__path__):
-    importlib.import_module(f"{__name__}.{_module.name}")
+def available() -> list[str]:
+    """Every method folder here (one with a configuration.py), whether or not params name it."""
+    return sorted(p.parent.name for p in FOLDER.glob("*/configuration.py")) + sorted(
+        n for n in _REGISTERED if not (FOLDER / n / "configuration.py").is_file())
+
+
+def get(name: str) -> Method:
+    """The method `name`: its configuration module, imported on first use. A ConfigError naming the
+    choices when there is no such folder."""
+    if name not in _REGISTERED:
+        if not (FOLDER / name / "configuration.py").is_file():
+            raise ConfigError(f"methods.{name}", name, f"unknown method; choose from {available()} "
+                                                       f"(a method is a folder vggtdp/methods/<name>/)")
+        importlib.import_module(f"{__name__}.{name}.configuration")
+        if name not in _REGISTERED:
+            raise TypeError(f"vggtdp/methods/{name}/configuration.py must register its config with "
+                            f"@register({name!r}, ...)")
+    return _REGISTERED[name]
+
+
+def unregister(name: str) -> None:
+    """Forget a method declared outside this folder (a test's toy method)."""
+    _REGISTERED.pop(name, None)

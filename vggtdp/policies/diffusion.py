@@ -26,7 +26,7 @@ from torch import Tensor, nn
 from vggtdp.config import PolicyConfig
 from vggtdp.outputs import save_atomic
 from vggtdp.policies.normalizer import NormalizerDict
-from vggtdp.policies.obs_encoders import ObservationEncoder, build_obs_encoder
+from vggtdp.policies.encoders import ObservationEncoder, build_obs_encoder
 from vggtdp.policies.unet import ConditionalUnet1D
 
 CHECKPOINT_FORMAT = "vggtdp.diffusion_policy/1"
@@ -42,7 +42,7 @@ class DiffusionPolicy(nn.Module):
                  n_groups: int = _P.n_groups, diffusion_step_embed_dim: int = _P.diffusion_step_embed_dim,
                  num_train_timesteps: int = _P.num_train_timesteps, num_inference_steps: int = _P.num_inference_steps,
                  beta_schedule: str = _P.beta_schedule, clip_sample: bool = _P.clip_sample,
-                 prediction_type: str = _P.prediction_type, proprio_loss_weight: float = 1.0):
+                 prediction_type: str = _P.prediction_type):
         super().__init__()
         if prediction_type not in PREDICTION_TYPES:
             raise ValueError(f"prediction_type {prediction_type!r}; allowed: {list(PREDICTION_TYPES)}")
@@ -64,12 +64,11 @@ class DiffusionPolicy(nn.Module):
             down_dims=[int(d) for d in down_dims], kernel_size=kernel_size, n_groups=n_groups,
             diffusion_step_embed_dim=diffusion_step_embed_dim, num_train_timesteps=num_train_timesteps,
             num_inference_steps=num_inference_steps, beta_schedule=beta_schedule, clip_sample=clip_sample,
-            prediction_type=prediction_type, proprio_loss_weight=proprio_loss_weight,
+            prediction_type=prediction_type,
             obs_encoder={"name": obs_encoder.name, "kwargs": copy.deepcopy(obs_encoder.hparams)})
         self.action_dim, self.horizon = action_dim, horizon
         self.n_obs_steps, self.n_action_steps = n_obs_steps, n_action_steps
         self.num_inference_steps, self.prediction_type = num_inference_steps, prediction_type
-        self.proprio_loss_weight = proprio_loss_weight
         # what it was trained on (the trainer sets it: the data identity, token-store fingerprint included),
         # saved with the weights so evaluation can refuse observations from another encoder
         self.provenance: dict[str, Any] = {}
@@ -125,7 +124,8 @@ class DiffusionPolicy(nn.Module):
     # ---- training -------------------------------------------------------------------------------
     def compute_loss(self, batch: Mapping[str, Any]) -> dict[str, Tensor]:
         """batch = {"obs": {...}, "action": [B, horizon, action_dim]} in dataset units ->
-        {"diffusion", "proprio", "total"} (+ any other auxiliary loss of the encoder, weight 1)."""
+        {"diffusion", "proprio", "total"} (+ any other auxiliary loss of the encoder), each auxiliary loss
+        weighted in the total by the encoder's `aux_loss_weights` (1 where it names none)."""
         action = batch["action"]
         if action.ndim != 3 or tuple(action.shape[1:]) != (self.horizon, self.action_dim):
             raise ValueError(f"batch['action'] must be [B, {self.horizon}, {self.action_dim}], "
@@ -140,11 +140,11 @@ class DiffusionPolicy(nn.Module):
         pred = self.unet(noisy, steps, cond)
         target = noise if self.prediction_type == "epsilon" else action
         losses = {"diffusion": F.mse_loss(pred, target)}
-        losses["proprio"] = aux.pop("proprio", torch.zeros((), device=action.device))
-        total = losses["diffusion"] + self.proprio_loss_weight * losses["proprio"]
+        losses["proprio"] = torch.zeros((), device=action.device)  # logged for every method, 0 where it has none
+        total = losses["diffusion"]
         for name, value in aux.items():
             losses[name] = value
-            total = total + value
+            total = total + self.obs_encoder.aux_loss_weights.get(name, 1.0) * value
         losses["total"] = total
         return losses
 
@@ -198,8 +198,9 @@ class DiffusionPolicy(nn.Module):
 
 def policy_from_hparams(hparams: Mapping[str, Any]) -> DiffusionPolicy:
     hparams = dict(hparams)
+    hparams.pop("proprio_loss_weight", None)  # format 1 kept VGGT-DP's loss weight here; training reads the config's
     encoder_spec = hparams.pop("obs_encoder")
-    encoder = build_obs_encoder(encoder_spec["name"], **encoder_spec["kwargs"])
+    encoder = build_obs_encoder(encoder_spec["name"], encoder_spec["kwargs"])
     return DiffusionPolicy(encoder, **hparams)
 
 

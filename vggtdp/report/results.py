@@ -12,6 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from vggtdp import methods  # noqa: E402
 from vggtdp.config import TASKS_WITHOUT_PHASE_FLAGS  # noqa: E402
 from vggtdp.evaluation.protocol import intervals_overlap  # noqa: E402
 from vggtdp.outputs import save_figure  # noqa: E402
@@ -22,7 +23,8 @@ PAPER = json.loads((Path(__file__).with_name("paper_results.json")).read_text())
 
 
 def method_label(method: str) -> str:
-    return PAPER["methods"].get(method, {"state": "state (39-d)"}.get(method, method))
+    """The paper's name for a method it reports, else the method's own label (vggtdp/methods/<name>/)."""
+    return PAPER["methods"].get(method) or methods.get(method).label
 
 
 SEED_SETS = {"eval": "evaluation seeds (protocol)", "demo_seeds": "its demo seeds", "check_seeds": "check seeds"}

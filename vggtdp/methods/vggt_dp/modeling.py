@@ -1,80 +1,16 @@
-"""Observation encoders: the one swappable piece of the diffusion policy.
-
-An encoder turns a batch of observation windows (dict of [B, To, ...] tensors, To = n_obs_steps)
-into the U-Net's global condition [B, output_dim], and in the same pass any auxiliary losses
-(`encode`). An encoder's `name` is its method's (vggtdp.methods declares which class each method
-uses), so a checkpoint stores (name, hparams) and `build_obs_encoder(name, **hparams)` rebuilds it.
-
-The policy min-max normalises the obs fields an encoder lists in `normalized_keys` before calling it.
-"""
+"""VGGT-DP's observation encoder: the trainable projector over the frozen VGGT aggregator's cached tokens,
+with random patch-token pruning and the proprioception-reconstruction loss."""
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
-from typing import Any, ClassVar
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from vggtdp.methods.vggt_dp import VGGTDPMethodConfig
-
-_V = VGGTDPMethodConfig()
-TOKEN_NORMS = ("none", "center")  # how VGGT tokens enter the projector: as they are, or centred per slot
-POOLS = ("mean", "attention")  # how the projector's tokens become one vector: their mean (paper) or learned attention
-
-
-def build_obs_encoder(name: str, **kwargs: Any) -> ObservationEncoder:
-    """The encoder of method `name` (see vggtdp.methods) with the saved constructor arguments."""
-    from vggtdp.methods import METHODS
-
-    if name not in METHODS:
-        raise ValueError(f"unknown observation encoder {name!r}; the methods are {sorted(METHODS)}")
-    return METHODS[name].encoder_class()(**kwargs)
-
-
-class ObservationEncoder(nn.Module):
-    """Base class. Subclasses set `output_dim`, `n_obs_steps`, `hparams` (their constructor kwargs,
-    plain values) and implement `encode`."""
-
-    name: ClassVar[str] = ""  # the method's name in vggtdp.methods
-    normalized_keys: tuple[str, ...] = ()  # obs fields the policy normalises before encoding
-    fit_keys: tuple[str, ...] = ()  # training arrays `fit` reads; DiffusionPolicy.fit_normalizer checks them
-    fit_keys_reason: str = ""  # why, and the way out, for that check's error
-    output_dim: int
-    n_obs_steps: int
-    hparams: dict[str, Any]
-
-    def fit(self, arrays: Mapping[str, Tensor]) -> None:
-        """Fit statistics the encoder keeps (as buffers) on the training arrays; most encoders keep none."""
-
-    def encode(self, obs: Mapping[str, Tensor], with_aux: bool = True) -> tuple[Tensor, dict[str, Tensor]]:
-        """-> (condition [B, output_dim], auxiliary losses {name: scalar}; empty when with_aux=False)."""
-        raise NotImplementedError
-
-    def forward(self, obs: Mapping[str, Tensor]) -> Tensor:
-        return self.encode(obs, with_aux=False)[0]
-
-
-def mlp(in_dim: int, hidden_dim: int, out_dim: int) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(in_dim, hidden_dim), nn.Mish(), nn.Linear(hidden_dim, out_dim))
-
-
-def _window(obs: Mapping[str, Tensor], key: str, n_obs_steps: int) -> Tensor:
-    if key not in obs:
-        raise KeyError(f"observation has no {key!r} (has {sorted(obs)})")
-    x = obs[key]
-    if x.ndim < 3 or x.shape[1] != n_obs_steps:
-        raise ValueError(f"obs[{key!r}] must be [B, {n_obs_steps} (n_obs_steps), ...], got {tuple(x.shape)}")
-    return x
-
-
-def _state(obs: Mapping[str, Tensor], keys: tuple[str, ...], n_obs_steps: int, dim: int) -> Tensor:
-    state = torch.cat([_window(obs, k, n_obs_steps).float() for k in keys], dim=-1)
-    if state.shape[-1] != dim:
-        raise ValueError(f"obs {list(keys)} concatenate to {state.shape[-1]} dims, encoder expects {dim}")
-    return state
+from vggtdp.methods.vggt_dp.configuration import VGGTDPConfig
+from vggtdp.policies.encoders import ObservationEncoder, mlp, state_vector, window
 
 
 def pool_patches(tokens: Tensor, factor: int) -> Tensor:
@@ -118,26 +54,6 @@ class _TransformerLayer(nn.TransformerEncoderLayer):
         return self.dropout1(attention.out_proj(mixed.transpose(1, 2).reshape(batch, length, width)))
 
 
-class LowDimEncoder(ObservationEncoder):
-    """Low-dimensional baseline: each frame's state (default proprio + gripper) through an MLP."""
-
-    name = "state"
-
-    def __init__(self, n_obs_steps: int, state_dim: int = 11, feature_dim: int = 64,
-                 keys: tuple[str, ...] = ("proprio", "gripper")):
-        super().__init__()
-        self.hparams = dict(n_obs_steps=n_obs_steps, state_dim=state_dim, feature_dim=feature_dim,
-                            keys=list(keys))
-        self.n_obs_steps, self.state_dim, self.keys = n_obs_steps, state_dim, tuple(keys)
-        self.normalized_keys = self.keys
-        self.output_dim = n_obs_steps * feature_dim
-        self.state_mlp = mlp(state_dim, feature_dim, feature_dim)
-
-    def encode(self, obs, with_aux=True):
-        state = _state(obs, self.keys, self.n_obs_steps, self.state_dim)
-        return self.state_mlp(state).flatten(1), {}
-
-
 class VGGTDPEncoder(ObservationEncoder):
     """VGGT-DP's trainable visual projector over precomputed frozen VGGT tokens, plus proprioception.
 
@@ -154,39 +70,29 @@ class VGGTDPEncoder(ObservationEncoder):
     """
 
     name = "vggt_dp"
+    config_class = VGGTDPConfig
 
     normalized_keys = ("proprio", "gripper")
     fit_keys_reason = ("token_norm 'center' fits each token slot's mean on the training tokens [N, V, T, D]; "
                        "or set methods.vggt_dp.token_norm: none")
 
-    # defaults: params.yaml's `methods.vggt_dp` section's (vggtdp.methods.vggt_dp), the one source of them
-    def __init__(self, token_dim: int, n_views: int, n_obs_steps: int, n_patch_tokens: int,
-                 width: int = _V.width, layers: int = _V.layers, heads: int = _V.heads,
-                 condition_dim: int = _V.condition_dim, proprio_dim: int = _V.proprio_dim,
-                 prune_ratio: float = _V.prune_ratio, prune_at_inference: bool = _V.prune_at_inference,
-                 proprio_input_dim: int = 11, token_norm: str = _V.token_norm, pool: str = _V.pool,
-                 patch_pool: int = _V.patch_pool, position_embed: bool = _V.position_embed):
+    def __init__(self, config: VGGTDPConfig, *, token_dim: int, n_views: int, n_obs_steps: int, n_patch_tokens: int,
+                 proprio_input_dim: int = 11):
         super().__init__()
-        if not 0.0 <= prune_ratio < 1.0:
-            raise ValueError(f"prune_ratio must be in [0, 1), got {prune_ratio}")
-        if width % heads:
-            raise ValueError(f"width {width} must be divisible by heads {heads}")
-        if token_norm not in TOKEN_NORMS:
-            raise ValueError(f"token_norm {token_norm!r}; allowed: {list(TOKEN_NORMS)}")
-        if pool not in POOLS:
-            raise ValueError(f"pool {pool!r}; allowed: {list(POOLS)}")
-        side = math.isqrt(n_patch_tokens)
-        if patch_pool < 1 or patch_pool > 1 and (side * side != n_patch_tokens or side % patch_pool):
-            raise ValueError(f"patch_pool {patch_pool} must be >= 1 and divide the side of the {n_patch_tokens} "
-                             f"patch tokens' square grid")
-        self.hparams = dict(token_dim=token_dim, n_views=n_views, n_obs_steps=n_obs_steps,
-                            n_patch_tokens=n_patch_tokens, width=width, layers=layers, heads=heads,
-                            condition_dim=condition_dim, proprio_dim=proprio_dim, prune_ratio=prune_ratio,
-                            prune_at_inference=prune_at_inference, proprio_input_dim=proprio_input_dim,
-                            token_norm=token_norm, pool=pool, patch_pool=patch_pool, position_embed=position_embed)
+        side = math.isqrt(n_patch_tokens)  # the one rule that needs the tokens' shape; the config checked the rest
+        if config.patch_pool > 1 and (side * side != n_patch_tokens or side % config.patch_pool):
+            raise ValueError(f"methods.vggt_dp.patch_pool {config.patch_pool} must divide the side of the "
+                             f"{n_patch_tokens} patch tokens' square grid")
+        self.hparams = self._config_hparams(config, token_dim=token_dim, n_views=n_views, n_obs_steps=n_obs_steps,
+                                            n_patch_tokens=n_patch_tokens, proprio_input_dim=proprio_input_dim)
+        self.aux_loss_weights = {"proprio": config.proprio_loss_weight}
+        width, heads, layers = config.width, config.heads, config.layers
+        condition_dim, proprio_dim, prune_ratio = config.condition_dim, config.proprio_dim, config.prune_ratio
+        patch_pool, token_norm, pool, position_embed = (config.patch_pool, config.token_norm, config.pool,
+                                                         config.position_embed)
         self.token_dim, self.n_views, self.n_obs_steps = token_dim, n_views, n_obs_steps
         self.n_patch_tokens, self.prune_ratio = n_patch_tokens, prune_ratio
-        self.prune_at_inference = prune_at_inference
+        self.prune_at_inference = config.prune_at_inference
         self.proprio_input_dim = proprio_input_dim
         self.output_dim = n_obs_steps * (condition_dim + proprio_dim)
         self.patch_pool = patch_pool
@@ -218,6 +124,12 @@ class VGGTDPEncoder(ObservationEncoder):
         self.condition_mlp = mlp(width, width, condition_dim)
         self.proprio_mlp = mlp(proprio_input_dim, proprio_dim, proprio_dim)
         self.proprio_decoder = mlp(condition_dim, proprio_dim, proprio_input_dim)
+
+    @classmethod
+    def from_config(cls, config, n_obs_steps, data):
+        tokens = data.arrays["tokens"]  # [N, V, 1 + N_p, 2C]
+        return cls(config, token_dim=tokens.shape[-1], n_views=tokens.shape[1], n_obs_steps=n_obs_steps,
+                   n_patch_tokens=tokens.shape[2] - 1)
 
     @property
     def fit_keys(self) -> tuple[str, ...]:
@@ -340,8 +252,8 @@ class VGGTDPEncoder(ObservationEncoder):
         return (weights.unsqueeze(-1) * x.unflatten(-1, (heads, head_dim))).sum(1).flatten(1)
 
     def encode(self, obs, with_aux=True):
-        visual = self.visual_condition(_window(obs, "tokens", self.n_obs_steps))
-        state = _state(obs, self.normalized_keys, self.n_obs_steps, self.proprio_input_dim)
+        visual = self.visual_condition(window(obs, "tokens", self.n_obs_steps))
+        state = state_vector(obs, self.normalized_keys, self.n_obs_steps, self.proprio_input_dim)
         cond = torch.cat([visual, self.proprio_mlp(state)], dim=-1).flatten(1)
         # The state is only a target here: detached, so this loss trains the projector and D alone.
         aux = {"proprio": F.mse_loss(self.proprio_decoder(visual), state.detach())} if with_aux else {}

@@ -1,13 +1,7 @@
-"""Observation encoders of the two baselines: Diffusion Policy's image encoder ("dp") and 3D Diffusion
-Policy's point-cloud encoder ("dp3"). Both are trained from scratch with the policy.
-
-"dp" (Chi et al. 2023): per camera a ResNet-18 with GroupNorm instead of BatchNorm (BatchNorm's running
-statistics interact badly with the EMA weights DP trains with), random crops in training and a center
-crop in evaluation, spatial-softmax keypoints, a Linear to 64 features; the low-dimensional state is
-concatenated raw (normalised), as DP does.
-
-"dp3" (Ze et al. 2024): a PointNet without T-Nets (per-point Linear-LayerNorm-ReLU 3 -> 64 -> 128 -> 256,
-max over points, Linear 256 -> 64 + LayerNorm) and a state MLP 11 -> 64 -> 64.
+"""Diffusion Policy's image encoder (Chi et al. 2023), trained from scratch with the policy: per camera a
+ResNet-18 with GroupNorm instead of BatchNorm (BatchNorm's running statistics interact badly with the EMA
+weights DP trains with), random crops in training and a center crop in evaluation, spatial-softmax
+keypoints, a Linear to 64 features; the low-dimensional state is concatenated raw (normalised), as DP does.
 """
 
 from __future__ import annotations
@@ -18,7 +12,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from vggtdp.policies.obs_encoders import ObservationEncoder, _state, _window
+from vggtdp.methods.dp.configuration import DPConfig
+from vggtdp.policies.encoders import ObservationEncoder, state_vector, window
 
 RESNET18_WIDTHS = (64, 128, 256, 512)
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -128,18 +123,17 @@ class DPImageEncoder(ObservationEncoder):
     """
 
     name = "dp"
+    config_class = DPConfig
 
     normalized_keys = ("proprio", "gripper")
 
-    def __init__(self, n_views: int, n_obs_steps: int, image_size: int, feature_dim: int = 64,
-                 pool: str = "spatial_softmax", num_keypoints: int = 32, crop_ratio: float = 0.9,
-                 share_backbone: bool = False, state_dim: int = 11, widths: Sequence[int] = RESNET18_WIDTHS):
+    def __init__(self, config: DPConfig, *, n_views: int, n_obs_steps: int, image_size: int, state_dim: int = 11):
         super().__init__()
-        if not 0.0 < crop_ratio <= 1.0:
-            raise ValueError(f"crop_ratio must be in (0, 1], got {crop_ratio}")
-        self.hparams = dict(n_views=n_views, n_obs_steps=n_obs_steps, image_size=image_size,
-                            feature_dim=feature_dim, pool=pool, num_keypoints=num_keypoints, crop_ratio=crop_ratio,
-                            share_backbone=share_backbone, state_dim=state_dim, widths=[int(w) for w in widths])
+        self.hparams = self._config_hparams(config, n_views=n_views, n_obs_steps=n_obs_steps, image_size=image_size,
+                                            state_dim=state_dim)
+        feature_dim, pool, num_keypoints, crop_ratio, share_backbone, widths = (
+            config.feature_dim, config.pool, config.num_keypoints, config.crop_ratio, config.share_backbone,
+            tuple(config.widths))
         self.n_views, self.n_obs_steps, self.image_size = n_views, n_obs_steps, image_size
         self.state_dim, self.share_backbone = state_dim, share_backbone
         self.crop_size = max(1, int(round(crop_ratio * image_size)))
@@ -149,6 +143,11 @@ class DPImageEncoder(ObservationEncoder):
                                      for _ in range(n_networks))
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN)[:, None, None], persistent=False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD)[:, None, None], persistent=False)
+
+    @classmethod
+    def from_config(cls, config, n_obs_steps, data):
+        rgb = data.arrays["rgb"]  # [N, V, H, W, 3]
+        return cls(config, n_views=rgb.shape[1], n_obs_steps=n_obs_steps, image_size=rgb.shape[2])
 
     def crop(self, images: Tensor) -> Tensor:
         """[..., H, W, C] -> [..., c, c, C], c = crop_size: an independent uniformly random window per
@@ -183,57 +182,12 @@ class DPImageEncoder(ObservationEncoder):
         return (images - self.mean) / self.std
 
     def encode(self, obs, with_aux=True):
-        images = self.preprocess(_window(obs, "rgb", self.n_obs_steps))  # [B, To, V, 3, c, c]
+        images = self.preprocess(window(obs, "rgb", self.n_obs_steps))  # [B, To, V, 3, c, c]
         batch = images.shape[0]
         if self.share_backbone:
             features = self.cameras[0](images.flatten(0, 2)).reshape(batch, self.n_obs_steps, -1)
         else:
             features = torch.cat([camera(images[:, :, v].flatten(0, 1)).reshape(batch, self.n_obs_steps, -1)
                                   for v, camera in enumerate(self.cameras)], dim=-1)
-        state = _state(obs, self.normalized_keys, self.n_obs_steps, self.state_dim)
+        state = state_vector(obs, self.normalized_keys, self.n_obs_steps, self.state_dim)
         return torch.cat([features, state.to(features.dtype)], dim=-1).flatten(1), {}
-
-
-class DP3PointEncoder(ObservationEncoder):
-    """3D Diffusion Policy's encoder (DP3Encoder with PointNetEncoderXYZ, layernorm + final layernorm).
-
-    obs["point_cloud"] [B, To, P, 3] (or [B, To, P, 6] xyzrgb: rgb dropped unless use_rgb);
-    obs["proprio"] [B, To, 10] and obs["gripper"] [B, To, 1], normalised by the policy.
-
-    Per frame: per-point MLP -> max over points (so the order of the points does not matter) ->
-    Linear + LayerNorm -> [out_dim]; state -> MLP -> [state_feature_dim]. The condition is both, for
-    every frame, flattened: output_dim = To * (out_dim + state_feature_dim).
-
-    DP3 also min-max normalises the point cloud per coordinate; `normalize_points=True` does so too, by
-    listing "point_cloud" in normalized_keys (the policy's normalizer must then be fitted on it).
-    """
-
-    name = "dp3"
-
-    def __init__(self, n_obs_steps: int, out_dim: int = 64, state_dim: int = 11, state_feature_dim: int = 64,
-                 use_rgb: bool = False, normalize_points: bool = False):
-        super().__init__()
-        self.hparams = dict(n_obs_steps=n_obs_steps, out_dim=out_dim, state_dim=state_dim,
-                            state_feature_dim=state_feature_dim, use_rgb=use_rgb, normalize_points=normalize_points)
-        self.n_obs_steps, self.state_dim, self.use_rgb = n_obs_steps, state_dim, use_rgb
-        self.point_dim = 6 if use_rgb else 3
-        self.normalized_keys = (("point_cloud",) if normalize_points else ()) + ("proprio", "gripper")
-        self.output_dim = n_obs_steps * (out_dim + state_feature_dim)
-        layers, previous = [], self.point_dim
-        for width in (64, 128, 256):
-            layers += [nn.Linear(previous, width), nn.LayerNorm(width), nn.ReLU()]
-            previous = width
-        self.point_mlp = nn.Sequential(*layers)
-        self.projection = nn.Sequential(nn.Linear(previous, out_dim), nn.LayerNorm(out_dim))
-        self.state_mlp = nn.Sequential(nn.Linear(state_dim, state_feature_dim), nn.ReLU(),
-                                       nn.Linear(state_feature_dim, state_feature_dim))
-
-    def encode(self, obs, with_aux=True):
-        points = _window(obs, "point_cloud", self.n_obs_steps)
-        if points.ndim != 4 or points.shape[-1] not in (3, 6) or points.shape[-1] < self.point_dim:
-            need = "[B, To, P, 6] (xyzrgb, use_rgb)" if self.use_rgb else "[B, To, P, 3 or 6]"
-            raise ValueError(f"obs['point_cloud'] must be {need}, got {tuple(points.shape)}")
-        points = points[..., :self.point_dim].to(self.projection[0].weight.dtype)
-        point_feature = self.projection(self.point_mlp(points).amax(dim=2))  # [B, To, out_dim]
-        state = _state(obs, ("proprio", "gripper"), self.n_obs_steps, self.state_dim)
-        return torch.cat([point_feature, self.state_mlp(state)], dim=-1).flatten(1), {}

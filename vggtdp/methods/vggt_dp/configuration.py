@@ -1,4 +1,4 @@
-"""VGGT-DP: a trainable projector over the frozen VGGT aggregator's cached tokens."""
+"""`methods.vggt_dp`: VGGT-DP's projector over frozen tokens, token pruning and the proprioception loss."""
 
 from dataclasses import dataclass
 from typing import Literal
@@ -7,36 +7,19 @@ from vggtdp.checks import at_least, check
 from vggtdp.methods import register
 
 
-def _encoder_class():
-    from vggtdp.policies.obs_encoders import VGGTDPEncoder
-
-    return VGGTDPEncoder
-
-
-def _build(cfg, n_obs_steps, data):
-    tokens = data.arrays["tokens"]  # [N, V, 1 + N_p, 2C]
-    return _encoder_class()(
-        token_dim=tokens.shape[-1], n_views=tokens.shape[1], n_obs_steps=n_obs_steps,
-        n_patch_tokens=tokens.shape[2] - 1, width=cfg.width, layers=cfg.layers, heads=cfg.heads,
-        condition_dim=cfg.condition_dim, proprio_dim=cfg.proprio_dim, prune_ratio=cfg.prune_ratio,
-        prune_at_inference=cfg.prune_at_inference, token_norm=cfg.token_norm, pool=cfg.pool,
-        patch_pool=cfg.patch_pool, position_embed=cfg.position_embed)
-
-
-@register("vggt_dp", obs_keys=("tokens", "proprio", "gripper"), build_encoder=_build, encoder_class=_encoder_class,
-          cameras=lambda params: params.encoder_cameras)
+@register("vggt_dp", obs_keys=("tokens", "proprio", "gripper"), cameras=lambda params: params.encoder_cameras)
 @dataclass
-class VGGTDPMethodConfig:
+class VGGTDPConfig:
     """VGGT-DP's projector over frozen tokens, token pruning and proprioception loss."""
 
     width: int = 128  # Transformer encoder width (an input projection maps the 2C-wide tokens to it)
-    layers: int = 2
-    heads: int = 4
+    layers: int = 2  # Transformer encoder layers
+    heads: int = 4  # attention heads (divide width)
     condition_dim: int = 64  # C_t (paper: 64)
     proprio_dim: int = 64  # feature of p_t concatenated with C_t
     prune_ratio: float = 0.5  # fraction of patch tokens dropped per view in training; the camera token stays
-    prune_at_inference: bool = False
-    proprio_loss_weight: float = 1.0  # lambda of L_proprio
+    prune_at_inference: bool = False  # prune in closed loop too (the paper prunes in training only)
+    proprio_loss_weight: float = 1.0  # lambda of L_proprio: the decoder of p_t from C_t alone
     token_norm: Literal["none", "center"] = "center"  # subtract each token slot's training mean; none: the paper's raw tokens
     pool: Literal["mean", "attention"] = "mean"  # tokens -> one vector: the mean (paper) or learned attention
     patch_pool: int = 1  # each view's patch grid average-pooled over k x k blocks before pruning (1: off, the paper)

@@ -1,0 +1,1 @@
+"""The state policy: the ceiling the visual methods are measured against."""
