@@ -104,6 +104,7 @@ methods:                     # a method = an observation encoder and its setting
     out_dim: 64
     state_feature_dim: 64
     use_rgb: false
+    normalize_points: false  # min-max normalise the points per coordinate, as DP3's code does
   state:                     # the ceiling: MetaWorld's full 39-d state (object and goal positions included),
     feature_dim: 64          # same U-Net, trainer and evaluator; a visual method should approach it
 

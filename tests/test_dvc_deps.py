@@ -4,7 +4,7 @@ one would rerun hours of work. The stage's MLflow run hashes the same files."""
 import yaml
 
 from tests.conftest import PROJECT_ROOT
-from vggtdp.pipeline import code_deps, imported_files, is_code, stage_scripts
+from vggtdp.pipeline import code_deps, imported_files, is_code, stage_method, stage_scripts
 
 DVC_YAML = yaml.safe_load((PROJECT_ROOT / "dvc.yaml").read_text())
 
@@ -18,10 +18,9 @@ def _stages():
 def test_every_stage_lists_exactly_the_code_it_imports():
     wrong = {}
     for name, script, stage in _stages():
-        listed = [d for d in stage["deps"] if is_code(d)]
-        if listed != code_deps(script):
-            wrong[name] = {"missing": sorted(set(code_deps(script)) - set(listed)),
-                           "extra": sorted(set(listed) - set(code_deps(script)))}
+        listed, imported = [d for d in stage["deps"] if is_code(d)], code_deps(script, stage_method(DVC_YAML, name))
+        if listed != imported:
+            wrong[name] = {"missing": sorted(set(imported) - set(listed)), "extra": sorted(set(listed) - set(imported))}
     assert not wrong, f"dvc.yaml's code deps differ from the imports (`python -m vggtdp.pipeline --write`): {wrong}"
 
 
@@ -66,7 +65,15 @@ def test_a_stage_run_hashes_the_code_dvc_lists(tmp_path, monkeypatch):
         run_id = run.info.run_id
     tags = mlflow.tracking.MlflowClient(tracking_uri=uri).get_run(run_id).data.tags
     hashed = sorted(k.removeprefix("input_hash.") for k in tags if k.startswith("input_hash."))
-    assert hashed == code_deps("stages/train.py")
+    assert hashed == sorted(code_deps("stages/train.py"))
+
+
+def test_a_method_stage_depends_on_its_own_method_folder_only():
+    for name in ("train", "train_on_tokens", "eval", "eval_on_tokens", "viewpoint"):
+        stage = DVC_YAML["stages"][name]
+        methods = [d for d in stage["deps"] if d.startswith("vggtdp/methods/")]
+        variable = "${viewpoint.method}" if name == "viewpoint" else "${item.method}"
+        assert methods == ["vggtdp/methods/__init__.py", f"vggtdp/methods/{variable}"], (name, methods)
 
 
 def _paths(entries) -> list[str]:

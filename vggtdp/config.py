@@ -12,7 +12,7 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import yaml
 
@@ -117,6 +117,8 @@ class DemosConfig:
 @dataclass
 class TaskConfig:
     """Per-task settings: overrides of `demos` (null: use the `demos` value) and the training budget."""
+
+    overrides_only: ClassVar[bool] = True  # `tasks.<task>: {}` is a task with no overrides
 
     n_episodes: int | None = None
     max_attempts: int | None = None

@@ -20,7 +20,8 @@ def check_params(params) -> None:
     _check(len(params.methods) > 0, "methods", params.methods, f"list at least one of {methods.available()}")
     for name, raw in list(params.methods.items()):
         if not dataclasses.is_dataclass(raw):
-            params.methods[name] = convert(methods.get(name).config, raw, f"methods.{name}")
+            # every key, as every other section (a params file's section is complete, or merged over params.yaml's)
+            params.methods[name] = convert(methods.get(name).config, raw, f"methods.{name}", required=True)
     for group in ("token_methods", "demo_methods"):  # what runs; a method under `methods` in neither does not
         for name in getattr(params.pipeline, group):
             _check(name in params.methods, f"pipeline.{group}", name, f"is not under `methods` {sorted(params.methods)}")

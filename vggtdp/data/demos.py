@@ -97,8 +97,6 @@ _worker_env: MetaWorldEnv | None = None
 
 def _start_worker(task: str, env_cfg: EnvConfig, point_cloud: PointCloudConfig) -> None:
     global _worker_env
-    import vggtdp.envs  # noqa: F401  (headless GL settings in the fresh process)
-
     die_with_parent()
 
     _worker_env = MetaWorldEnv(task, env_cfg, point_cloud)

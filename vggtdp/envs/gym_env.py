@@ -6,6 +6,7 @@ import gymnasium as gym
 import numpy as np
 
 from vggtdp.config import EnvConfig, PointCloudConfig
+from vggtdp.envs.metaworld_env import MetaWorldEnv
 
 
 # MetaWorld's per-step info the closed loop keeps: near_object and grasp_success are 0/1 flags on the
@@ -25,9 +26,6 @@ class MetaWorldGymEnv(gym.Env):
     def __init__(self, task: str, env_cfg: EnvConfig, cameras: list[str], max_steps: int,
                  point_cloud: PointCloudConfig | None = None, noise_degrees: float = 0.0,
                  noise_cameras: list[str] | None = None):
-        import vggtdp.envs  # noqa: F401  (headless GL settings in a fresh worker process)
-        from vggtdp.envs.metaworld_env import MetaWorldEnv
-
         self.env = MetaWorldEnv(task, env_cfg, point_cloud, depth=False)
         self.cameras, self.max_steps = list(cameras), max_steps
         self.noise_degrees, self.noise_cameras = noise_degrees, noise_cameras or list(cameras)

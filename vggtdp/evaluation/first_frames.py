@@ -13,14 +13,13 @@ import numpy as np
 from tqdm import tqdm
 
 from vggtdp.config import EnvConfig, PointCloudConfig
+from vggtdp.envs.metaworld_env import MetaWorldEnv
 
 
 def first_frames(task: str, env_cfg: EnvConfig, seeds: list[int], point_cloud: PointCloudConfig | None = None,
                  progress: bool = True) -> dict[str, np.ndarray]:
     """Reset to each seed and observe once: {"rgb": [N, V, H, W, 3] (env_cfg.cameras), "state",
     "proprio", "gripper", ("point_cloud")}, one row per episode."""
-    from vggtdp.envs.metaworld_env import MetaWorldEnv
-
     env = MetaWorldEnv(task, env_cfg, point_cloud, depth=False)
     rows: dict[str, list] = {"rgb": [], "state": [], "proprio": [], "gripper": []}
     if point_cloud is not None:

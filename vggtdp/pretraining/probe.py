@@ -17,6 +17,7 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from vggtdp.config import EnvConfig, ProbeConfig
+from vggtdp.envs.metaworld_env import MetaWorldEnv
 
 # MetaWorld's 39-d state: hand xyz at 0:3, first object xyz at 4:7, second object xyz at 11:14.
 TARGETS = {"end_effector": slice(0, 3), "object_1": slice(4, 7), "object_2": slice(11, 14)}
@@ -25,8 +26,6 @@ RIDGE_LAMBDAS = tuple(10.0 ** k for k in range(-4, 6))
 
 def collect_probe_frames(cfg: ProbeConfig, image_size: int, *, progress: bool = True):
     """Expert rollouts -> images [N, V, H, W, 3] uint8, targets {name: [N, 3]}, episode id [N]."""
-    from vggtdp.envs.metaworld_env import MetaWorldEnv
-
     env = MetaWorldEnv(cfg.task, EnvConfig(cameras=list(cfg.cameras), image_size=image_size), render=True,
                        depth=False)
     images, states, episodes = [], [], []

@@ -27,6 +27,7 @@ from tqdm import tqdm
 
 from vggtdp.config import EnvConfig, PretrainConfig
 from vggtdp.data.zarr_io import AtomicZarrGroup, count_chunk_files, expected_chunks, open_readable_group
+from vggtdp.envs.metaworld_env import MetaWorldEnv
 
 FORMAT_VERSION = 1
 DATA_KEYS = ("tasks", "cameras", "views_per_scene", "image_size", "max_depth", "position_jitter", "rotation_jitter",
@@ -77,8 +78,6 @@ def _worker_init() -> None:
 
 
 def _env(task: str, cfg: PretrainConfig):
-    from vggtdp.envs.metaworld_env import MetaWorldEnv
-
     if task not in _ENVS:
         env_cfg = EnvConfig(cameras=list(cfg.cameras), image_size=cfg.image_size, fast_render=True,
                             max_depth=cfg.max_depth)

@@ -14,7 +14,7 @@ import numpy as np  # noqa: E402
 
 from vggtdp import methods  # noqa: E402
 from vggtdp.config import TASKS_WITHOUT_PHASE_FLAGS  # noqa: E402
-from vggtdp.evaluation.protocol import intervals_overlap  # noqa: E402
+from vggtdp.evaluation.protocol import intervals_overlap, wilson_interval  # noqa: E402
 from vggtdp.outputs import save_figure  # noqa: E402
 from vggtdp.pretraining.run import rotation_summary  # noqa: E402
 from vggtdp.tracking import ui_url  # noqa: E402
@@ -245,8 +245,6 @@ def success_figure(table: dict, methods: list[str], out: Path) -> Path:
 def learning_curves(tasks: list[str], methods: list[str], eval_dir: Path, train_dir: Path) -> list[dict]:
     """Success of every evaluated EMA snapshot against its training step, with its 95 % interval:
     [{task, method, seed, epoch, step, success, ci95}] (a DVC plot and the learning-curve figure)."""
-    from vggtdp.evaluation.protocol import wilson_interval
-
     rows = []
     for task in tasks:
         for method in methods:
