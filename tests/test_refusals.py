@@ -118,3 +118,37 @@ def test_a_method_not_under_methods_is_refused_naming_the_method_folders():
     assert result.returncode == 1 and "Traceback" not in result.stderr
     assert "`methods.nope` = 'nope' is invalid: unknown method; choose from ['dp', 'dp3', 'state', 'vggt_dp']" \
         in result.stderr
+
+
+def test_an_empty_snapshot_is_named_damaged_with_its_reason(tmp_path):
+    (tmp_path / "epoch_00010.pt").write_bytes(b"")
+    with pytest.raises(ValueError, match=r"epoch_00010.pt is damaged \(it is empty: 0 bytes\); delete it and rerun"):
+        load_policy(tmp_path / "epoch_00010.pt")
+
+
+FULL_DISK = """
+import resource, signal, sys
+import numpy as np, torch
+from vggtdp.data.zarr_io import AtomicZarrGroup
+from vggtdp.outputs import save_atomic
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails with EFBIG, as on a full disk
+resource.setrlimit(resource.RLIMIT_FSIZE, (4096, 4096))
+out = sys.argv[1]
+try:
+    save_atomic({"w": torch.zeros(100_000)}, out + "/policy.pt")
+except OSError as err:
+    print(err)
+try:
+    with AtomicZarrGroup(out + "/demo.zarr", {}) as store:
+        store.create_small("x", np.random.default_rng(0).random(100_000))
+        store.commit()
+except OSError as err:
+    print(err)
+"""
+
+
+def test_a_write_that_fails_names_its_file(tmp_path):
+    out = subprocess.run([sys.executable, "-c", FULL_DISK, str(tmp_path)], cwd=PROJECT_ROOT, capture_output=True,
+                         text=True, check=True).stdout.splitlines()
+    assert f"could not write file {tmp_path}/policy.pt: File too large" in out[0], out
+    assert f"could not write store {tmp_path}/demo.zarr: File too large" in out[1], out

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import io
 import json
 import os
 import uuid
@@ -57,6 +58,20 @@ def output_lock(path: str | Path, what: str = "output", *, wait: bool = False) -
         os.close(fd)
 
 
+@contextlib.contextmanager
+def naming_write_errors(path: str | Path, what: str = "file") -> Iterator[None]:
+    """A failed write (a full disk, a file-size limit) names the output it was writing: the OS's own error
+    (`[Errno 27] File too large`) names no file."""
+    try:
+        yield
+    except OSError as err:
+        if err.filename:  # names its file already
+            raise
+        message = (f"could not write {what} {path}: {err.strerror or err} "
+                   f"(free disk space or raise the file-size limit, then rerun)")
+        raise (OSError(err.errno, message) if err.errno else OSError(message)) from err
+
+
 def remove_scratch(folder: str | Path) -> list[Path]:
     """Delete the scratch files (`*.tmp-<pid>-<hex>`) that killed writers left in `folder`; call it only
     while holding the folder's writer lock, when no live writer can own one."""
@@ -73,7 +88,8 @@ def write_text_atomic(path: str | Path, text: str) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = temporary_path(path)
     try:
-        tmp.write_text(text)
+        with naming_write_errors(path):
+            tmp.write_text(text)
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
@@ -94,7 +110,8 @@ def save_figure(fig, path: str | Path, dpi: int = 110, **options) -> Path:
     fig.tight_layout()
     tmp = temporary_path(path)
     try:
-        fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png", **options)
+        with naming_write_errors(path, "figure"):
+            fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png", **options)
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
@@ -103,15 +120,19 @@ def save_figure(fig, path: str | Path, dpi: int = 110, **options) -> Path:
 
 
 def save_atomic(obj, path: str | Path) -> None:
-    """torch.save to a name unique to this writer, flushed to disk, then renamed onto `path`."""
+    """torch.save to a name unique to this writer, flushed to disk, then renamed onto `path`. Serialised in
+    memory first, so an object that cannot be saved and a disk that cannot take it fail apart (torch's zip
+    writer reports the second as a RuntimeError that names no file)."""
     import torch  # here, not at the top: the stores' writers (demos stage) use this module without torch
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = temporary_path(path)
     try:
-        with open(tmp, "wb") as f:
-            torch.save(obj, f)
+        buffer = io.BytesIO()
+        torch.save(obj, buffer)
+        with naming_write_errors(path), open(tmp, "wb") as f:
+            f.write(buffer.getbuffer())
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import zarr
 
-from vggtdp.outputs import output_lock, temporary_path
+from vggtdp.outputs import naming_write_errors, output_lock, temporary_path
 
 # crc32c last: it checksums the compressed bytes as they lie on disk
 CODECS = (zarr.codecs.BloscCodec(cname="zstd", clevel=3, shuffle="bitshuffle"), zarr.codecs.Crc32cCodec())
@@ -84,6 +84,9 @@ class AtomicZarrGroup:
 
     def __exit__(self, exc_type, exc, tb):
         self.abort()  # after a commit this only makes sure the lock is released; before, it removes the partial
+        if isinstance(exc, OSError) and not exc.filename:  # a full disk: name the store, not just the errno
+            with naming_write_errors(self.path, "store"):
+                raise exc
         return False
 
 

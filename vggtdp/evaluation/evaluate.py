@@ -150,6 +150,9 @@ def run_protocol(params: Params, method: str, task: str, *, models: Path, demos,
     condition probe; `log_episodes` gets each evaluation's `episode_rows`. Returns the eval JSON."""
     cfg, p, spec = params.eval, params.policy, methods.get(method)
     snapshots = {seed: snapshot_epochs(models / f"seed_{seed}") for seed in params.train.seeds}
+    for by_epoch in snapshots.values():  # every file loads and is this method's on this task, before any rollout
+        for path in by_epoch.values():
+            require_policy_for(load_policy(path), method, task, path)
     demo_seeds = demos["meta/episode_seeds"][:].tolist()
     other_seeds = {"demo_seeds": demo_seeds[:cfg.demo_episodes],
                    "check_seeds": list(range(cfg.check_seed, cfg.check_seed + cfg.check_episodes))}

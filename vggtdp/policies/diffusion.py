@@ -228,6 +228,8 @@ def load_policy(path: str | Path, map_location: str | torch.device = "cpu",
         import mlflow
 
         path = mlflow.artifacts.download_artifacts(artifact_uri=str(path), tracking_uri=tracking_uri)
+    if Path(path).is_file() and Path(path).stat().st_size == 0:
+        raise ValueError(f"policy file {path} is damaged (it is empty: 0 bytes); delete it and rerun its train stage")
     try:
         d = torch.load(path, map_location="cpu", weights_only=True)
     except (RuntimeError, EOFError, pickle.UnpicklingError) as err:  # truncated or not a torch file
