@@ -37,7 +37,7 @@ def main() -> int:
         headlines.write(summary, headlines.train(summary), details=args.details, metrics=args.metrics)
 
     train_method(params, args.method, args.task, demos=args.demos, tokens=token_store(parser, args), models=args.models,
-                 start_run=start_run, log_metrics=lambda metrics, step: mlflow.log_metrics(metrics, step=step),
+                 params_file=args.params, start_run=start_run, log_metrics=lambda metrics, step: mlflow.log_metrics(metrics, step=step),
                  log_seed=log_seed, on_done=on_done)
     return 0
 

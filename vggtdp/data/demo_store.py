@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import zarr
 
-from vggtdp.data.zarr_io import (AtomicZarrGroup, count_chunk_files, expected_chunks, hash_problem,
+from vggtdp.data.zarr_io import (HASHES, AtomicZarrGroup, count_chunk_files, expected_chunks, hash_problem,
                                   open_readable_group, partial_paths)
 
 FORMAT = "vggtdp-demos"
@@ -175,6 +175,25 @@ def open_demo_store(path: str | Path) -> DemoStore:
     if problem:
         raise DemoStoreError(f"demo store {path}: {problem}; {regenerate}")
     return DemoStore(path, root)
+
+
+def demo_identity(store: DemoStore, arrays: list[str] | None = None) -> dict:
+    """What makes two demo stores the same training data: the task, the episodes and the bytes of each array
+    (`arrays`, default all; a digest of the chunk hashes the commit recorded, so nothing is read). The summary's
+    timings are left out: demos made again byte for byte have the same identity."""
+    import hashlib
+    import json
+
+    hashes = store.attrs[HASHES]
+    names = sorted(hashes) if arrays is None else sorted(arrays)
+    missing = [name for name in names if name not in hashes]
+    if missing:
+        raise DemoStoreError(f"demo store {store.path} records no chunk hashes for {missing}; "
+                             f"delete it and rerun `dvc repro demos@{store.path.stem}`")
+    digest = {name: hashlib.sha256(json.dumps(hashes[name], sort_keys=True).encode()).hexdigest()[:16]
+              for name in names}
+    return {"task": store.attrs.get("task"), "episode_seeds": store["meta/episode_seeds"][:].tolist(),
+            "episode_ends": store.episode_ends.tolist(), "arrays": digest}
 
 
 def verify_chunks(store: DemoStore) -> None:

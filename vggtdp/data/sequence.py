@@ -5,6 +5,7 @@ to n_action_steps - 1 steps after it; out-of-episode frames repeat the episode's
 All arrays a method needs are held in memory (tokens in fp16) and batches are gathered by index, so
 the frozen encoder never runs during training. With shifted token copies (augment.shifted_copies), a
 training batch (`batch(..., augment=True)`) takes each sample's frame from one of its 1 + K copies.
+Every array read is checked finite before training, and the token store against the demos it was made from.
 """
 
 from __future__ import annotations
@@ -14,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from vggtdp.data.demo_store import DemoStore
-from vggtdp.data.token_store import open_token_store
+from vggtdp.data.demo_store import DemoStore, DemoStoreError
+from vggtdp.data.token_store import TokenStoreError, open_token_store
 
 # obs key -> where it is read from: a demo store array, or the token store's "tokens"
 DEMO_ARRAYS = {"proprio": "data/proprio", "gripper": "data/gripper", "state": "data/state",
@@ -38,15 +39,38 @@ def window_indices(episode_ends: np.ndarray, horizon: int, pad_before: int, pad_
     return np.stack(windows).astype(np.int64)
 
 
+def check_finite(array: torch.Tensor, store: Path, name: str, error: type[Exception], fix: str) -> None:
+    """Refuse NaN or inf in an array training reads, naming the store, the array and its first bad index
+    (nothing downstream would: a NaN trains a NaN policy where nothing is normalised)."""
+    if not array.is_floating_point() or len(array) == 0:
+        return
+    rows = max(1, 2**24 // max(1, array[0].numel()))  # bounds the mask's memory
+    for start in range(0, len(array), rows):
+        bad = ~torch.isfinite(array[start:start + rows])
+        if bad.any():
+            index = bad.nonzero()[0].tolist()
+            index[0] += start
+            raise error(f"{store}: array {name} holds {float(array[tuple(index)])} at index {index} (step "
+                        f"{index[0]}): the arrays a method trains on must be finite; {fix}")
+
+
 class WindowDataset:
-    """Windows of one task's demos. `batch(indices)` -> {"obs": {key: [B, To, ...]}, "action": [B, H, 4]}."""
+    """Windows of one task's demos. `batch(indices)` -> {"obs": {key: [B, To, ...]}, "action": [B, H, 4]}.
+    `task`: the task training is for, checked against the demo store's; the token store is checked against both."""
 
     def __init__(self, demos: DemoStore, obs_keys: tuple[str, ...], *, horizon: int, n_obs_steps: int,
                  n_action_steps: int, tokens_path: str | Path | None = None, cameras: list[str] | None = None,
-                 fingerprint_hash: str | None = None, shifted_copies: int = 0):
+                 fingerprint_hash: str | None = None, shifted_copies: int = 0, task: str | None = None):
+        demo_task = demos.attrs.get("task")
+        if task is not None and demo_task != task:
+            raise DemoStoreError(f"demo store {demos.path} holds demos of {demo_task}, but training is for {task}: "
+                                 f"pass data/demos/{task}.zarr (`dvc repro demos@{task}`)")
         self.n_obs_steps = n_obs_steps
         self.arrays: dict[str, torch.Tensor] = {}
         self.shifted_tokens: torch.Tensor | None = None  # fp16 [N, K, V, N_tok, 2C], with shifted_copies K
+        self.demo_arrays = ["data/action"]  # the demo store arrays read (e.g. for demo_identity)
+        remake_demos = f"delete it and rerun `dvc repro demos@{demo_task}`"
+        remake_tokens = f"delete it and rerun `dvc repro tokens@{demo_task}`"
         for key in obs_keys:
             if key == "tokens":
                 if tokens_path is None:
@@ -54,17 +78,24 @@ class WindowDataset:
                 store = open_token_store(tokens_path, demos=demos, fingerprint_hash=fingerprint_hash,
                                          shifted_copies=shifted_copies or None)
                 self.arrays[key] = torch.from_numpy(store["tokens"][:])  # fp16 [N, V, N_tok, 2C]
+                check_finite(self.arrays[key], Path(tokens_path), "tokens", TokenStoreError, remake_tokens)
                 self.token_attrs = dict(store.attrs)
                 if shifted_copies:
                     self.shifted_tokens = torch.from_numpy(store["tokens_shifted"][:])
+                    check_finite(self.shifted_tokens, Path(tokens_path), "tokens_shifted", TokenStoreError,
+                                 remake_tokens)
             elif key == "rgb":
-                cams = cameras or demos.cameras
-                self.arrays[key] = torch.from_numpy(np.stack([demos[f"data/rgb/{c}"][:] for c in cams], axis=1))
+                names = [f"data/rgb/{c}" for c in cameras or demos.cameras]
+                self.arrays[key] = torch.from_numpy(np.stack([demos[name][:] for name in names], axis=1))
+                self.demo_arrays += names
             elif key in DEMO_ARRAYS:
                 self.arrays[key] = torch.from_numpy(demos[DEMO_ARRAYS[key]][:])
+                check_finite(self.arrays[key], demos.path, DEMO_ARRAYS[key], DemoStoreError, remake_demos)
+                self.demo_arrays.append(DEMO_ARRAYS[key])
             else:
                 raise ValueError(f"unknown observation key {key!r}; known: tokens, rgb, {sorted(DEMO_ARRAYS)}")
         self.action = torch.from_numpy(demos["data/action"][:])
+        check_finite(self.action, demos.path, "data/action", DemoStoreError, remake_demos)
         self.windows = torch.from_numpy(window_indices(demos.episode_ends, horizon, n_obs_steps - 1,
                                                        n_action_steps - 1))
 

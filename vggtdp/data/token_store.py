@@ -7,7 +7,8 @@ Layout of `data/tokens/<task>.zarr`:
     meta/episode_ends    int64   [E]                copied from the demo store, to check alignment
 Root attributes: format, complete, task, cameras (the V views, in order), fingerprint (everything
 that changes the tokens: architecture, weights identity, resolution, layer, token selection, view
-mode, dtype), fingerprint_hash, weights ("sha256:..." or "random-seed-N"), demo_store summary, the
+mode, dtype), fingerprint_hash, weights ("sha256:..." or "random-seed-N"), demo_identity (the task, episodes
+and array bytes of the demo store it was made from, checked against the demos training reads), the
 shifted copies' settings (shifted_copies, shift_px; the unshifted tokens do not depend on them), and the
 sha256 of every chunk file (chunk_sha256, checked by open_token_store).
 
@@ -26,9 +27,10 @@ import torch
 import zarr
 from tqdm import tqdm
 
-from vggtdp.data.demo_store import DemoStore
+from vggtdp.data.demo_store import DemoStore, demo_identity
 from vggtdp.data.zarr_io import (AtomicZarrGroup, count_chunk_files, expected_chunks, hash_problem,
                                   open_readable_group)
+from vggtdp.outputs import settings_hash
 
 FORMAT = "vggtdp-tokens"
 FORMAT_VERSION = 1
@@ -77,7 +79,7 @@ def precompute_tokens(encoder, demos: DemoStore, cameras: list[str], out: str | 
     token_shape = (len(cameras), encoder.num_tokens, encoder.token_dim)
     attrs = {"format": FORMAT, "format_version": FORMAT_VERSION, "task": demos.attrs["task"], "cameras": cameras,
              "fingerprint": encoder.fingerprint(), "fingerprint_hash": encoder.fingerprint_hash(),
-             "weights": encoder.weights, "demo_summary": demos.attrs.get("summary", {}),
+             "weights": encoder.weights, "demo_identity": demo_identity(demos),
              "shifted_copies": shifted_copies,
              **({"shift_px": shift_px, "shift_seed": shift_seed} if shifted_copies else {})}
     rng = np.random.default_rng(shift_seed)
@@ -136,8 +138,24 @@ def open_token_store(path: str | Path, *, demos: DemoStore | None = None, finger
     if problem:
         raise TokenStoreError(f"token store {path}: {problem}; delete it and {rerun}")
     if demos is not None:
+        _check_made_from(path, attrs, demos)
         ends = root["meta/episode_ends"][:]
         if tokens.shape[0] != demos.n_steps or not np.array_equal(ends, demos.episode_ends):
             raise TokenStoreError(f"{path} ({tokens.shape[0]} frames) is not aligned with {demos.path} "
-                                  f"({demos.n_steps} frames); {rerun}")
+                                  f"({demos.n_steps} frames); run `dvc repro tokens@{demos.attrs.get('task')}`")
     return root
+
+
+def _check_made_from(path: Path, attrs: dict, demos: DemoStore) -> None:
+    """The token store must be the encoding of exactly these demos: same task, same episodes and bytes."""
+    task, made_from = demos.attrs.get("task"), attrs.get("demo_identity")
+    fix = f"run `dvc repro tokens@{task}` and train on its store"
+    if made_from is None:
+        raise TokenStoreError(f"token store {path} (task {attrs.get('task')}) records no demo_identity (written by "
+                              f"older code), so it cannot be checked against {demos.path}; {fix}")
+    given = demo_identity(demos)
+    if attrs.get("task") != task or made_from != given:
+        raise TokenStoreError(
+            f"token store {path} was made from the demos of {attrs.get('task')} (identity "
+            f"{settings_hash(made_from)}), but training reads {demos.path}, demos of {task} (identity "
+            f"{settings_hash(given)}); {fix}")

@@ -18,7 +18,7 @@ import torch.distributed as dist
 
 from vggtdp import methods
 from vggtdp.config import Params
-from vggtdp.data.demo_store import open_demo_store
+from vggtdp.data.demo_store import demo_identity, open_demo_store
 from vggtdp.data.sequence import WindowDataset
 from vggtdp.encoders.tokens import encoder_from_config
 from vggtdp.policies.factory import build_policy
@@ -41,27 +41,28 @@ def _init_distributed(params: Params) -> int:
     return world
 
 
-def open_training_data(params: Params, method: str, task: str, demos_path: Path,
-                       tokens_path: Path | None) -> tuple[WindowDataset, dict]:
-    """The method's training windows and the identity of the data they come from (demos, tokens, copies)."""
+def open_training_data(params: Params, method: str, task: str, demos_path: Path, tokens_path: Path | None,
+                       params_file: str = "params.yaml") -> tuple[WindowDataset, dict]:
+    """The method's training windows and the identity of what they come from (task, method, demos, tokens,
+    copies): the demo store must be the task's, and the token store the demo store's and the params' encoder's."""
     spec = methods.get(method)
     demos = open_demo_store(demos_path)
     data = WindowDataset(demos, spec.obs_keys, horizon=params.policy.horizon, n_obs_steps=params.policy.n_obs_steps,
                          n_action_steps=params.policy.n_action_steps,
                          tokens_path=tokens_path if spec.reads_tokens else None, cameras=spec.cameras(params),
-                         shifted_copies=params.augment.shifted_copies if spec.reads_tokens else 0)
+                         shifted_copies=params.augment.shifted_copies if spec.reads_tokens else 0, task=task)
     token_hash = getattr(data, "token_attrs", {}).get("fingerprint_hash")
     if token_hash is not None and token_hash != (configured := encoder_from_config(params.encoder).fingerprint_hash()):
-        raise TokenStoreMismatch(f"{tokens_path} holds tokens of encoder {token_hash}, but the params' encoder is "
+        raise TokenStoreMismatch(f"{tokens_path} holds tokens of encoder {token_hash}, but {params_file}'s encoder is "
                                  f"{configured}: rerun its tokens stage (`dvc repro tokens@{task}`), then train")
-    identity = {"task": task, "method": method, "demos": demos.attrs.get("summary"), "episode_seeds": demos["meta/episode_seeds"][:].tolist(),
-                "tokens": token_hash}
+    identity = {"task": task, "method": method, "demos": demo_identity(demos, data.demo_arrays), "tokens": token_hash}
     if data.shifted_tokens is not None:  # only then, so the runs without copies keep their checkpoints' hash
         identity["shifted"] = {k: data.token_attrs[k] for k in ("shifted_copies", "shift_px", "shift_seed")}
     return data, identity
 
 
 def train_method(params: Params, method: str, task: str, *, demos: Path, tokens: Path | None, models: Path,
+                 params_file: str = "params.yaml",
                  start_run: Callable[[dict, dict], Any] | None = None,
                  log_metrics: Callable[[dict, int], None] | None = None,
                  log_seed: Callable[[int, dict, Path], None] | None = None,
@@ -75,7 +76,7 @@ def train_method(params: Params, method: str, task: str, *, demos: Path, tokens:
     policy files and write the stage's record."""
     world, writer = _init_distributed(params), is_writer()
     spec = methods.get(method)
-    data, identity = open_training_data(params, method, task, demos, tokens)
+    data, identity = open_training_data(params, method, task, demos, tokens, params_file)
     cfg, snapshot_epochs = params.schedule_for(task, len(data))
     logged = {"method": method, "task": task, "policy": asdict(params.policy), "train": asdict(cfg),
               "method_config": asdict(params.method(method)), "world_size": world, "windows": len(data),

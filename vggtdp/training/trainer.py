@@ -3,7 +3,11 @@
 Resume: `checkpoint.pt` in the output directory holds the model (with its normalizer), EMA, optimizer,
 scheduler, torch RNG state, epoch and step, and the fingerprint of the settings it was trained with.
 A rerun with the same settings continues after the last checkpoint (at most `checkpoint_every`
-epochs are lost); with other settings the old checkpoint is set aside and training starts over.
+epochs are lost), once every snapshot its schedule names up to there is present, loadable and of this
+run (else it trains again from the start, rewriting them all); with other settings the old checkpoint and
+its snapshots are deleted (the folder is a DVC output: DVC's cache keeps earlier runs) and training
+starts over. A non-finite loss stops training at that step, before the update, so the last checkpoint
+stays good.
 Batches are drawn from a permutation seeded by (seed, epoch), so a resumed run sees the same batches
 as an uninterrupted one.
 
@@ -42,6 +46,10 @@ FINAL_POLICY = "policy.pt"  # the EMA weights, what evaluation loads
 SNAPSHOTS = "snapshots"  # EMA policies after each of `snapshot_epochs`: epoch_00010.pt, ...
 
 
+class NonFiniteLossError(FloatingPointError):
+    """The loss was NaN or inf: training stopped before the update, keeping the last checkpoint."""
+
+
 @dataclass
 class TrainResult:
     epochs: int
@@ -73,6 +81,46 @@ def settings_fingerprint(cfg: TrainConfig, seed: int, policy: DiffusionPolicy, d
                           **({"snapshots": list(snapshot_epochs)} if snapshot_epochs else {})})
 
 
+def snapshot_path(out_dir: Path, epoch: int) -> Path:
+    return Path(out_dir) / SNAPSHOTS / f"epoch_{epoch:05d}.pt"
+
+
+def snapshot_problems(out_dir: Path, epochs: list[int], fingerprint: str) -> list[str]:
+    """Why each snapshot of `epochs` is not this run's (missing, empty, unreadable, of another run)."""
+    problems = []
+    for epoch in epochs:
+        path = snapshot_path(out_dir, epoch)
+        if not path.exists():
+            problems.append(f"{path} is missing")
+            continue
+        if path.stat().st_size == 0:
+            problems.append(f"{path} is empty (0 bytes)")
+            continue
+        try:
+            saved = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as err:  # noqa: BLE001  whatever torch.load makes of damaged bytes
+            reason = (str(err).strip().splitlines() or [""])[0][:200]
+            problems.append(f"{path} is unreadable ({type(err).__name__}: {reason})")
+            continue
+        found = saved.get("provenance", {}).get("train_fingerprint") if isinstance(saved, dict) else None
+        if found != fingerprint or "state_dict" not in saved:
+            problems.append(f"{path} is not this run's (fingerprint {found}, expected {fingerprint})")
+    return problems
+
+
+def _remove_stale(out_dir: Path) -> None:
+    """A checkpoint of other settings is never resumed; left in the (DVC-tracked) folder it would be recorded
+    with this run's outputs. DVC's cache keeps the run it belonged to."""
+    for stale in out_dir.glob(f"{Path(CHECKPOINT).stem}.stale-*.pt"):
+        stale.unlink()
+        logger.warning("removed %s (a checkpoint of other settings)", stale)
+
+
+def _drop_other_run(out_dir: Path) -> None:
+    shutil.rmtree(out_dir / SNAPSHOTS, ignore_errors=True)  # would be scored with this run's
+    _remove_stale(out_dir)
+
+
 def _to(batch, device):
     if isinstance(batch, dict):
         return {k: _to(v, device) for k, v in batch.items()}
@@ -94,9 +142,10 @@ def train_policy(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig,
     out_dir = Path(out_dir)
     follower = dist.is_available() and dist.is_initialized() and dist.get_rank() != 0  # rank 0 writes
     with contextlib.nullcontext() if follower else output_lock(out_dir, "training output"):
-        if not follower:  # saves a killed run left half-written
+        if not follower:  # saves a killed run left half-written, and other runs' checkpoints
             remove_scratch(out_dir)
             remove_scratch(out_dir / SNAPSHOTS)
+            _remove_stale(out_dir)
         return _train(policy, data, cfg, out_dir, data_identity=data_identity, seed=seed,
                       snapshot_epochs=snapshot_epochs, log_metrics=log_metrics, on_epoch_end=on_epoch_end,
                       progress=progress)
@@ -113,6 +162,7 @@ class _Run:
     samples: int = 0
     train_s: float = 0.0
     losses: dict = None  # the last epoch's mean losses
+    saved_epoch: int | None = None  # of the last checkpoint written or resumed from
 
 
 def _optimisation(policy: DiffusionPolicy, cfg: TrainConfig, total_steps: int) -> _Run:
@@ -125,11 +175,27 @@ def _optimisation(policy: DiffusionPolicy, cfg: TrainConfig, total_steps: int) -
     return _Run(optimizer, scheduler, ema, losses={})
 
 
-def _resume(run: _Run, policy: DiffusionPolicy, path: Path, fingerprint: str, device, rank: int) -> None:
-    """Continue a killed run of the same settings from its checkpoint (its snapshots are dropped with
-    the checkpoint of a run of other settings)."""
+def _resume(run: _Run, policy: DiffusionPolicy, path: Path, fingerprint: str, device, rank: int,
+            snapshot_epochs: list[int]) -> None:
+    """Continue a killed (or finished) run of the same settings from its checkpoint, if every snapshot it has
+    passed is intact; otherwise start over, so no snapshot goes missing (the checkpoint holds only the last
+    epoch's EMA)."""
     state = resume_state(path, fingerprint, map_location=device, writer=rank == 0,
-                         on_other_run=lambda: shutil.rmtree(path.parent / SNAPSHOTS, ignore_errors=True))
+                         on_other_run=lambda: _drop_other_run(path.parent))
+    problems = []
+    if state is not None and rank == 0:
+        problems = snapshot_problems(path.parent, [e for e in snapshot_epochs if e <= state["epoch"]], fingerprint)
+    if dist.is_available() and dist.is_initialized():  # every rank decides as rank 0 did
+        box = [problems]
+        dist.broadcast_object_list(box, src=0)
+        problems = box[0]
+    if problems:
+        logger.warning("%s: training again from the start to rewrite its snapshots: %s", path.parent,
+                       "; ".join(problems))
+        if rank == 0:
+            path.unlink(missing_ok=True)
+            shutil.rmtree(path.parent / SNAPSHOTS, ignore_errors=True)
+        return
     if state is None:
         return
     policy.load_state_dict(state["model"])
@@ -140,19 +206,28 @@ def _resume(run: _Run, policy: DiffusionPolicy, path: Path, fingerprint: str, de
     run.epoch, run.step = state["epoch"], state["step"]
     trained = state.get("trained", {"samples": 0, "train_s": 0.0, "losses": {}})
     run.samples, run.train_s, run.losses = trained["samples"], trained["train_s"], dict(trained["losses"])
+    run.saved_epoch = run.epoch
     logger.info("resuming from %s after epoch %d (step %d)", path, run.epoch, run.step)
 
 
 def _checkpoint(run: _Run, policy: DiffusionPolicy, path: Path, fingerprint: str, rng: list) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
+    run.saved_epoch = run.epoch
     save_atomic({"fingerprint": fingerprint, "epoch": run.epoch, "step": run.step, "model": policy.state_dict(),
                  "ema": run.ema.state_dict(), "optimizer": run.optimizer.state_dict(),
                  "scheduler": run.scheduler.state_dict(), "rng": rng,
                  "trained": {"samples": run.samples, "train_s": run.train_s, "losses": run.losses}}, path)
 
 
+def _stop_non_finite(run: _Run, checkpoint: Path, what: str) -> None:
+    kept = (f"{checkpoint} (epoch {run.saved_epoch}) is the last good checkpoint" if run.saved_epoch is not None
+            else "no checkpoint was written")
+    raise NonFiniteLossError(f"training {checkpoint.parent}: {what}; stopped, {kept}: check the inputs, "
+                             f"or lower train.lr")
+
+
 def _epoch(run: _Run, model: nn.Module, policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig, *,
-           seed: int, rank: int, world: int, device, autocast, log_metrics, bar) -> None:
+           seed: int, rank: int, world: int, device, autocast, log_metrics, bar, checkpoint: Path) -> None:
     """One pass over the epoch's permutation (seeded by seed and epoch: a resumed run sees the same batches)."""
     steps_per_epoch = math.ceil(len(data) / cfg.batch_size)
     local_batch = cfg.batch_size // world
@@ -163,6 +238,13 @@ def _epoch(run: _Run, model: nn.Module, policy: DiffusionPolicy, data: WindowDat
         batch = _to(data.batch(indices, augment=True), device)
         with autocast():
             losses = model(batch)
+        bad = (~torch.isfinite(losses["total"].detach())).int()
+        if world > 1:  # every rank stops at the same step
+            dist.all_reduce(bad)
+        if bad:
+            local = float(losses["total"].detach())
+            what = f"the loss is {local}" if not math.isfinite(local) else "the loss of another rank is not finite"
+            _stop_non_finite(run, checkpoint, f"{what} at step {run.step + 1} (epoch {run.epoch + 1})")
         run.optimizer.zero_grad(set_to_none=True)
         losses["total"].backward()
         run.optimizer.step()
@@ -192,6 +274,9 @@ def _train(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig, out_d
            data_identity: dict, seed: int, snapshot_epochs: list[int],
            log_metrics: Callable[[dict, int], None] | None,
            on_epoch_end: Callable[[int], None] | None, progress: bool) -> TrainResult:
+    outside = [e for e in snapshot_epochs if not 1 <= e <= cfg.epochs]
+    if outside:
+        raise ValueError(f"snapshot epochs {outside} are outside the {cfg.epochs} epochs of training")
     distributed = dist.is_available() and dist.is_initialized()
     rank, world = (dist.get_rank(), dist.get_world_size()) if distributed else (0, 1)
     if cfg.batch_size % world:
@@ -210,7 +295,7 @@ def _train(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig, out_d
 
     checkpoint_path = out_dir / CHECKPOINT
     torch.manual_seed(seed + rank)  # noise, diffusion steps and token pruning
-    _resume(run, policy, checkpoint_path, fingerprint, device, rank)
+    _resume(run, policy, checkpoint_path, fingerprint, device, rank, snapshot_epochs)
     if distributed:
         dist.barrier()  # nobody reads the checkpoint after rank 0 moved it
     model = nn.parallel.DistributedDataParallel(_Loss(policy)) if distributed else _Loss(policy)
@@ -230,10 +315,15 @@ def _train(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig, out_d
     policy.train()
     while run.epoch < cfg.epochs:
         _epoch(run, model, policy, data, cfg, seed=seed, rank=rank, world=world, device=device, autocast=autocast,
-               log_metrics=log_metrics, bar=bar)
+               log_metrics=log_metrics, bar=bar, checkpoint=checkpoint_path)
+        saving = run.epoch in snapshot_epochs or run.epoch % cfg.checkpoint_every == 0 or run.epoch == cfg.epochs
+        bad = next((n for n, p in policy.named_parameters() if not torch.isfinite(p).all()), None) if saving else None
+        if bad:  # before anything is saved; equal on every rank, as the weights are
+            _stop_non_finite(run, checkpoint_path,
+                             f"weight {bad} is non-finite after step {run.step} (epoch {run.epoch})")
         if rank == 0 and run.epoch in snapshot_epochs:
             (out_dir / SNAPSHOTS).mkdir(parents=True, exist_ok=True)
-            save_policy(_ema_policy(policy, run.ema), out_dir / SNAPSHOTS / f"epoch_{run.epoch:05d}.pt")
+            save_policy(_ema_policy(policy, run.ema), snapshot_path(out_dir, run.epoch))
         if run.epoch % cfg.checkpoint_every == 0 or run.epoch == cfg.epochs:
             states = rng_states()
             if rank == 0:
@@ -245,6 +335,9 @@ def _train(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig, out_d
     if rank == 0:
         out_dir.mkdir(parents=True, exist_ok=True)
         save_policy(_ema_policy(policy, run.ema), out_dir / FINAL_POLICY)
+        missing = [e for e in snapshot_epochs if not snapshot_path(out_dir, e).exists()]
+        if missing:  # never report a finished training with fewer snapshots than its schedule
+            raise RuntimeError(f"{out_dir / SNAPSHOTS} lacks the snapshots of epochs {missing}; rerun its train stage")
     if distributed:
         dist.barrier()
     return TrainResult(epochs=cfg.epochs, steps=run.step, resumed_from_epoch=resumed_from,
