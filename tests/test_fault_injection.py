@@ -1,16 +1,19 @@
-"""kill -9 at random points of the demos, tokens and training writers, then rerun: the outputs must equal
-an uninterrupted run's, every time. Each writer runs in a child process that prints "ready" once its
-imports are done; it is killed at a random moment of its measured working time (seeded, so a failure
+"""kill -9 at random points of the demos, tokens and training writers and of the eval stage, then rerun: the
+outputs must equal an uninterrupted run's, every time. Each writer runs in a child process that prints "ready"
+once its imports are done; it is killed at a random moment of its measured working time (seeded, so a failure
 can be replayed), then the same job runs again to the end and its output is compared.
 
-Marked `faults`: 8 kill points per writer, about 8 minutes in all on a 2-core AVX2 EPYC (24 with the 20 it
-once had, a quarter of CI's time); `VGGTDP_FAULT_KILLS=20 pytest -m faults` repeats the old run, `-m "not faults"`
-leaves it out.
+Marked `faults`: 8 kill points per writer (`VGGTDP_FAULT_KILLS=20 pytest -m faults` repeats the old run of 20)
+and 20 for the eval stage (`VGGTDP_EVAL_FAULT_KILLS`), 8 minutes in all on a 2-core AVX2 EPYC (2026-12-23,
+shared: demos 202 s, training 119, eval 116, tokens 50); `-m "not faults"` leaves them out. The eval stage's
+runs are forks of one process that holds its imports, so a kill point costs its work, not 7 s of imports.
 """
 
+import collections
 import json
 import os
 import signal
+import sqlite3
 import subprocess
 import sys
 import time
@@ -23,6 +26,7 @@ import torch
 from tests.conftest import PROJECT_ROOT
 
 KILLS = int(os.environ.get("VGGTDP_FAULT_KILLS", "8"))  # kill points per writer (seeded)
+EVAL_KILLS = int(os.environ.get("VGGTDP_EVAL_FAULT_KILLS", "20"))  # kill points of the eval stage (seeded)
 pytestmark = pytest.mark.faults
 
 DEMOS = """
@@ -116,11 +120,11 @@ def _no_leftovers(folder: Path) -> None:
     assert not leftovers, leftovers
 
 
-def _report(name: str, moments: list[float], working_s: float) -> None:
+def _report(name: str, moments: list[float], working_s: float, **more) -> None:
     # the counts go to the log (and the note): kill points tried and how many ended equal
     print(json.dumps({"writer": name, "kill_points": len(moments), "equal_after_rerun": len(moments),
                       "working_s": round(working_s, 2),
-                      "moments_s": [round(m, 2) for m in sorted(moments)]}))
+                      "moments_s": [round(m, 2) for m in sorted(moments)], **more}))
 
 
 def test_demos_killed_anywhere_then_rerun_equal_an_uninterrupted_run(tmp_path):
@@ -170,3 +174,208 @@ def test_training_killed_anywhere_then_rerun_equals_an_uninterrupted_run(synthet
         for file in sorted(out.rglob("*"), reverse=True):
             file.unlink() if file.is_file() else file.rmdir()
     _report("train", moments, working_s)
+
+
+
+
+# The eval stage (stages/eval.py, its MLflow run included) on tiny params: a state policy of one snapshot, 2
+# protocol episodes of 10 steps recorded as GIFs, 1 demo seed and 1 check seed, one env. One server process
+# imports the stage once; each run is a fork of it, made before anything ran there (one thread, no env, no
+# database connection), so a kill point costs the stage's work, not its 7 s of imports. The MLflow store is
+# made first, by a child (the pipeline's store exists before any stage runs). Per line of stdin,
+# [argv, log, kill_at]: a child runs the stage's main with argv, its output to log, and gets SIGKILL kill_at
+# seconds after its start unless it ended first (the server reaps it: no pid is killed twice); the line back
+# says how it ended and how long it ran.
+EVAL = """
+import json, os, signal, sys, threading, time
+from pathlib import Path
+from tests.conftest import PROJECT_ROOT, load_script
+from vggtdp.config import load_params
+from vggtdp.tracking import ensure_experiment
+import mlflow, mlflow.tracking
+SCRIPT = str(PROJECT_ROOT / "stages" / "eval.py")
+stage = load_script(Path(SCRIPT))
+# what the stage would import on its first use (MLflow's store and git, the GIF writer, MuJoCo's renderer):
+# imports only, nothing opened
+import git, imageio.plugins.pillow, mlflow.store.tracking.sqlalchemy_store, PIL.GifImagePlugin
+if os.environ.get("MUJOCO_GL") == "egl":
+    import mujoco.egl
+
+
+def child(argv, log, work):
+    pid = os.fork()
+    if pid == 0:
+        fd = os.open(log, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        os.dup2(fd, 1)
+        os.dup2(fd, 2)
+        sys.argv = [SCRIPT, *argv]
+        code = 3
+        try:
+            code = work()
+        except BaseException:
+            import traceback
+            traceback.print_exc()
+        finally:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(code)
+    return pid
+
+
+def wait(pid, kill_at):
+    started, killed = time.perf_counter(), False
+    while True:
+        done, status = os.waitpid(pid, os.WNOHANG)
+        if done:
+            break
+        if kill_at is not None and time.perf_counter() - started >= kill_at:
+            os.kill(pid, signal.SIGKILL)
+            _, status = os.waitpid(pid, 0)
+            killed = True
+            break
+        time.sleep(0.002)
+    return {"rc": os.waitstatus_to_exitcode(status), "killed": killed, "working_s": time.perf_counter() - started}
+
+
+def make_store():
+    ensure_experiment(load_params(params).tracking)
+    return 0
+
+
+params = sys.argv[1]
+made = wait(child([], params + ".mlflow-log", make_store), None)
+assert made["rc"] == 0, Path(params + ".mlflow-log").read_text()
+assert threading.active_count() == 1, threading.enumerate()
+print("ready", flush=True)
+for line in iter(sys.stdin.readline, ""):
+    argv, log, kill_at = json.loads(line)
+    print(json.dumps(wait(child(argv, log, lambda: stage.run(stage.main)), kill_at)), flush=True)
+"""
+
+TINY_EVAL = {"methods": {"state": {"feature_dim": 16}}, "viewpoint": {"task": "reach-v3", "method": "state"},
+             "env": {"cameras": ["corner2"], "image_size": 28},
+             "eval": {"n_episodes": 2, "max_steps": 10, "n_envs": 1, "demo_episodes": 1, "check_episodes": 1,
+                      "diagnostics": False, "video_episodes": 2, "top_k": 1, "device": "cpu", "threads": 1}}
+# what differs between two runs of the same evaluation: timings, the MLflow run, the code's commit
+VOLATILE = {"env_steps_per_s", "rollout_wall_s", "mlflow_run", "commit"}
+
+
+def _tiny_evaluation(root: Path) -> tuple[Path, Path, Path]:
+    """(params file, demo store, models folder) of a 1-epoch state policy with one EMA snapshot, on tiny params."""
+    import yaml
+
+    from tests.conftest import write_synthetic_demos
+    from tests.training.test_trainer import SMALL, _params
+    from vggtdp import methods
+    from vggtdp.config import to_dict
+    from vggtdp.data.demo_store import open_demo_store
+    from vggtdp.data.sequence import WindowDataset
+    from vggtdp.policies.factory import build_policy
+    from vggtdp.training.trainer import train_policy
+
+    params = _params({**SMALL, **TINY_EVAL, "train": {**SMALL["train"], "epochs": 1, "seeds": [0]},
+                      "tracking": {"uri": f"sqlite:///{root / 'mlflow.db'}"}})
+    params_file = root / "params.yaml"
+    params_file.write_text(yaml.safe_dump(to_dict(params)))
+    demos = write_synthetic_demos(root / "demos" / "reach-v3.zarr")
+    p = params.policy
+    data = WindowDataset(open_demo_store(demos), methods.get("state").obs_keys, horizon=p.horizon,
+                         n_obs_steps=p.n_obs_steps, n_action_steps=p.n_action_steps)
+    torch.manual_seed(0)
+    train_policy(build_policy("state", params, data), data, params.train, root / "models" / "seed_0", progress=False,
+                 snapshot_epochs=[1], data_identity={"task": "reach-v3", "method": "state"})
+    return params_file, demos, root / "models"
+
+
+class _EvalServer:
+    def __init__(self, root: Path, params: Path, demos: Path, models: Path):
+        self.root, self.runs = root, 0
+        self.inputs = ["--method", "state", "--task", "reach-v3", "--params", str(params), "--demos", str(demos),
+                       "--models", str(models)]
+        env = {**os.environ, "PYTHONPATH": str(PROJECT_ROOT), "OMP_NUM_THREADS": "1"}
+        self.process = subprocess.Popen([sys.executable, "-c", EVAL, str(params)], cwd=root, env=env, text=True,
+                                        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        ready = self.process.stdout.readline().strip()
+        assert ready == "ready", ready + self.process.stderr.read()[-3000:]
+
+    def run(self, out: Path, kill_at: float | None = None) -> dict:
+        """The stage into `out` (details.json, metrics.json, videos/), killed after kill_at s if it runs so long."""
+        self.runs += 1
+        log = self.root / f"run_{self.runs:03d}.log"
+        argv = [*self.inputs, "--details", str(out / "details.json"), "--metrics", str(out / "metrics.json"),
+                "--videos", str(out / "videos")]
+        self.process.stdin.write(json.dumps([argv, str(log), kill_at]) + "\n")
+        self.process.stdin.flush()
+        line = self.process.stdout.readline()
+        assert line, self.process.stderr.read()[-3000:]
+        ended = json.loads(line)
+        if not ended["killed"]:
+            assert ended["rc"] == 0, log.read_text()[-3000:]
+        return ended
+
+    def close(self) -> None:
+        self.process.stdin.close()
+        try:
+            self.process.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            raise
+
+
+def _stable(record):
+    """The record less what differs between two runs of the same evaluation (VOLATILE, at any depth)."""
+    if isinstance(record, dict):
+        return {k: _stable(v) for k, v in record.items() if k not in VOLATILE}
+    if isinstance(record, list):
+        return [_stable(v) for v in record]
+    return record
+
+
+def _evaluation(out: Path) -> tuple[dict, dict, dict[str, bytes]]:
+    """(record less VOLATILE, headline figures, GIF name -> bytes) of an eval run's outputs."""
+    return (_stable(json.loads((out / "details.json").read_text())), json.loads((out / "metrics.json").read_text()),
+            {p.name: p.read_bytes() for p in sorted((out / "videos").iterdir())})
+
+
+def _no_scratch(root: Path) -> None:
+    leftovers = [str(p.relative_to(root)) for p in root.rglob("*") if ".tmp-" in p.name or ".partial" in p.name]
+    assert not leftovers, leftovers
+
+
+def test_evaluation_killed_anywhere_then_rerun_equals_an_uninterrupted_run(tmp_path):
+    params, demos, models = _tiny_evaluation(tmp_path)
+    server = _EvalServer(tmp_path, params, demos, models)
+    try:
+        reference = tmp_path / "reference"
+        working = [server.run(reference)["working_s"]]
+        record, headline, gifs = _evaluation(reference)
+        assert record["episodes"] == 2 and len(gifs) == 2, (record, sorted(gifs))
+        rng, moments, missed, left = np.random.default_rng(3), [], 0, collections.Counter()
+        out = tmp_path / "killed"
+        while len(moments) < EVAL_KILLS:
+            moment = float(rng.uniform(0.0, working[-1]))  # within the latest whole run's working time
+            point = f"kill point {len(moments) + missed} (seed 3) at {moment:.3f} s"
+            if not server.run(out, kill_at=moment)["killed"]:  # this run ended first: not a kill point
+                missed += 1
+                assert missed <= EVAL_KILLS, f"{missed} runs ended before their kill (working times {working})"
+            else:
+                moments.append(moment)
+                left[len(list((out / "videos").glob("*.gif"))) if (out / "videos").is_dir() else "no folder"] += 1
+            working.append(server.run(out)["working_s"])
+            have_record, have_headline, have_gifs = _evaluation(out)
+            assert have_record == record, f"the rerun after {point}: the record differs"
+            assert have_headline == headline, f"the rerun after {point}: the headline figures differ"
+            assert sorted(have_gifs) == sorted(gifs), f"the rerun after {point}: other GIFs"
+            assert have_gifs == gifs, f"the rerun after {point}: a GIF's frames differ"
+            _no_scratch(tmp_path)
+    finally:
+        server.close()
+    # every run that ended is FINISHED in MLflow; a killed one is KILLED (marked by the next run) or RUNNING
+    with sqlite3.connect(tmp_path / "mlflow.db") as db:
+        statuses = sorted(status for (status,) in db.execute("SELECT status FROM runs"))
+    finished = 1 + (len(moments) + missed) + missed  # the reference, each rerun, the runs that ended before their kill
+    assert statuses.count("FINISHED") == finished, statuses
+    assert set(statuses) <= {"FINISHED", "KILLED", "RUNNING"}, statuses  # a run killed before it started has none
+    _report("eval", moments, working[0], ended_before_kill=missed,
+            whole_runs_s=[round(min(working), 2), round(max(working), 2)],
+            gifs_left_by_the_kills={str(k): v for k, v in sorted(left.items(), key=str)})
