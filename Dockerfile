@@ -50,7 +50,7 @@ RUN set -e; [ -n "$PIP_CERT" ] || unset PIP_CERT; \
 # stub's empty package is removed, its metadata (vggtdp's version, which the demo store records) stays.
 RUN set -e; [ -n "$PIP_CERT" ] || unset PIP_CERT; \
     mkdir -p vggtdp && touch vggtdp/__init__.py README.md; \
-    pip install ".[dev]" -c constraints.txt -c torch-constraint.txt; \
+    pip install ".[dev,cluster]" -c constraints.txt -c torch-constraint.txt; \
     rm -rf "$(python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')/vggtdp" vggtdp README.md build; \
     python -c "import torch, mujoco, metaworld, dvc, mlflow; print('torch', torch.__version__, 'cuda', torch.version.cuda)"
 

@@ -48,9 +48,9 @@ torch_version=$(.venv/bin/python -c "import torch; print(torch.__version__)")
 # Reinstall the project only when its requirements changed since the last bootstrap.
 stamp=".venv/.vggtdp-installed-$(cat pyproject.toml constraints.txt | sha256sum | cut -c1-16)-$torch_version"
 if [ ! -f "$stamp" ]; then
-  echo "bootstrap: installing vggtdp[dev] (keeping torch $torch_version)"
+  echo "bootstrap: installing vggtdp[dev,cluster] (keeping torch $torch_version)"
   echo "torch==$torch_version" > .venv/torch-constraint.txt
-  "${PIP[@]}" install -e ".[dev]" -c constraints.txt -c .venv/torch-constraint.txt
+  "${PIP[@]}" install -e ".[dev,cluster]" -c constraints.txt -c .venv/torch-constraint.txt
   rm -f .venv/.vggtdp-installed-* && touch "$stamp"
 fi
 

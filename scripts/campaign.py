@@ -1,218 +1,143 @@
-"""Run a campaign profile cell by cell through the pipeline's own stage scripts, keeping each finished cell.
+"""Campaigns (vggtdp/campaigns.py): many cells of the main pipeline as one DVC pipeline, on one machine or on Ray.
 
-A profile is a complete params file (e.g. results/ten-task/params.yaml); a cell is one (method, task) of
-it. For each cell whose result is not yet under --out, the stages run in order with `--params PROFILE`
-and their outputs under --work: demos and (for methods that read them) tokens once per task, then train
-and eval. A finished cell's eval and train metrics, and its eval run's episode table (from MLflow), are
-copied to --out/<method>/<task>.json and, with --commit, committed at once, so a stop loses at most the
-cell in progress; a killed train stage resumes from its checkpoint when the same --work is used again.
-Cells already under --out are never recomputed. With --parallel-seeds a cell's training seeds train as one
-process each, side by side (one torch thread each, each its own log under <work>/logs/), before the train
-stage collects their finished runs: two seeds on two cores take the time of one.
+    .venv/bin/python scripts/campaign.py write campaigns/ten-task.yaml     # campaigns/ten-task/dvc.yaml
+    .venv/bin/python scripts/campaign.py status campaigns/ten-task.yaml    # which cells are stale, which done
+    .venv/bin/python scripts/campaign.py run campaigns/ten-task.yaml --commit              # this machine
+    .venv/bin/python scripts/campaign.py run campaigns/ten-task.yaml --ray [--address ...]  # a Ray cluster
 
-    .venv/bin/python scripts/campaign.py --params results/ten-task/budget-params.yaml \\
-        --out results/ten-task/budget --work data/ten-task/budget --commit --hours 2
+`status` and `run` write the campaign's dvc.yaml for the command (and remove it after; its dvc.lock stays, so
+the main pipeline's `dvc status` lists the main pipeline only), then `run` runs what DVC says is stale: on this machine `dvc repro
+--allow-missing` cell by cell (a cell whose stores are only absent here, a fresh clone without the DVC cache,
+is not rerun), on Ray one task per stage (vggtdp/cluster.py). With --commit each finished cell's record is
+committed with the campaign's dvc.lock as it lands, so a stop loses at most the cells in progress. `record`
+is the cells' own stage (dvc.yaml calls it).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import os
+import contextlib
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-import yaml
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from vggtdp import machine  # noqa: E402
-from vggtdp.config import load_params  # noqa: E402
-from vggtdp.data.demo_store import DemoStoreError, open_demo_store  # noqa: E402
-from vggtdp.data.token_store import TokenStoreError, open_token_store  # noqa: E402
-from vggtdp import methods  # noqa: E402
-from vggtdp.tracking import TableNotFound, load_rows, tracking_uri  # noqa: E402
+from vggtdp.campaigns import Campaign, load_campaign, stale, write_dvc_yaml, write_record  # noqa: E402
 
 
-def cells(params, only: list[str] | None) -> list[tuple[str, str]]:
-    """(method, task) in the profile's order: task by task, so a batch finishes whole tasks."""
-    every = [(m, t) for t in params.tasks for m in params.run_methods]
-    if not only:
-        return every
-    wanted = {tuple(c.split(":")) for c in only}
-    unknown = wanted - set(every)
-    if unknown:
-        sys.exit(f"campaign: cells {sorted(':'.join(c) for c in unknown)} are not in the profile "
-                 f"(method:task; methods that run {params.run_methods}, tasks {sorted(params.tasks)})")
-    return [c for c in every if c in wanted]
-
-
-def run_stage(argv: list[str], log) -> None:
-    print(f"campaign: {' '.join(argv)}", file=log, flush=True)
-    started = time.time()
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}  # this checkout's library, whatever is installed
-    done = subprocess.run([sys.executable, *argv], cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
-    if done.returncode:
-        raise SystemExit(f"campaign: {argv[0]} failed (exit {done.returncode}); see the log")
-    print(f"campaign: {argv[0]} done in {time.time() - started:.0f} s", file=log, flush=True)
-
-
-def seed_profiles(profile: str, work: Path) -> list[tuple[int, Path]]:
-    """One copy of the profile per training seed, each training that seed alone on one thread. The train stage's
-    checkpoints are keyed by settings that leave seeds and threads out, so the profile's own train stage later
-    finds each seed's run finished and only collects it."""
-    params = yaml.safe_load((ROOT / profile).read_text())
-    seeds = params["train"]["seeds"]
-    folder = work / "profiles"
-    folder.mkdir(parents=True, exist_ok=True)
-    copies = []
-    for seed in seeds:
-        params["train"] = {**params["train"], "seeds": [seed], "threads": 1}
-        copy = folder / f"{Path(profile).stem}.seed_{seed}.yaml"
-        copy.write_text(f"# {profile} training seed {seed} alone (scripts/campaign.py --parallel-seeds)\n"
-                        + yaml.safe_dump(params, sort_keys=False))
-        copies.append((seed, copy))
-    return copies
-
-
-def train_seeds_side_by_side(argv: list[str], profile: str, work: Path, name: str, log) -> None:
-    """The train stage once per seed profile, all at once, each process logging to its own file."""
-    runs = []
-    for seed, copy in seed_profiles(profile, work):
-        seed_log = work / "logs" / f"{name}.seed_{seed}.log"
-        seed_log.parent.mkdir(parents=True, exist_ok=True)
-        records = ["--details", str(work / "details" / "train-seeds" / f"{name}.{copy.stem}.json"),
-                   "--metrics", str(work / "metrics" / "train-seeds" / f"{name}.{copy.stem}.json")]
-        command = list(argv)
-        command[command.index("--params") + 1] = str(copy)
-        command += records
-        print(f"campaign: {' '.join(command)} > {seed_log}", file=log, flush=True)
-        env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-        with open(seed_log, "a") as out:
-            runs.append((seed_log, subprocess.Popen([sys.executable, *command], cwd=ROOT, env=env, stdout=out,
-                                                    stderr=subprocess.STDOUT)))
-    failed = [(path, run.wait()) for path, run in runs]
-    failed = [f"{path} (exit {code})" for path, code in failed if code]
-    if failed:
-        raise SystemExit(f"campaign: training seeds failed; see {', '.join(failed)}")
-
-
-def store_problem(store: Path, record: Path, demos: Path | None = None) -> str | None:
-    """Why a store an earlier sitting left under --work cannot be reused, or None: the demo store, or with
-    `demos` the token store encoded from it. A work folder copied to a new machine can keep a store's metadata
-    without its chunk files; the stores' own checks (chunk counts and hashes) say so, and the cell rebuilds
-    the store instead of failing on it in training."""
-    if not record.exists():
-        return f"its stage record {record} is missing"
-    try:
-        if demos is None:
-            open_demo_store(store)
-        else:
-            open_token_store(store, demos=open_demo_store(demos))
-    except (DemoStoreError, TokenStoreError) as err:
-        return str(err)
-    return None
-
-
-def run_cell(method: str, task: str, profile: str, work: Path, log, parallel_seeds: bool = False) -> dict:
-    """The stages of one cell, laid out under `work` as dvc.yaml lays them out under the project; returns
-    the eval record with the training record beside it."""
-    demos, tokens, models = work / "demos" / f"{task}.zarr", work / "tokens" / f"{task}.zarr", work / "models" / method / task
-    records = {stage: (work / "details" / stage, work / "metrics" / stage) for stage in ("demos", "tokens", "train", "eval")}
-
-    def outputs(stage: str, name: str) -> list[str]:
-        details, metrics = records[stage]
-        return ["--details", str(details / f"{name}.json"), "--metrics", str(metrics / f"{name}.json")]
-
-    common = ["--params", profile, "--task", task]
-    demos_problem = store_problem(demos, records["demos"][1] / f"{task}.json")
-    if demos_problem:
-        print(f"campaign: recording {demos}: {demos_problem}", file=log, flush=True)
-        run_stage(["stages/demos.py", *common, "--store", str(demos), *outputs("demos", task)], log)
-    reads_tokens = methods.get(method).reads_tokens
-    tokens_problem = reads_tokens and (
-        "its demos were recorded again" if demos_problem else
-        store_problem(tokens, records["tokens"][1] / f"{task}.json", demos))
-    if tokens_problem:
-        print(f"campaign: encoding {tokens}: {tokens_problem}", file=log, flush=True)
-        run_stage(["stages/tokens.py", *common, "--demos", str(demos), "--store", str(tokens), *outputs("tokens", task)],
-                  log)
-    token_args = ["--tokens", str(tokens)] if reads_tokens else []
-    started = time.time()
-    train = ["stages/train.py", *common, "--method", method, "--demos", str(demos), *token_args, "--models", str(models)]
-    if parallel_seeds:
-        train_seeds_side_by_side(train, profile, work, f"{method}-{task}", log)
-    run_stage([*train, *outputs("train", f"{method}/{task}")], log)
-    train_s = time.time() - started
-    run_stage(["stages/eval.py", *common, "--method", method, "--demos", str(demos), *token_args, "--models", str(models),
-               "--videos", str(work / "videos" / method / task), *outputs("eval", f"{method}/{task}")], log)
-    result = json.loads((records["eval"][0] / method / f"{task}.json").read_text())
-    result["train"] = json.loads((records["train"][0] / method / f"{task}.json").read_text())
-    result["train_stage_wall_s"] = train_s
-    result["cell_wall_s"] = time.time() - started
-    result["machine"] = machine.describe()
-    result["parallel_seeds"] = parallel_seeds
-    return result
-
-
-def commit(paths: list[Path], message: str) -> None:
-    for attempt in range(30):  # another git command may hold the index lock for a moment
-        added = subprocess.run(["git", "add", "--", *map(str, paths)], cwd=ROOT, capture_output=True, text=True)
-        done = added.returncode == 0 and subprocess.run(
-            ["git", "commit", "-q", "-m", message, "--", *map(str, paths)], cwd=ROOT,
-            capture_output=True, text=True).returncode == 0
-        if done:
+def commit(paths: list[str], message: str) -> None:
+    for _ in range(30):  # another git command may hold the index lock for a moment
+        if subprocess.run(["git", "add", "--", *paths], cwd=ROOT, capture_output=True).returncode == 0 and \
+                subprocess.run(["git", "commit", "-q", "-m", message, "--", *paths], cwd=ROOT,
+                               capture_output=True).returncode == 0:
             return
         time.sleep(2)
     print(f"campaign: could not commit {paths}; they stay in the work tree", file=sys.stderr)
 
 
+def _cell_stage(campaign: Campaign, stage: str) -> str | None:
+    """The record a `cell.<profile>.<method>.<task>` stage writes, or None for another stage."""
+    kind, *rest = stage.split(".")
+    if kind != "cell":
+        return None
+    cell = next(c for c in campaign.cells if (c.profile, c.method, c.task) == tuple(rest))
+    return campaign.record(cell)
+
+
+@contextlib.contextmanager
+def pipeline(campaign: Campaign):
+    """The campaign's dvc.yaml, written from its declaration for the command and removed after it (the lock
+    stays): while it is there, the main pipeline's `dvc status` and `dvc exp` would list its stages too."""
+    path = write_dvc_yaml(campaign, ROOT)
+    try:
+        yield path
+    finally:
+        path.unlink(missing_ok=True)
+
+
+def status(campaign: Campaign) -> int:
+    todo = stale(campaign, ROOT)
+    for cell in campaign.cells:
+        name = f"cell.{cell.profile}.{cell.method}.{cell.task}"
+        print(f"{'stale' if name in todo else 'done '}  {cell.profile}  {cell.method}  {cell.task}  "
+              f"{campaign.record(cell)}")
+    print(f"{len(todo)} of the campaign's stages to run ({campaign.dvc_yaml})")
+    return 0
+
+
+def selected(campaign: Campaign, cells: list[str] | None) -> list:
+    """The campaign's cells named `profile:method:task` (all of them when none are named)."""
+    if not cells:
+        return campaign.cells
+    named = {tuple(c.split(":")) for c in cells}
+    unknown = named - {(c.profile, c.method, c.task) for c in campaign.cells}
+    if unknown:
+        sys.exit(f"campaign: {sorted(':'.join(c) for c in unknown)} are not cells of {campaign.file} "
+                 f"(profile:method:task; `status` lists them)")
+    return [c for c in campaign.cells if (c.profile, c.method, c.task) in named]
+
+
+def run_here(campaign: Campaign, commit_each: bool, cells: list[str] | None) -> int:
+    for cell in selected(campaign, cells):
+        target = f"{campaign.dvc_yaml.as_posix()}:cell.{cell.profile}.{cell.method}.{cell.task}"
+        print(f"campaign: {target}", flush=True)
+        subprocess.run([sys.executable, "-m", "dvc", "repro", "--allow-missing", target], cwd=ROOT, check=True)
+        if commit_each:
+            commit([campaign.record(cell), (campaign.folder / "dvc.lock").as_posix()],
+                   f"{campaign.name}: {cell.method} on {cell.task} ({cell.profile})")
+    if cells:
+        return 0  # the tables read every cell: `run` without --cells rebuilds them
+    subprocess.run([sys.executable, "-m", "dvc", "repro", "--allow-missing", campaign.dvc_yaml.as_posix()], cwd=ROOT,
+                   check=True)  # the tables
+    if commit_each and campaign.tables:
+        commit([o for t in campaign.tables for o in t["outs"]] + [(campaign.folder / "dvc.lock").as_posix()],
+               f"{campaign.name}: tables")
+    return 0
+
+
+def run_ray(campaign: Campaign, address: str | None, commit_each: bool, cells: list[str] | None) -> int:
+    from vggtdp.cluster import run_on_ray  # Ray is the optional extra vggtdp[cluster]
+
+    def on_stage_done(stage: str) -> None:
+        record = _cell_stage(campaign, stage)
+        if commit_each and record:
+            commit([record, (campaign.folder / "dvc.lock").as_posix()], f"{campaign.name}: {stage} (Ray)")
+
+    only = [f"cell.{c.profile}.{c.method}.{c.task}" for c in selected(campaign, cells)] if cells else None
+    run_on_ray(campaign, root=ROOT, address=address, on_stage_done=on_stage_done, only=only)
+    return 0
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--params", required=True, help="the campaign profile (a complete params file)")
-    parser.add_argument("--out", required=True, type=Path, help="where finished cells are kept (committed)")
-    parser.add_argument("--work", required=True, type=Path, help="stores, models and stage metrics (not committed)")
-    parser.add_argument("--cells", nargs="*", help="method:task cells to run (default: every cell of the profile)")
-    parser.add_argument("--hours", type=float, default=None, help="start no new cell after this many hours")
-    parser.add_argument("--commit", action="store_true", help="commit each finished cell")
-    parser.add_argument("--parallel-seeds", action="store_true",
-                        help="train each cell's seeds as one process each, side by side, one thread each")
-    parser.add_argument("--log", type=Path, default=None, help="stage output (default: <work>/campaign.log)")
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name in ("write", "status", "run"):
+        command = sub.add_parser(name)
+        command.add_argument("campaign", help="the campaign file, campaigns/<name>.yaml")
+        if name == "run":
+            command.add_argument("--commit", action="store_true", help="commit each finished cell's record")
+            command.add_argument("--ray", action="store_true", help="run the stages as Ray tasks")
+            command.add_argument("--address", default=None, help="the Ray cluster (default: a local one, or $RAY_ADDRESS)")
+            command.add_argument("--cells", nargs="+", help="only these cells, profile:method:task (and what they need)")
+    record = sub.add_parser("record", help="a cell's stage: its record from its eval and train records")
+    for flag in ("--profile", "--eval", "--train", "--out"):
+        record.add_argument(flag, required=True)
     args = parser.parse_args()
-
-    params = load_params(ROOT / args.params)
-    if params.eval.diagnostics:
-        sys.exit(f"campaign: {args.params} sets eval.diagnostics, which probes the policy on the probe stage's first "
-                 "frames; a campaign runs no probe stage: set eval.diagnostics: false in the profile")
-    args.work.mkdir(parents=True, exist_ok=True)
-    started = time.time()
-    with open(args.log or args.work / "campaign.log", "a") as log:
-        for method, task in cells(params, args.cells):
-            out = args.out / method / f"{task}.json"
-            if out.exists():
-                continue
-            if args.hours is not None and time.time() - started > args.hours * 3600:
-                print(f"campaign: {args.hours} h spent; stopping before {method}:{task}")
-                break
-            print(f"campaign: {method}:{task} ...", flush=True)
-            result = run_cell(method, task, str(args.params), args.work, log, args.parallel_seeds)
-            result["profile"] = str(args.params)
-            try:  # every episode's seed, outcome and phases, kept with the cell: the MLflow store stays here
-                result["episode_table"] = load_rows(result["mlflow_run"]["run_id"], "episodes.json",
-                                                    tracking_uri(params.tracking, ROOT))
-            except TableNotFound as error:  # the cell's scores stand without it
-                print(f"campaign: {method}:{task} kept without its episode table: {error}", file=sys.stderr, flush=True)
-            out.parent.mkdir(parents=True, exist_ok=True)
-            tmp = out.with_name(f"{out.name}.{os.getpid()}.tmp")
-            tmp.write_text(json.dumps(result, indent=2) + "\n")
-            os.replace(tmp, out)
-            print(f"campaign: {method}:{task} done in {result['cell_wall_s'] / 60:.1f} min: "
-                  f"{result['successes']}/{result['episodes']} (protocol mean {result['success_mean']:.2f})", flush=True)
-            if args.commit:
-                commit([out], f"{args.out.as_posix()}: {method} on {task} ({result['cell_wall_s'] / 60:.0f} min)")
-    return 0
+    if args.command == "record":
+        write_record(Path(args.eval), Path(args.train), args.profile, Path(args.out))
+        return 0
+    campaign = load_campaign(args.campaign, ROOT)
+    if args.command == "write":  # kept, for plain `dvc status` / `dvc repro` of it (delete it when done)
+        print(f"wrote {write_dvc_yaml(campaign, ROOT)} ({len(campaign.cells)} cells)")
+        return 0
+    with pipeline(campaign):
+        if args.command == "status":
+            return status(campaign)
+        if args.ray:
+            return run_ray(campaign, args.address, args.commit, args.cells)
+        return run_here(campaign, args.commit, args.cells)
 
 
 if __name__ == "__main__":

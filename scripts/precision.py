@@ -1,16 +1,18 @@
-"""The levers on the precision gap (issue 26, item 2), through the campaign's own stage runs.
+"""The levers on the precision gap (issue 26, item 2), as a campaign (vggtdp/campaigns.py).
 
-results/precision/levers.yaml names each lever as overrides over params.yaml. `run LEVER` writes its
+results/precision/levers.yaml names each lever as overrides over params.yaml. `declare` writes every lever's
 profile (results/precision/profiles/LEVER.yaml: params.yaml, the file's `base`, the lever's overrides, the
-three tasks at their ten-task budgets) and runs its cells with scripts/campaign.py, committing each as it
-lands under results/precision/LEVER/<method>/<task>.json; a lever that overrides only `eval` keys shares
-the default lever's work folder, so it re-evaluates the default's trained policies instead of retraining.
+three tasks at their ten-task budgets) and campaigns/precision.yaml, the campaign of their cells, which
+scripts/campaign.py runs (on this machine or on Ray), keeping each cell's record under
+results/precision/LEVER/<method>/<task>.json; a lever that overrides only `eval` keys evaluates the default
+lever's trained policies instead of retraining.
 `summary` reads every finished cell and writes levers.{json,md,png} (success and demo replays with 95 %
 intervals, each lever against the default, and how far failing episodes got), pooled.json (the file's
 `replications`: a design's levers on different seeds, pooled) and summary.json, the default design's cells
 in the issue's shape, pooled over its replications (levers.md opens with them set against the issue's targets).
 
-    .venv/bin/python scripts/precision.py run paper --methods vggt_dp state --hours 2
+    .venv/bin/python scripts/precision.py declare
+    .venv/bin/python scripts/campaign.py run campaigns/precision.yaml --cells paper:vggt_dp:reach-v3 --commit
     .venv/bin/python scripts/precision.py summary
 """
 
@@ -90,28 +92,35 @@ def write_profile(spec: dict, lever: str, budgets: dict, path: Path) -> list[str
     return tasks
 
 
-def run(lever: str, methods: list[str], hours: float | None, commit: bool, only_tasks: list[str] | None = None,
-        parallel_seeds: bool = False) -> int:
-    spec = levers()
-    if lever not in spec["levers"]:
-        sys.exit(f"precision: unknown lever {lever!r}; levers.yaml has {sorted(spec['levers'])}")
-    profile = FOLDER / "profiles" / f"{lever}.yaml"
-    tasks = write_profile(spec, lever, json.loads((ROOT / BUDGETS).read_text()), ROOT / profile)
-    work = Path("data/precision") / (spec["default"] if eval_only(spec, lever) else lever)
-    cells = [f"{m}:{t}" for t in tasks if not only_tasks or t in only_tasks for m in affected(spec, lever, methods)]
-    if not cells:
-        print(f"precision: nothing to run for lever {lever} (tasks {only_tasks} not in its profile yet, or it changes "
-              f"none of {methods})", file=sys.stderr)
-        return 0
-    argv = [sys.executable, "scripts/campaign.py", "--params", str(profile), "--out", str(FOLDER / lever),
-            "--work", str(work), "--cells", *cells, *(["--hours", str(hours)] if hours else []),
-            *(["--commit"] if commit else []), *(["--parallel-seeds"] if parallel_seeds else [])]
-    if commit:
-        subprocess.run(["git", "add", str(profile)], cwd=ROOT, check=True)
-        if subprocess.run(["git", "diff", "--cached", "--quiet", "--", str(profile)], cwd=ROOT).returncode:
-            subprocess.run(["git", "commit", "-q", "-m", f"{FOLDER.as_posix()}: profile of lever {lever}", "--",
-                            str(profile)], cwd=ROOT, check=True)
-    return subprocess.run(argv, cwd=ROOT, env={**os.environ, "OMP_NUM_THREADS": "1"}).returncode
+CAMPAIGN = Path("campaigns/precision.yaml")
+DEFAULT_METHODS = ["vggt_dp", "state"]  # what a lever is read against; the default design runs every method
+
+
+def declare(spec: dict, campaign: Path = CAMPAIGN) -> dict:
+    """Every lever's profile (profiles/LEVER.yaml) and the campaign of their cells (campaigns/precision.yaml):
+    each lever on the three tasks for the methods it can change; a lever of `eval` keys evaluates the default's
+    trained policies (`models_from`) instead of training its own."""
+    budgets = json.loads((ROOT / BUDGETS).read_text())
+    profiles, cells = {}, []
+    for lever in spec["levers"]:
+        profile = FOLDER / "profiles" / f"{lever}.yaml"
+        tasks = write_profile(spec, lever, budgets, ROOT / profile)
+        run = ["vggt_dp", "dp", "dp3", "state"] if lever == spec["default"] else DEFAULT_METHODS
+        methods = affected(spec, lever, run)
+        profiles[lever] = profile.as_posix()
+        if methods:
+            cells.append({"profile": lever, "tasks": tasks, "methods": methods,
+                          **({"models_from": spec["default"]} if eval_only(spec, lever) else {})})
+    outs = [(FOLDER / name).as_posix() for name in ("levers.json", "pooled.json", "summary.json", "levers.md", "levers.png")]
+    declared = {"profiles": profiles, "cells": cells, "results": f"{FOLDER.as_posix()}/{{profile}}/{{method}}/{{task}}.json",
+                "tables": [{"cmd": "python scripts/precision.py summary", "outs": outs,
+                            "deps": ["scripts/precision.py", (FOLDER / "levers.yaml").as_posix()]}]}
+    header = ("# The precision levers (results/precision/README.md), written by `scripts/precision.py declare` from\n"
+              "# results/precision/levers.yaml: edit that file and declare again.\n"
+              "#   .venv/bin/python scripts/campaign.py run campaigns/precision.yaml --cells paper:vggt_dp:reach-v3 --commit\n")
+    (ROOT / campaign).parent.mkdir(parents=True, exist_ok=True)
+    (ROOT / campaign).write_text(header + yaml.safe_dump(declared, sort_keys=False))
+    return declared
 
 
 def cell_summary(cell: dict) -> dict:
@@ -349,19 +358,13 @@ def write_figure(spec: dict, table: dict, path: Path) -> None:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
-    runner = sub.add_parser("run", help="write a lever's profile and run its cells")
-    runner.add_argument("lever")
-    runner.add_argument("--methods", nargs="+", default=["vggt_dp"], help="params.yaml method names")
-    runner.add_argument("--tasks", nargs="+", help="only these of the lever's tasks")
-    runner.add_argument("--hours", type=float, help="start no new cell after this many hours")
-    runner.add_argument("--no-commit", action="store_true", help="keep finished cells uncommitted")
-    runner.add_argument("--parallel-seeds", action="store_true",
-                        help="train the two seeds side by side, one core each (when nothing else runs)")
+    sub.add_parser("declare", help="every lever's profile and campaigns/precision.yaml, the campaign of their cells")
     sub.add_parser("summary", help="levers.{json,md,png} and summary.json from the finished cells")
     args = parser.parse_args()
-    if args.command == "run":
-        return run(args.lever, args.methods, args.hours, commit=not args.no_commit, only_tasks=args.tasks,
-                   parallel_seeds=args.parallel_seeds)
+    if args.command == "declare":
+        declared = declare(levers())
+        print(f"{CAMPAIGN}: {len(declared['profiles'])} levers; run it with scripts/campaign.py run {CAMPAIGN}")
+        return 0
     spec, result, out = levers(), table(), ROOT / FOLDER
     (out / "levers.json").write_text(json.dumps(result, indent=2) + "\n")
     (out / "pooled.json").write_text(json.dumps(pooled(spec, result), indent=2) + "\n")

@@ -1,6 +1,7 @@
 # The ten-task campaign's profile, written by scripts/budget_curves.py from results/ten-task/budget.json:
 # params.yaml with each task's train_steps (from the state policy's curve) and {'eval': {'snapshots': 5, 'top_k': 5, 'demo_episodes': 0, 'check_episodes': 50, 'diagnostics': False, 'video_episodes': 0}, 'train': {'threads': 1}}.
-# Run: .venv/bin/python scripts/campaign.py --params results/ten-task/params.yaml --out results/ten-task/cells --work data/ten-task/cells --commit
+# Run: .venv/bin/python scripts/campaign.py run campaigns/ten-task.yaml --commit (campaigns/ten-task.yaml declares the campaign)
+# Completed on 2026-12-23 with the keys the params loader then filled in from its own defaults: methods.vggt_dp.patch_pool, methods.vggt_dp.position_embed, methods.dp3.normalize_points
 tasks:
   disassemble-v3:
     train_steps: 1000
@@ -97,6 +98,8 @@ methods:
     proprio_loss_weight: 1.0
     token_norm: center
     pool: mean
+    patch_pool: 1
+    position_embed: false
   dp:
     cameras:
     - corner2
@@ -114,6 +117,7 @@ methods:
     out_dim: 64
     state_feature_dim: 64
     use_rgb: false
+    normalize_points: false
   state:
     feature_dim: 64
 pipeline:

@@ -1,4 +1,5 @@
 # Lever 'res_224' of results/precision/levers.yaml, written by scripts/precision.py: params.yaml, the file's base and {'env': {'image_size': 224}, 'encoder': {'image_size': 224}, 'methods': {'vggt_dp': {'prune_ratio': 0.875}}}; budgets from results/ten-task/budget/budget.json.
+# Completed on 2026-12-23 with the keys the params loader then filled in from its own defaults: methods.vggt_dp.patch_pool, methods.vggt_dp.position_embed, methods.dp3.normalize_points
 tasks:
   reach-v3:
     train_steps: 1000
@@ -81,6 +82,8 @@ methods:
     proprio_loss_weight: 1.0
     token_norm: center
     pool: mean
+    patch_pool: 1
+    position_embed: false
   dp:
     cameras:
     - corner2
@@ -98,6 +101,7 @@ methods:
     out_dim: 64
     state_feature_dim: 64
     use_rgb: false
+    normalize_points: false
   state:
     feature_dim: 64
 pipeline:

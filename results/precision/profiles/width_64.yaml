@@ -1,4 +1,5 @@
 # Lever 'width_64' of results/precision/levers.yaml, written by scripts/precision.py: params.yaml, the file's base and {'methods': {'vggt_dp': {'width': 64}}}; budgets from results/ten-task/budget/budget.json.
+# Completed on 2026-12-23 with the keys the params loader then filled in from its own defaults: methods.dp3.normalize_points
 tasks:
   reach-v3:
     train_steps: 1000
@@ -100,6 +101,7 @@ methods:
     out_dim: 64
     state_feature_dim: 64
     use_rgb: false
+    normalize_points: false
   state:
     feature_dim: 64
 pipeline:
