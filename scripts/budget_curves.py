@@ -78,8 +78,8 @@ def write_profile(path: Path, budgets: dict[str, int]) -> None:
     parse_params(params)  # a profile that does not load is an error here, not in the campaign
     header = (f"# The ten-task campaign's profile, written by scripts/budget_curves.py from {path.parent}/budget.json:\n"
               f"# params.yaml with each task's train_steps (from the state policy's curve) and {PROFILE}.\n"
-              f"# Run: .venv/bin/python scripts/campaign.py --params {path.as_posix()} --out {path.parent.as_posix()}/cells "
-              f"--work data/ten-task/cells --commit\n")
+              f"# Run: .venv/bin/python scripts/campaign.py run campaigns/ten-task.yaml --commit (campaigns/ten-task.yaml "
+              f"declares the campaign)\n")
     path.write_text(header + yaml.safe_dump(params, sort_keys=False))
 
 

@@ -99,12 +99,16 @@ DEFAULT_METHODS = ["vggt_dp", "state"]  # what a lever is read against; the defa
 def declare(spec: dict, campaign: Path = CAMPAIGN) -> dict:
     """Every lever's profile (profiles/LEVER.yaml) and the campaign of their cells (campaigns/precision.yaml):
     each lever on the three tasks for the methods it can change; a lever of `eval` keys evaluates the default's
-    trained policies (`models_from`) instead of training its own."""
+    trained policies (`models_from`) instead of training its own. A lever's profile already written is kept:
+    it is what its cells ran with (delete it to write it again from today's params.yaml)."""
     budgets = json.loads((ROOT / BUDGETS).read_text())
     profiles, cells = {}, []
     for lever in spec["levers"]:
         profile = FOLDER / "profiles" / f"{lever}.yaml"
-        tasks = write_profile(spec, lever, budgets, ROOT / profile)
+        if (ROOT / profile).exists():
+            tasks = list(yaml.safe_load((ROOT / profile).read_text())["tasks"])
+        else:
+            tasks = write_profile(spec, lever, budgets, ROOT / profile)
         run = ["vggt_dp", "dp", "dp3", "state"] if lever == spec["default"] else DEFAULT_METHODS
         methods = affected(spec, lever, run)
         profiles[lever] = profile.as_posix()

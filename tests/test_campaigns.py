@@ -77,12 +77,12 @@ def _records(root: Path) -> dict:
 
 def _tensors(root: Path) -> dict:
     return {p.relative_to(root).as_posix(): load_policy(p).state_dict()
-            for p in sorted((root / "campaigns" / "tiny" / "work").rglob("policy.pt"))}
+            for p in sorted((root / "campaigns" / "tiny" / "run").rglob("policy.pt"))}
 
 
 def _arrays(root: Path) -> dict:
     out = {}
-    for store in sorted((root / "campaigns" / "tiny" / "work").rglob("*.zarr")):
+    for store in sorted((root / "campaigns" / "tiny" / "run").rglob("*.zarr")):
         group = zarr.open_group(store, mode="r")
         for name, array in group.arrays():
             out[f"{store.relative_to(root)}/{name}"] = np.asarray(array[...])
@@ -109,7 +109,7 @@ def test_a_cell_is_the_main_pipelines_stages_with_the_profile_and_its_own_work_f
     made = stages(campaign)
     train = made["train.tiny.vggt_dp.reach-v3"]
     assert train["cmd"].startswith(f"scripts/stage.sh python stages/train.py --params {PROFILE} --method vggt_dp")
-    assert "--tokens campaigns/tiny/work/tiny/data/tokens/reach-v3.zarr" in train["cmd"]
+    assert "--tokens campaigns/tiny/run/tiny/data/tokens/reach-v3.zarr" in train["cmd"]
     assert "vggtdp/methods/vggt_dp" in train["deps"] and "models/pretrained/cpu-small-geometry.safetensors" in train["deps"]
     assert train["params"] == [{PROFILE: ["policy", "train", "methods.vggt_dp", "tasks.reach-v3", "eval.every_epochs",
                                           "eval.snapshots", "encoder", "augment"]}]
@@ -143,7 +143,7 @@ def test_an_evaluation_of_another_profiles_policies_trains_nothing(declared):
                                     "results": "campaigns/two/{profile}/{method}/{task}.json"}))
     made = stages(load_campaign(spec, declared))
     assert not any(n.startswith("train.replan") or n.startswith("demos.replan") for n in made)
-    assert "--models campaigns/two/work/tiny/models/state/reach-v3" in made["eval.replan.state.reach-v3"]["cmd"]
+    assert "--models campaigns/two/run/tiny/models/state/reach-v3" in made["eval.replan.state.reach-v3"]["cmd"]
 
 
 # ---- running it -----------------------------------------------------------------------------------------------
@@ -212,7 +212,7 @@ def test_on_a_ray_cluster_with_a_node_lost_and_the_driver_killed_the_results_equ
         while lost_stage is None and time.monotonic() < deadline and driver.poll() is None:
             for log in sorted(attempts.glob("train.*.log")) if attempts.is_dir() else []:
                 _, method, task = log.stem.split(".")[1:]
-                seed_dir = root / "campaigns/tiny/work/tiny/models" / method / task / "seed_0"
+                seed_dir = root / "campaigns/tiny/run/tiny/models" / method / task / "seed_0"
                 if (seed_dir / "checkpoint.pt").exists() and not (seed_dir / "policy.pt").exists():
                     node_id = log.read_text().split()[0]
                     lost = next(n for n in nodes if n.node_id == node_id)

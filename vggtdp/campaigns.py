@@ -12,7 +12,7 @@ A campaign is declared in one file, campaigns/<name>.yaml:
 
 `write` turns it into campaigns/<name>/dvc.yaml: the main pipeline's own stage definitions (dvc.yaml's
 demos, tokens, probe, train and eval families, their commands, code deps and param keys) instantiated for
-each cell with `--params <profile>`, their data under campaigns/<name>/work/<profile>/ and their params read
+each cell with `--params <profile>`, their data under campaigns/<name>/run/<profile>/ and their params read
 from the profile, then a `cell` stage per cell that writes its record and the table stages. So `dvc status`
 there names the cells a code or params change made stale, `dvc repro` runs the campaign on one machine and
 a finished cell is never recomputed unless DVC says it is stale. `run_on_ray` runs the same stages as Ray
@@ -83,7 +83,7 @@ class Campaign:
         return self.folder / "dvc.yaml"
 
     def work(self, profile: str) -> str:
-        return (self.folder / "work" / profile).as_posix()
+        return (self.folder / "run" / profile).as_posix()
 
     def record(self, cell: Cell) -> str:
         return self.results.format(profile=cell.profile, method=cell.method, task=cell.task)
@@ -244,7 +244,7 @@ def write_dvc_yaml(campaign: Campaign, root: Path = ROOT) -> Path:
               f"# Each stage runs from the project root (wdir); paths are relative to it.\n")
     path.parent.mkdir(parents=True, exist_ok=True)
     write_text_atomic(path, header + yaml.safe_dump(body, sort_keys=False, width=120))
-    (path.parent / ".gitignore").write_text("/work/\n")  # the cells' stores and models: DVC's cache, not git
+    (path.parent / ".gitignore").write_text("/run/\n")  # the cells' stores and models: DVC's cache, not git
     return path
 
 
