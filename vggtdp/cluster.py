@@ -42,7 +42,7 @@ def resources(name: str, params: Params) -> dict:
 
 
 # what a stage's command takes from the driver's environment: its Python (PATH), its MLflow store, its runner
-PASSED_ENV = ("PATH", "MLFLOW_TRACKING_URI", "VGGTDP_RUNNER", "VGGTDP_DEBUG", "MUJOCO_GL", "PYOPENGL_PLATFORM")
+PASSED_ENV = ("PATH", "PYTHONPATH", "MLFLOW_TRACKING_URI", "VGGTDP_RUNNER", "VGGTDP_DEBUG", "MUJOCO_GL", "PYOPENGL_PLATFORM")
 
 
 @ray.remote
