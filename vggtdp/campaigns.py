@@ -244,7 +244,8 @@ def write_dvc_yaml(campaign: Campaign, root: Path = ROOT) -> Path:
               f"# Each stage runs from the project root (wdir); paths are relative to it.\n")
     path.parent.mkdir(parents=True, exist_ok=True)
     write_text_atomic(path, header + yaml.safe_dump(body, sort_keys=False, width=120))
-    (path.parent / ".gitignore").write_text("/run/\n")  # the cells' stores and models: DVC's cache, not git
+    # the cells' stores and models (DVC's cache keeps them) and the Ray driver's attempt logs: not git's
+    (path.parent / ".gitignore").write_text("/run/\n/.ray-attempts/\n")
     return path
 
 
