@@ -29,6 +29,7 @@ def main() -> int:
         parser.error("eval.diagnostics probes the policy's condition on the probe stage's first frames: pass --probe")
     frames = dict(np.load(args.probe)) if params.eval.diagnostics else None
     shutil.rmtree(videos, ignore_errors=True)  # the GIFs of this evaluation only
+    videos.mkdir(parents=True)  # a DVC output even when eval.video_episodes is 0 (then empty)
     name = methods.get(args.method).stage("eval", args.task)
 
     import mlflow

@@ -119,7 +119,7 @@ def run_on_ray(campaign: Campaign, *, root: Path = ROOT, address: str | None = N
 
 
 def _finish(root, campaign, name, result, todo, results, log, on_stage_done) -> None:
-    dvc(root, "commit", "-f", "-q", f"{campaign.dvc_yaml.as_posix()}:{name}")  # the driver alone writes DVC state
+    dvc(root, "commit", "-f", f"{campaign.dvc_yaml.as_posix()}:{name}")  # the driver alone writes DVC state
     todo.discard(name)
     results[name] = result
     log(f"campaign {campaign.name}: {name} done on {result['node']}"
