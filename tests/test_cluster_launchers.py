@@ -15,6 +15,13 @@ from tests.conftest import PROJECT_ROOT
 from tests.test_campaigns import PROFILE, _copy, _env
 
 
+def _host_ip() -> str:
+    """This machine's address on its network (Ray turns a loopback bootstrap address into it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.connect(("192.0.2.1", 9))  # no packet is sent: this picks the interface a route would use
+        return s.getsockname()[0]
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -28,13 +35,13 @@ def test_the_slurm_script_runs_a_campaign_on_the_ray_cluster_it_starts(tmp_path)
         "profiles": {"tiny": PROFILE}, "cells": [{"profile": "tiny", "methods": ["state"], "tasks": ["reach-v3"]}],
         "results": "campaigns/one-results/{method}/{task}.json"}))
     env = {**_env(), "SLURM_JOB_NODELIST": "localhost", "SLURM_JOB_NUM_NODES": "1", "SLURM_CPUS_PER_TASK": "2",
-           "SLURM_SUBMIT_DIR": str(root), "VGGTDP_SRUN": "env", "VGGTDP_SRUN_ARGS": " ", "VGGTDP_HEAD_IP": "127.0.0.1",
+           "SLURM_SUBMIT_DIR": str(root), "VGGTDP_SRUN": "env", "VGGTDP_SRUN_ARGS": " ", "VGGTDP_HEAD_IP": _host_ip(),
            "VGGTDP_VENV": str(Path(sys.executable).parent.parent), "VGGTDP_RAY_PORT": str(_free_port()),
-           "VGGTDP_MLFLOW_PORT": str(_free_port()), "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+           "VGGTDP_MLFLOW_PORT": str(_free_port())}
     done = subprocess.run(["bash", "scripts/cluster/slurm.sbatch", "campaigns/one.yaml"], cwd=root, env=env,
                           capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-    assert "head localhost (127.0.0.1), 1 nodes of 2 CPUs and 0 GPUs" in done.stdout
+    assert f"head localhost ({env['VGGTDP_HEAD_IP']}), 1 nodes of 2 CPUs and 0 GPUs" in done.stdout
     record = json.loads((root / "campaigns" / "one-results" / "state" / "reach-v3.json").read_text())
     assert record["episodes"] == 2
     assert record["episode_table"], "the eval run's table, read back from the MLflow server the script started"

@@ -29,6 +29,7 @@ export MLFLOW_TRACKING_URI=${MLFLOW_TRACKING_URI:-http://$HEAD_IP:$MLFLOW_PORT}
 
 echo "campaign $CAMPAIGN: head $HEAD ($HEAD_IP), ${SLURM_JOB_NUM_NODES:-1} nodes of $CPUS CPUs and $GPUS GPUs"
 "$VENV/bin/mlflow" server --backend-store-uri "sqlite:///$PWD/mlflow.db" --host "$HEAD_IP" --port "$MLFLOW_PORT" \
+    --allowed-hosts "$HEAD_IP:$MLFLOW_PORT,$HEAD_IP,${HEAD}:$MLFLOW_PORT,localhost:$MLFLOW_PORT" \
     > "mlflow-server.$$.log" 2>&1 &
 MLFLOW_PID=$!
 "$VENV/bin/ray" start --head --node-ip-address "$HEAD_IP" --port "$RAY_PORT" --num-cpus 0 --num-gpus 0 \
@@ -43,9 +44,14 @@ cleanup() {
   kill "$WORKERS_PID" "$MLFLOW_PID" 2> /dev/null || true
 }
 trap cleanup EXIT
+joined=no
 for _ in $(seq 60); do  # the workers register with the head
-  "$VENV/bin/python" -c "import ray, sys; ray.init(address='$RAY_ADDRESS', log_to_driver=False); \
-sys.exit(0 if ray.cluster_resources().get('CPU', 0) > 0 else 1)" 2> /dev/null && break
+  if "$VENV/bin/python" -c "import ray, sys; ray.init(address='$RAY_ADDRESS', log_to_driver=False); \
+sys.exit(0 if ray.cluster_resources().get('CPU', 0) > 0 else 1)" 2> /dev/null; then joined=yes; break; fi
   sleep 2
 done
+if [ "$joined" != yes ]; then
+  echo "slurm.sbatch: no Ray worker joined the head at $RAY_ADDRESS in 120 s; see ray-workers.$$.log" >&2
+  exit 1
+fi
 "$VENV/bin/python" scripts/campaign.py run "$CAMPAIGN" --ray --address "$RAY_ADDRESS" "$@"
