@@ -53,12 +53,12 @@ def test_a_method_in_the_wrong_stage_family_is_named(toy_method):
 
     with pytest.raises(ConfigError, match=r"`pipeline.token_methods` = 'gripper_only'.*does not read the token store: "
                                           r"list it under pipeline.demo_methods"):
-        _params({**SMALL, "methods": {toy_method: {}}, "pipeline": {"token_methods": [toy_method], "demo_methods": []},
+        _params({**SMALL, "methods": {toy_method: {"feature_dim": 8}}, "pipeline": {"token_methods": [toy_method], "demo_methods": []},
                  "viewpoint": {"task": "reach-v3", "method": toy_method}})
 
 
 def test_a_method_configured_but_in_no_stage_family_does_not_run(toy_method):
-    params = _params({**SMALL, "methods": {toy_method: {}, "state": {}},
+    params = _params({**SMALL, "methods": {toy_method: {"feature_dim": 8}, "state": {}},
                       "pipeline": {"token_methods": [], "demo_methods": ["state"]},
                       "viewpoint": {"task": "reach-v3", "method": "state"}})
     assert params.run_methods == ["state"] and params.method(toy_method).feature_dim == 8
