@@ -342,7 +342,8 @@ def _no_scratch(root: Path) -> None:
     assert not leftovers, leftovers
 
 
-def test_evaluation_killed_anywhere_then_rerun_equals_an_uninterrupted_run(tmp_path):
+def test_evaluation_killed_anywhere_then_rerun_equals_an_uninterrupted_run(tmp_path, monkeypatch):
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)  # an earlier test's store, exported by MLflow
     params, demos, models = _tiny_evaluation(tmp_path)
     server = _EvalServer(tmp_path, params, demos, models)
     try:

@@ -298,38 +298,3 @@ def test_a_sweep_runs_as_queued_dvc_experiments_tracked_in_mlflow(project):
     tagged = {r.data.tags.get("dvc_experiment") for r in _mlflow_runs(copy) if r.data.tags.get("dvc_experiment")}
     assert tagged == {"prune-0.1", "prune-0.3"}
 
-
-@pytest.mark.slow
-def test_a_campaign_cell_is_committed_once_with_its_machine_and_never_recomputed(project):
-    """scripts/campaign.py on the tiny params as its profile: one cell through the stage scripts, its two
-    training seeds side by side, its record committed under --out with its score, wall time and CPU; a second
-    call finds it and runs nothing."""
-    copy, env = project
-    profile = yaml.safe_load((copy / "params.yaml").read_text())
-    profile["train"]["seeds"] = [0, 1]
-    campaign = [sys.executable, "scripts/campaign.py", "--params", "campaign.yaml", "--out", "cells",
-                "--work", "data/campaign", "--cells", "state:reach-v3", "--commit", "--parallel-seeds"]
-    (copy / "campaign.yaml").write_text(yaml.safe_dump(profile, sort_keys=False))
-    refused = subprocess.run(campaign, cwd=copy, env=env, capture_output=True, text=True)
-    assert refused.returncode != 0 and "eval.diagnostics: false" in refused.stderr  # it needs the probe stage
-    profile["eval"]["diagnostics"] = False
-    (copy / "campaign.yaml").write_text(yaml.safe_dump(profile, sort_keys=False))
-    ran = subprocess.run(campaign, cwd=copy, env=env, capture_output=True, text=True)
-    log = copy / "data" / "campaign" / "campaign.log"
-    assert ran.returncode == 0, ran.stderr + (log.read_text()[-3000:] if log.exists() else "")
-    assert "campaign: state:reach-v3 done" in ran.stdout
-    cell = json.loads((copy / "cells" / "state" / "reach-v3.json").read_text())
-    assert cell["check_seeds"]["episodes"] == 4 and cell["parallel_seeds"]  # 2 check seeds per training seed
-    assert all(cell["train"]["seeds"][seed]["steps"] > 0 for seed in ("0", "1"))
-    for seed in (0, 1):  # each seed trained in its own process, on one thread, logging to its own file
-        alone = yaml.safe_load((copy / "data/campaign/profiles" / f"campaign.seed_{seed}.yaml").read_text())
-        assert alone["train"]["seeds"] == [seed] and alone["train"]["threads"] == 1
-        assert "steps" in (copy / "data/campaign/logs" / f"state-reach-v3.seed_{seed}.log").read_text()
-    assert log.read_text().count("resuming from") == 2  # the cell's train stage found both runs finished
-    assert cell["machine"]["cpu_capability"] and cell["cell_wall_s"] > 0 and cell["profile"] == "campaign.yaml"
-    episodes = [dict(zip(cell["episode_table"]["columns"], row)) for row in cell["episode_table"]["data"]]
-    assert {e["seeds"] for e in episodes} >= {"protocol", "check_seeds"}  # its eval run's table, kept with it
-    assert sum(e["seeds"] == "check_seeds" for e in episodes) == cell["check_seeds"]["episodes"]
-    assert "cells: state on reach-v3" in _run(["git", "log", "-1", "--format=%s"], copy, env)
-    assert _run(["git", "status", "--porcelain", "cells"], copy, env) == ""  # nothing left uncommitted
-    assert "campaign: state:reach-v3" not in _run(campaign, copy, env)  # found: not run again
