@@ -98,10 +98,11 @@ def run_on_ray(campaign: Campaign, *, root: Path = ROOT, address: str | None = N
                 continue
             params = campaign.params[name.split(".")[1]]
             asks = resources(name, params)
-            if asks["num_cpus"] > _largest_node_cpus() and name not in warned:
+            largest = _largest_node_cpus() if name not in warned else 0
+            if asks["num_cpus"] > largest and name not in warned:
                 warned.add(name)
                 log(f"campaign {campaign.name}: {name} asks for {asks['num_cpus']} CPUs and the largest node has "
-                    f"{_largest_node_cpus():g}: it stays pending until a node that large joins")
+                    f"{largest:g}: it stays pending until a node that large joins")
             ref = run_stage.options(max_retries=max_retries, **asks).remote(
                 name, all_stages[name]["cmd"], str(root), attempts, env)
             running[ref] = name

@@ -5,25 +5,10 @@ import re
 import pytest
 import zarr
 
+from tests.data.test_token_store import PixelEncoder  # the stand-in encoder those tests use
 from tests.training.tiny_run import demos, rewrite, tiny_data
 from vggtdp.data.demo_store import DemoStoreError, demo_identity, open_demo_store
 from vggtdp.data.token_store import TokenStoreError, precompute_tokens
-
-
-class PixelEncoder:
-    """Stands in for the frozen encoder: a frame's first 24 pixel values as its tokens."""
-
-    num_tokens, token_dim, weights = 3, 8, "random-seed-0"
-
-    def fingerprint(self):
-        return {"pixels": 24}
-
-    def fingerprint_hash(self):
-        return "pixels24"
-
-    def encode_for_storage(self, frames, dtype):
-        b, v = frames.shape[:2]
-        return frames.reshape(b, v, -1)[..., :24].reshape(b, v, 3, 8).to(dtype)
 
 
 def _tokens(demos_path, out):
