@@ -305,6 +305,7 @@ stages:
       - vggtdp/policies/__init__.py
       - vggtdp/policies/diffusion.py
       - vggtdp/policies/encoders.py
+      - vggtdp/policies/lookup.py
       - vggtdp/policies/normalizer.py
       - vggtdp/policies/unet.py
       - vggtdp/pretraining/__init__.py
@@ -372,6 +373,7 @@ stages:
       - vggtdp/policies/__init__.py
       - vggtdp/policies/diffusion.py
       - vggtdp/policies/encoders.py
+      - vggtdp/policies/lookup.py
       - vggtdp/policies/normalizer.py
       - vggtdp/policies/unet.py
       - vggtdp/pretraining/__init__.py
@@ -438,6 +440,7 @@ stages:
       - vggtdp/policies/__init__.py
       - vggtdp/policies/diffusion.py
       - vggtdp/policies/encoders.py
+      - vggtdp/policies/lookup.py
       - vggtdp/policies/normalizer.py
       - vggtdp/policies/unet.py
       - vggtdp/pretraining/__init__.py

@@ -107,6 +107,14 @@ methods:                     # a method = an observation encoder and its setting
     normalize_points: false  # min-max normalise the points per coordinate, as DP3's code does
   state:                     # the ceiling: MetaWorld's full 39-d state (object and goal positions included),
     feature_dim: 64          # same U-Net, trainer and evaluator; a visual method should approach it
+  vinn:                      # no training: the k nearest demo frames' chunks by pooled tokens (the lookup reference)
+    k: 5
+    distance: euclidean      # or cosine, on features standardised over the demo frames
+    temperature: 1.0         # weights softmax(-distance / temperature), VINN's
+  vinn_state:                # the same lookup on the 39-d state
+    k: 5
+    distance: euclidean
+    temperature: 1.0
 
 pipeline:                    # the methods that run, by the stage family that reads what they read (a method
                              # under `methods` in neither list is configured but not run, as DP3 in the CPU default)
@@ -142,6 +150,7 @@ eval:                        # the paper's protocol (every 200 epochs, 20 episod
   top_k: 1                   # paper: the mean of the 5 best snapshots
   n_envs: 2                  # parallel env processes
   seed: 100000               # evaluation episode seeds, disjoint from the demo seeds
+  fresh_seeds: false         # true: each snapshot on its own seeds (the paper's unseeded env; needs snapshots)
   demo_episodes: 10          # the best snapshot also replays this many of its demo seeds (0: off) ...
   check_episodes: 50         # ... and this many check seeds from check_seed, on which nothing was chosen
   check_seed: 200000

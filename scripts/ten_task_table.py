@@ -12,6 +12,8 @@ read cell by cell); how far each cell's failing check-seed
 episodes got (the eval stage's phase table: near the object, grasped, the object moved, the final distance of
 object, or hand, to the goal). Reads nothing but the cells (and the
 paper's numbers in vggtdp/report/paper_results.json), so the table can be rebuilt from what is committed.
+The lookup references (VINN on tokens and on the state, `LOOKUPS`) get a table of their own: which learned
+methods lie above VINN outside the intervals.
 """
 
 from __future__ import annotations
@@ -29,6 +31,8 @@ from vggtdp.outputs import save_figure  # noqa: E402
 from vggtdp.report.results import PAPER, method_label  # noqa: E402
 
 METHODS = ("vggt_dp", "dp", "dp3", "state")  # params.yaml's names, in the table's column order
+# the memorisation references (no training: the nearest demo frames' chunks), beside the table, not in it
+LOOKUPS = ("vinn", "vinn_state")
 
 
 _SHARE, _CM = (lambda v: f"{100 * v:.0f} %"), (lambda v: f"{v:g}")
@@ -66,16 +70,20 @@ def _phase_rows(result: dict) -> list[str]:
 def table(folder: Path) -> dict:
     tasks = {}
     for task in PAPER_TASKS:
-        cells = {m: cell(json.loads(p.read_text())) for m in METHODS if (p := folder / "cells" / m / f"{task}.json").exists()}
+        cells = {m: cell(json.loads(p.read_text())) for m in METHODS + LOOKUPS
+                 if (p := folder / "cells" / m / f"{task}.json").exists()}
         if cells:
             tasks[task] = cells
-    complete = [t for t in tasks if set(tasks[t]) == set(METHODS)]
+    complete = [t for t in tasks if set(METHODS) <= set(tasks[t])]
     average = {m: round(100 * sum(tasks[t][m]["successes"] / tasks[t][m]["episodes"] for t in complete) / len(complete), 1)
                if complete else None for m in METHODS}
     pooled = {m: _pooled([tasks[t][m] for t in complete]) for m in METHODS} if complete else {}
+    lookups = {m: [t for t in tasks if m in tasks[t]] for m in LOOKUPS}
     return {"tasks": tasks, "average_over_complete_tasks": average, "pooled_over_complete_tasks": pooled,
             "complete_tasks": complete,
-            "cells_done": sum(len(c) for c in tasks.values()), "cells_total": len(PAPER_TASKS) * len(METHODS)}
+            "cells_done": sum(m in c for c in tasks.values() for m in METHODS), "cells_total": len(PAPER_TASKS) * len(METHODS),
+            "lookup_tasks": lookups,
+            "lookup_pooled": {m: _pooled([tasks[t][m] for t in ts]) for m, ts in lookups.items() if ts}}
 
 
 def _pooled(cells: list[dict]) -> dict:
@@ -115,6 +123,38 @@ def reading(result: dict) -> list[str]:
     return lines
 
 
+def lookup_section(result: dict) -> list[str]:
+    """The lookup references per task, and which learned methods lie above VINN (tokens) outside the intervals:
+    a visual policy that only recalls its demos scores what the lookup scores."""
+    done = [t for t in result["tasks"] if any(m in result["tasks"][t] for m in LOOKUPS)]
+    if not done:
+        return []
+    lines = ["## The lookup references", "",
+             "VINN (Pari et al. 2021): no training; the action chunk is the softmax(-distance) weighted mean of the "
+             "5 nearest demo frames' chunks, by the frozen encoder's pooled tokens (VINN (tokens)) or by the 39-d "
+             "state (VINN (state)), features standardised over the demo frames (vggtdp/methods/vinn). Same check "
+             "seeds and protocol as the table.", "",
+             "| task | " + " | ".join(method_label(m) for m in LOOKUPS) + " | learned methods above VINN (tokens) outside "
+             "the intervals | inside or below |", "|---|" + "---|" * len(LOOKUPS) + "---|---|"]
+    for task in done:
+        cells = result["tasks"][task]
+        row = [task] + [("not run" if (c := cells.get(m)) is None else
+                         f"{c['successes']}/{c['episodes']} {100 * _rate(c):.0f} % [{100 * c['ci95'][0]:.0f}-"
+                         f"{100 * c['ci95'][1]:.0f}]") for m in LOOKUPS]
+        base = cells.get("vinn")
+        learned = [m for m in METHODS if m in cells]
+        above = [m for m in learned if base and not intervals_overlap(cells[m]["ci95"], base["ci95"])
+                 and _rate(cells[m]) > _rate(base)]
+        row += [", ".join(method_label(m) for m in above) or ("none" if base else "-"),
+                ", ".join(method_label(m) for m in learned if m not in above) if base else "-"]
+        lines.append("| " + " | ".join(row) + " |")
+    pooled = result["lookup_pooled"]
+    lines += ["", "Pooled over the tasks each has run: " + "; ".join(
+        f"{method_label(m)} {p['successes']}/{p['episodes']} [{100 * p['ci95'][0]:.0f}-{100 * p['ci95'][1]:.0f}] "
+        f"on {len(result['lookup_tasks'][m])} tasks" for m, p in pooled.items()) + ".", ""]
+    return lines
+
+
 def _apart(cells: dict) -> list[str]:
     """Pairs outside each other's 95 % intervals, the higher first."""
     names, out = sorted(cells), []
@@ -145,7 +185,7 @@ def markdown(result: dict) -> str:
                        f"[{100 * c['ci95'][0]:.0f}-{100 * c['ci95'][1]:.0f}] ({100 * c['protocol_mean']:.0f})")
             paper = PAPER["success"].get(task, {}).get(m)
             row.append("-" if paper is None else f"{paper[0]:g} ± {paper[1]:g}")
-        row.append("; ".join(_apart(cells)) or "none")
+        row.append("; ".join(_apart({m: c for m, c in cells.items() if m in METHODS})) or "none")
         lines.append("| " + " | ".join(row) + " |")
     pooled = result["pooled_over_complete_tasks"]
     average = ("none yet" if not result["complete_tasks"] else
@@ -156,6 +196,7 @@ def markdown(result: dict) -> str:
               f"their check-seed episodes pooled, 95 % Wilson interval: {average}"
               + f" (the paper's over ten: {', '.join(f'{method_label(m)} {v}' for m, v in PAPER['average'].items())}).",
               "", *reading(result), "Commits and wall times per cell: results.json.", "", "![success](success.png)", ""]
+    lines += lookup_section(result)
     phases = _phase_rows(result)
     if phases:
         lines += ["## How far the failing episodes got", "",
@@ -175,25 +216,26 @@ def figure(result: dict, path: Path) -> None:
 
     tasks = list(result["tasks"]) or ["(none yet)"]
     fig, ax = plt.subplots(figsize=(max(6, 1.4 * len(tasks)), 3.6))
-    width = 0.8 / len(METHODS)
-    for i, m in enumerate(METHODS):
+    shown = list(METHODS) + [m for m in LOOKUPS if result.get("lookup_tasks", {}).get(m)]
+    width = 0.8 / len(shown)
+    for i, m in enumerate(shown):
         xs, rates, errs = [], [], [[], []]
         for j, task in enumerate(result["tasks"]):
             c = result["tasks"][task].get(m)
             if c is None:
                 continue
             rate = c["successes"] / c["episodes"]
-            xs.append(j + (i - (len(METHODS) - 1) / 2) * width)
+            xs.append(j + (i - (len(shown) - 1) / 2) * width)
             rates.append(100 * rate)
             errs[0].append(100 * (rate - c["ci95"][0]))
             errs[1].append(100 * (c["ci95"][1] - rate))
-        ax.bar(xs, rates, width, yerr=errs, capsize=2, label=method_label(m))
+        ax.bar(xs, rates, width, yerr=errs, capsize=2, label=method_label(m), hatch="//" if m in LOOKUPS else None)
     ax.set_xticks(range(len(tasks)), [t.removesuffix("-v3") for t in tasks], rotation=20, fontsize=8)
     ax.set_ylabel("success on check seeds (%)")
     ax.set_ylim(0, 100)
     ax.set_title(f"Ten-task table at CPU scale ({result['cells_done']}/{result['cells_total']} cells), 95 % intervals",
                  fontsize=9)
-    ax.legend(fontsize=7, ncol=len(METHODS))
+    ax.legend(fontsize=7, ncol=len(shown))
     save_figure(fig, path)
 
 

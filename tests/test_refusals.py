@@ -116,7 +116,7 @@ def test_the_traceback_is_there_under_the_debug_flag():
 def test_a_method_not_under_methods_is_refused_naming_the_method_folders():
     result = _stage(*[a if a != "state" else "nope" for a in TRAIN], "--task", "disassemble-v3")
     assert result.returncode == 1 and "Traceback" not in result.stderr
-    assert "`methods.nope` = 'nope' is invalid: unknown method; choose from ['dp', 'dp3', 'state', 'vggt_dp']" \
+    assert "`methods.nope` = 'nope' is invalid: unknown method; choose from ['dp', 'dp3', 'state', 'vggt_dp', 'vinn', 'vinn_state']" \
         in result.stderr
 
 

@@ -75,3 +75,28 @@ def test_the_reading_ranks_the_methods_and_counts_the_tasks_each_pair_is_apart_o
     assert ("- VGGT-DP against DP3: above outside the intervals on 1 of 2 tasks (reach-v3), below outside them on 0 "
             "(none); ahead on the point estimate on 1.") in lines
     assert "- VGGT-DP > DP3 > DP on the point estimates on 1 of 2 tasks (reach-v3)." in lines
+
+
+def _record(successes, episodes=50, steps=1000):
+    return {"check_seeds": {"successes": successes, "episodes": episodes, "ci95": script_interval(successes, episodes)},
+            "train": {"seeds": {"0": {"steps": steps}}}, "success_mean": 0.3, "commit": "abc1234", "cell_wall_s": 60}
+
+
+def script_interval(successes, episodes):
+    from vggtdp.evaluation.protocol import wilson_interval
+    return wilson_interval(successes, episodes)
+
+
+def test_the_lookup_references_sit_beside_the_table_in_the_methods_schema(tmp_path):
+    script = _script()
+    for method, successes in {"vggt_dp": 30, "dp": 5, "dp3": 10, "state": 40, "vinn": 8, "vinn_state": 35}.items():
+        path = tmp_path / "cells" / method / "reach-v3.json"
+        path.parent.mkdir(parents=True)
+        path.write_text(json.dumps(_record(successes, steps=0 if method.startswith("vinn") else 1000)))
+    result = script.table(tmp_path)
+    assert result["complete_tasks"] == ["reach-v3"] and result["cells_done"] == 4  # the learned methods' cells
+    assert set(result["tasks"]["reach-v3"]["vinn"]) == set(result["tasks"]["reach-v3"]["dp"])
+    assert result["lookup_tasks"] == {"vinn": ["reach-v3"], "vinn_state": ["reach-v3"]}
+    row = next(line for line in script.markdown(result).splitlines() if line.startswith("| reach-v3 | 8/50"))
+    # VGGT-DP (30/50) and the state policy (40/50) lie above the lookup's 8/50 outside the intervals; DP, DP3 do not
+    assert row.endswith("| VGGT-DP, state (39-d) | DP, DP3 |")

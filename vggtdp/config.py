@@ -447,6 +447,10 @@ class EvalConfig:
     top_k: int = 5
     n_envs: int = 2  # parallel env processes (one GL context each)
     seed: int = 100_000  # episode seeds seed .. seed + n_episodes - 1, disjoint from the demo seeds
+    # each snapshot on its own episodes: the j-th (by epoch) on seed + j * n_episodes ..., as the paper's public
+    # code, whose environment ignores the seed, draws new goals at every evaluation (so its top-k is a maximum
+    # over noisy draws); false: every snapshot on the same seeds
+    fresh_seeds: bool = False
     # Beside the protocol, the best snapshot of each training seed is also rolled out from the first
     # `demo_episodes` demo seeds (does it replay what it was shown?) and from `check_episodes` seeds
     # check_seed ... that no choice was made on (does it generalise, or was the snapshot picked by luck?).
@@ -475,6 +479,20 @@ class EvalConfig:
         for name in ("demo_episodes", "check_episodes", "video_episodes", "seed", "check_seed"):
             _at_least(f"eval.{name}", getattr(self, name), 0)
         _check_device("eval.device", self.device)
+        if self.fresh_seeds:
+            _check(self.snapshots is not None, "eval.fresh_seeds", self.fresh_seeds,
+                   "needs eval.snapshots (a count of snapshots, so that their seeds are known before training)")
+
+    def snapshot_seeds(self, index: int) -> list[int]:
+        """The protocol's episode seeds of the index-th snapshot (by epoch) of a training seed: its own with
+        fresh_seeds, else the same for every snapshot."""
+        first = self.seed + (index * self.n_episodes if self.fresh_seeds else 0)
+        return list(range(first, first + self.n_episodes))
+
+    @property
+    def protocol_seeds(self) -> range:
+        """Every seed the protocol's snapshots are rolled out on."""
+        return range(self.seed, self.seed + self.n_episodes * (self.snapshots if self.fresh_seeds else 1))
         _check(not set(range(self.seed, self.seed + self.n_episodes))
                & set(range(self.check_seed, self.check_seed + self.check_episodes)),
                "eval.check_seed", self.check_seed, "check seeds must differ from the evaluation seeds")

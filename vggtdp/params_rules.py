@@ -58,10 +58,15 @@ def check_params(params) -> None:
         _check(params.eval.demo_episodes <= demos.n_episodes, "eval.demo_episodes", params.eval.demo_episodes,
                f"must be <= {task}'s demos ({demos.n_episodes})")
         demo_seeds = range(demos.seed, demos.seed + demos.max_attempts)
-        overlap = set(demo_seeds) & set(range(params.eval.seed, params.eval.seed + max(params.eval.n_episodes,
-                                                                                  params.viewpoint.n_episodes)))
+        protocol = range(params.eval.seed, params.eval.seed + max(len(params.eval.protocol_seeds),
+                                                                 params.viewpoint.n_episodes))
+        overlap = set(demo_seeds) & set(protocol)
         _check(not overlap, "eval.seed", params.eval.seed,
                f"evaluation seeds must differ from {task}'s demo seeds {demo_seeds.start}..{demo_seeds.stop - 1}")
+        _check(not set(protocol) & set(range(params.eval.check_seed, params.eval.check_seed + params.eval.check_episodes)),
+               "eval.check_seed", params.eval.check_seed,
+               f"check seeds must differ from the protocol's {protocol.start}..{protocol.stop - 1} (eval.seed, "
+               f"eval.n_episodes{', eval.snapshots, eval.fresh_seeds' if params.eval.fresh_seeds else ''})")
         for name, first, count in (("eval.check_seed", params.eval.check_seed, params.eval.check_episodes),
                                    ("diagnose.seed", params.diagnose.seed, params.diagnose.n_episodes)):
             _check(not set(demo_seeds) & set(range(first, first + count)), name, first,

@@ -5,6 +5,7 @@
 #   .venv/bin/python scripts/campaign.py --params results/ten-task/budget-params.yaml \
 #       --out results/ten-task/budget --work data/ten-task/budget --commit
 # Completed on 2026-12-23 with the keys the params loader then filled in from its own defaults: eval.n_action_steps
+# Completed on 2026-12-24 with eval.fresh_seeds: false (every snapshot on the same seeds, as before the key existed)
 tasks:
   disassemble-v3:
     train_steps: 3000
@@ -123,6 +124,7 @@ eval:
   top_k: 5
   n_envs: 2
   seed: 400000
+  fresh_seeds: false
   demo_episodes: 0
   check_episodes: 0
   check_seed: 200000

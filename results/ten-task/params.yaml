@@ -2,6 +2,7 @@
 # params.yaml with each task's train_steps (from the state policy's curve) and {'eval': {'snapshots': 5, 'top_k': 5, 'demo_episodes': 0, 'check_episodes': 50, 'diagnostics': False, 'video_episodes': 0}, 'train': {'threads': 1}}.
 # Run: .venv/bin/python scripts/campaign.py run campaigns/ten-task.yaml --commit (campaigns/ten-task.yaml declares the campaign)
 # Completed on 2026-12-23 with the keys the params loader then filled in from its own defaults: methods.vggt_dp.patch_pool, methods.vggt_dp.position_embed, methods.dp3.normalize_points
+# Completed on 2026-12-24 with eval.fresh_seeds: false (every snapshot on the same seeds, as before the key existed)
 tasks:
   disassemble-v3:
     train_steps: 1000
@@ -154,6 +155,7 @@ eval:
   top_k: 5
   n_envs: 2
   seed: 100000
+  fresh_seeds: false
   demo_episodes: 0
   check_episodes: 50
   check_seed: 200000

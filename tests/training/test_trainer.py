@@ -200,13 +200,14 @@ def test_two_process_torchrun_completes_on_cpu(synthetic_task, tmp_path):
 def test_every_method_trains_and_reloads_through_the_one_trainer(synthetic_task, tmp_path, method):
     demos_path, tokens_path = synthetic_task
     params = _params({**SMALL, "env": {"cameras": ["corner2"], "image_size": 28},
-                           "methods": {**SMALL["methods"], "dp": {"widths": [8, 16]}, "dp3": {}, "state": {}},
+                           "methods": {**SMALL["methods"], "dp": {"widths": [8, 16]}, "dp3": {}, "state": {}, "vinn": {},
+                                       "vinn_state": {}},
                            "train": {**SMALL["train"], "epochs": 1}})
     p, spec = params.policy, methods.get(method)
     data = WindowDataset(open_demo_store(demos_path), spec.obs_keys, horizon=p.horizon, n_obs_steps=p.n_obs_steps,
                          n_action_steps=p.n_action_steps, tokens_path=tokens_path, cameras=spec.cameras(params))
     policy = build_policy(method, params, data)
-    assert policy.obs_encoder.name == method
+    assert policy.method == method
     train_policy(policy, data, params.train, tmp_path, data_identity={}, progress=False)
     reloaded = load_policy(tmp_path / FINAL_POLICY)
     action = reloaded.predict_action(data.batch(torch.arange(3))["obs"])["action"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 import imageio.v3 as iio
@@ -48,11 +49,20 @@ def require_same_encoder(policy: DiffusionPolicy, encoder: FrozenVGGTEncoder, ch
 
 def require_policy_for(policy: DiffusionPolicy, method: str, task: str, checkpoint: Path) -> None:
     """The policy at `checkpoint` was trained for `method` on `task` (its file records both)."""
-    learned = policy.obs_encoder.name
+    learned = policy.method
     trained_task = policy.provenance.get("data", {}).get("task")  # absent in policies saved before it was recorded
     if learned != method or trained_task not in (None, task):
         raise PolicyMismatch(f"{checkpoint} is a {learned} policy trained on {trained_task or 'an unrecorded task'}, "
                              f"but this evaluation is of {method} on {task}: pass --models models/{method}/{task}")
+
+
+def weights_digest(policy) -> str:
+    """What the policy computes from: its state_dict's bytes (VINN's snapshots are one policy, saved each time)."""
+    digest = hashlib.sha256()
+    for name, value in sorted(policy.state_dict().items()):
+        digest.update(name.encode())
+        digest.update(value.detach().cpu().contiguous().numpy().tobytes())
+    return digest.hexdigest()
 
 
 def snapshot_epochs(seed_dir: Path) -> dict[int, Path]:
@@ -150,24 +160,34 @@ def run_protocol(params: Params, method: str, task: str, *, models: Path, demos,
     condition probe; `log_episodes` gets each evaluation's `episode_rows`. Returns the eval JSON."""
     cfg, p, spec = params.eval, params.policy, methods.get(method)
     snapshots = {seed: snapshot_epochs(models / f"seed_{seed}") for seed in params.train.seeds}
+    digests = {}  # snapshots of equal weights on equal seeds are rolled out once (the rollout is seeded)
     for by_epoch in snapshots.values():  # every file loads and is this method's on this task, before any rollout
         for path in by_epoch.values():
-            require_policy_for(load_policy(path), method, task, path)
+            policy = load_policy(path)
+            require_policy_for(policy, method, task, path)
+            digests[path] = weights_digest(policy)
+    if cfg.fresh_seeds and (more := max(len(e) for e in snapshots.values())) > cfg.snapshots:
+        raise ValueError(f"{models} has {more} snapshots per training seed but eval.snapshots is {cfg.snapshots}: "
+                         f"fresh seeds beyond them would reach other seed sets; rerun its train stage")
     demo_seeds = demos["meta/episode_seeds"][:].tolist()
     other_seeds = {"demo_seeds": demo_seeds[:cfg.demo_episodes],
                    "check_seeds": list(range(cfg.check_seed, cfg.check_seed + cfg.check_episodes))}
     name = f"{method} on {task}"
     evaluator = Evaluator(params, method, task, tokens_path=tokens_path)
-    protocol_seeds = evaluator.protocol_seeds(cfg.n_episodes)
-    record = set(protocol_seeds[:cfg.video_episodes]) if videos is not None else set()
-    per_seed, steps, wall = {}, 0, 0.0
+    per_seed, steps, wall, rolled_out, protocol_seeds = {}, 0, 0.0, {}, set()
     try:
         for seed, by_epoch in snapshots.items():
             success, phases = {}, {}
-            for epoch, path in by_epoch.items():
-                summary = evaluator.evaluate(path, protocol_seeds, record=record)
+            for index, (epoch, path) in enumerate(by_epoch.items()):
+                seeds = cfg.snapshot_seeds(index)
+                protocol_seeds.update(seeds)
+                record = set(seeds[:cfg.video_episodes]) if videos is not None else set()
+                key = (digests[path], tuple(seeds), tuple(sorted(record)))
+                if key not in rolled_out:
+                    rolled_out[key] = evaluator.evaluate(path, seeds, record=record)
+                    steps, wall = steps + rolled_out[key].env_steps, wall + rolled_out[key].wall_s
+                summary = rolled_out[key]
                 success[epoch], phases[epoch] = summary.success_rate, phase_table(summary.episodes)
-                steps, wall = steps + summary.env_steps, wall + summary.wall_s
                 if videos is not None:
                     write_videos(summary, videos, f"trainseed{seed}_epoch{epoch:05d}")
                 if log_metric:
@@ -189,7 +209,8 @@ def run_protocol(params: Params, method: str, task: str, *, models: Path, demos,
                         log_episodes(episode_rows(summary, train_seed=seed, epoch=best_epoch, seeds=kind))
                     log(f"{name} seed {seed} epoch {best_epoch} from its {kind}: "
                         f"success {per_seed[seed][kind]['rate']:.2f} of {len(seeds)}")
-            if cfg.diagnostics:  # where the episode's information goes: open loop on its demos, its condition
+            if cfg.diagnostics and isinstance(evaluator.load(best), DiffusionPolicy):  # a lookup has no condition
+                # where the episode's information goes: open loop on its demos, its condition
                 data = WindowDataset(demos, spec.obs_keys, horizon=p.horizon, n_obs_steps=p.n_obs_steps,
                                      n_action_steps=p.n_action_steps, tokens_path=tokens_path,
                                      cameras=spec.cameras(params))
@@ -208,6 +229,7 @@ def run_protocol(params: Params, method: str, task: str, *, models: Path, demos,
             "env_steps_per_s": steps / max(wall, 1e-9), "episodes_per_evaluation": cfg.n_episodes,
             "actions_per_call": cfg.n_action_steps or p.n_action_steps,
             "encoder_weights": evaluator.encoder.weights if evaluator.encoder else None,
-            "seed_ranges": {"protocol": [cfg.seed, cfg.seed + cfg.n_episodes - 1], **{
+            "fresh_seeds": cfg.fresh_seeds,
+            "seed_ranges": {"protocol": [min(protocol_seeds), max(protocol_seeds)], **{
                 kind: [min(seeds), max(seeds)] for kind, seeds in other_seeds.items() if seeds}},
             "rollout_wall_s": wall, "commit": git_commit(Path.cwd())}

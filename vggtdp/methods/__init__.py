@@ -57,11 +57,20 @@ class Method:
         """Its modeling module (imported on first use: torch and the encoder's code)."""
         return importlib.import_module(f"{self.package}.modeling")
 
+    def _named_classes(self, policy: bool) -> list[type]:
+        return [c for c in vars(self.modeling()).values() if isinstance(c, type) and getattr(c, "name", None) == self.name
+                and hasattr(c, "from_config") and bool(getattr(c, "is_policy", False)) == policy]
+
+    def policy_class(self) -> type | None:
+        """The policy class of its modeling module (`is_policy`, `name` the method's) when the method is not an
+        encoder under the diffusion policy (VINN's lookup); None for the diffusion methods."""
+        found = self._named_classes(policy=True)
+        return found[0] if found else None
+
     def encoder_class(self) -> type:
         """The ObservationEncoder subclass of its modeling module whose `name` is the method's."""
         module = self.modeling()
-        found = [c for c in vars(module).values() if isinstance(c, type) and getattr(c, "name", None) == self.name
-                 and hasattr(c, "from_config")]
+        found = self._named_classes(policy=False)
         if len(found) != 1:
             raise TypeError(f"{module.__name__} must define one observation encoder with name = {self.name!r} "
                             f"(found {len(found)})")

@@ -23,6 +23,7 @@ import torch.nn.functional as F
 from diffusers import DDIMScheduler
 from torch import Tensor, nn
 
+from vggtdp import methods
 from vggtdp.config import PolicyConfig
 from vggtdp.outputs import save_atomic
 from vggtdp.policies.normalizer import NormalizerDict
@@ -81,6 +82,11 @@ class DiffusionPolicy(nn.Module):
         self.noise_scheduler = DDIMScheduler(
             num_train_timesteps=num_train_timesteps, beta_schedule=beta_schedule, clip_sample=clip_sample,
             prediction_type=prediction_type, set_alpha_to_one=True, steps_offset=0)
+
+    @property
+    def method(self) -> str:
+        """The method it is (its observation encoder's)."""
+        return self.obs_encoder.name
 
     # ---- normalisation -------------------------------------------------------------------------
     @property
@@ -206,6 +212,13 @@ def policy_from_hparams(hparams: Mapping[str, Any]) -> DiffusionPolicy:
 
 def policy_from_checkpoint_dict(d: Mapping[str, Any],
                                 map_location: str | torch.device = "cpu") -> DiffusionPolicy:
+    """The policy a checkpoint_dict holds: a diffusion policy, or a method's own (its "method" names it)."""
+    if d.get("format") != CHECKPOINT_FORMAT and "method" in d:
+        own = methods.get(d["method"]).policy_class()
+        if own is None:
+            raise ValueError(f"checkpoint of method {d['method']!r} (format {d.get('format')!r}), which has no policy "
+                             f"class of its own")
+        return own.from_checkpoint_dict(d).to(map_location)
     if d.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"not a policy checkpoint: format {d.get('format')!r}, expected {CHECKPOINT_FORMAT!r}")
     policy = policy_from_hparams(d["hparams"])

@@ -37,6 +37,7 @@ from tqdm import tqdm
 from vggtdp.config import TrainConfig
 from vggtdp.data.sequence import WindowDataset
 from vggtdp.policies.diffusion import DiffusionPolicy, save_policy
+from vggtdp.policies.lookup import LookupPolicy
 from vggtdp.outputs import output_lock, remove_scratch, resume_state, save_atomic, settings_hash
 from vggtdp.runtime import resolve_device, resolve_dtype
 
@@ -270,6 +271,27 @@ def _epoch(run: _Run, model: nn.Module, policy: DiffusionPolicy, data: WindowDat
                        "epoch": run.epoch}, run.step)
 
 
+def _remember(policy: LookupPolicy, data: WindowDataset, cfg: TrainConfig, out_dir: Path, *, data_identity: dict, seed: int,
+              snapshot_epochs: list[int], rank: int) -> TrainResult:
+    """A policy without weights (a lookup of the demos): it remembers the data once, and its final policy and
+    every snapshot the schedule names are that one policy, so the evaluator runs it as any other."""
+    started = time.perf_counter()
+    policy.remember(data)
+    policy.provenance = {"data": data_identity,
+                         "train_fingerprint": settings_fingerprint(cfg, seed, policy, data_identity, snapshot_epochs)}
+    if rank == 0:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        _drop_other_run(out_dir)
+        (out_dir / CHECKPOINT).unlink(missing_ok=True)  # a checkpoint of a trained run would be recorded with it
+        for epoch in snapshot_epochs:
+            (out_dir / SNAPSHOTS).mkdir(parents=True, exist_ok=True)
+            save_policy(policy, snapshot_path(out_dir, epoch))
+        save_policy(policy, out_dir / FINAL_POLICY)
+    wall = time.perf_counter() - started
+    return TrainResult(epochs=0, steps=0, resumed_from_epoch=0, wall_s=wall, samples_per_s=len(data) / max(wall, 1e-9),
+                       final_losses={})
+
+
 def _train(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig, out_dir: Path, *,
            data_identity: dict, seed: int, snapshot_epochs: list[int],
            log_metrics: Callable[[dict, int], None] | None,
@@ -283,6 +305,9 @@ def _train(policy: DiffusionPolicy, data: WindowDataset, cfg: TrainConfig, out_d
         raise ValueError(f"train.batch_size {cfg.batch_size} must be divisible by the {world} processes")
     device = resolve_device(cfg.device, rank)
     torch.set_num_threads(cfg.threads)
+    if isinstance(policy, LookupPolicy):  # VINN: nothing to optimise
+        return _remember(policy, data, cfg, out_dir, data_identity=data_identity, seed=seed,
+                         snapshot_epochs=snapshot_epochs, rank=rank)
 
     policy.fit_normalizer(data.normalizer_arrays())
     policy.to(device)

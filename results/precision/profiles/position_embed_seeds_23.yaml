@@ -1,5 +1,6 @@
 # Lever 'position_embed_seeds_23' of results/precision/levers.yaml, written by scripts/precision.py: params.yaml, the file's base and {'methods': {'vggt_dp': {'position_embed': True}}, 'train': {'seeds': [2, 3]}, 'eval': {'seed': 600000}}; budgets from results/ten-task/budget/budget.json.
 # Completed on 2026-12-23 with the keys the params loader then filled in from its own defaults: methods.dp3.normalize_points
+# Completed on 2026-12-24 with eval.fresh_seeds: false (every snapshot on the same seeds, as before the key existed)
 tasks:
   reach-v3:
     train_steps: 1000
@@ -139,6 +140,7 @@ eval:
   top_k: 1
   n_envs: 2
   seed: 600000
+  fresh_seeds: false
   demo_episodes: 10
   check_episodes: 0
   check_seed: 200000

@@ -1,0 +1,1 @@
+"""VINN: the nearest demo frames' action chunks, no training (the memorisation reference)."""

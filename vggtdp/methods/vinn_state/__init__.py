@@ -1,0 +1,1 @@
+"""VINN on the state vector: the lookup the state policy could be."""
