@@ -12,6 +12,9 @@ cells:
   - profile: lookup
 results: results/ten-task/cells/{method}/{task}.json
 tables:
+  - cmd: python scripts/goal_bands.py results/ten-task/params.yaml results/ten-task/goal_bands.json
+    deps: [scripts/goal_bands.py, results/ten-task/params.yaml]
+    outs: [results/ten-task/goal_bands.json]
   - cmd: python scripts/ten_task_table.py results/ten-task
-    deps: [scripts/ten_task_table.py]
+    deps: [scripts/ten_task_table.py, results/ten-task/goal_bands.json]
     outs: [results/ten-task/results.json, results/ten-task/results.md, results/ten-task/success.png]

@@ -67,11 +67,46 @@ def _phase_rows(result: dict) -> list[str]:
     return rows
 
 
+BANDS = ("< r/2", "r/2-r", ">= r")  # the nearest demo goal within half the success radius r, within r, beyond
+
+
+def _band(distance_cm: float, radius_cm: float) -> str:
+    return BANDS[0] if distance_cm < radius_cm / 2 else BANDS[1] if distance_cm < radius_cm else BANDS[2]
+
+
+def goal_coverage(folder: Path, records: dict) -> dict:
+    """Per task of goal_bands.json (scripts/goal_bands.py): the share of check goals in each band, the
+    nearest-demo ceiling (the share within the radius), and per method whose cell keeps its episode table the
+    check-seed successes in each band. {} without goal_bands.json."""
+    path = folder / "goal_bands.json"
+    if not path.exists():
+        return {}
+    out = {}
+    for task, facts in json.loads(path.read_text())["tasks"].items():
+        radius, nearest = facts["radius_cm"], facts["nearest_demo_cm"]
+        share = {b: round(sum(_band(d, radius) == b for d in nearest.values()) / len(nearest), 4) for b in BANDS}
+        far_object = sum(d >= radius for d in facts["nearest_demo_object_cm"].values()) / len(nearest)
+        by_method = {}
+        for method, record in records.get(task, {}).items():
+            table = record.get("episode_table")
+            if not table:
+                continue
+            rows = [dict(zip(table["columns"], r)) for r in table["data"]]
+            rows = [r for r in rows if r["seeds"] == "check_seeds" and str(r["seed"]) in nearest]
+            by_method[method] = {b: {"successes": sum(bool(r["success"]) for r in rows if _band(nearest[str(r["seed"])], radius) == b),
+                                     "episodes": sum(_band(nearest[str(r["seed"])], radius) == b for r in rows)} for b in BANDS}
+        out[task] = {"radius_cm": radius, "radius_note": facts["radius_note"], "share": share,
+                     "nearest_demo_ceiling": round(share[BANDS[0]] + share[BANDS[1]], 4),
+                     "object_beyond_radius": round(far_object, 4), "methods": by_method}
+    return out
+
+
 def table(folder: Path) -> dict:
-    tasks = {}
+    tasks, records = {}, {}
     for task in PAPER_TASKS:
-        cells = {m: cell(json.loads(p.read_text())) for m in METHODS + LOOKUPS
-                 if (p := folder / "cells" / m / f"{task}.json").exists()}
+        records[task] = {m: json.loads(p.read_text()) for m in METHODS + LOOKUPS
+                         if (p := folder / "cells" / m / f"{task}.json").exists()}
+        cells = {m: cell(r) for m, r in records[task].items()}
         if cells:
             tasks[task] = cells
     complete = [t for t in tasks if set(METHODS) <= set(tasks[t])]
@@ -82,7 +117,7 @@ def table(folder: Path) -> dict:
     return {"tasks": tasks, "average_over_complete_tasks": average, "pooled_over_complete_tasks": pooled,
             "complete_tasks": complete,
             "cells_done": sum(m in c for c in tasks.values() for m in METHODS), "cells_total": len(PAPER_TASKS) * len(METHODS),
-            "lookup_tasks": lookups,
+            "lookup_tasks": lookups, "goal_coverage": goal_coverage(folder, records),
             "lookup_pooled": {m: _pooled([tasks[t][m] for t in ts]) for m, ts in lookups.items() if ts}}
 
 
@@ -155,6 +190,33 @@ def lookup_section(result: dict) -> list[str]:
     return lines
 
 
+def coverage_section(result: dict) -> list[str]:
+    coverage = result.get("goal_coverage")
+    if not coverage:
+        return []
+    lines = ["## Goal coverage", "",
+             "How far each check seed's goal lies from the nearest of the ten demos' goals, cut at the task's "
+             "success radius r (scripts/goal_bands.py -> goal_bands.json): the share of check goals in each band, and "
+             "the nearest-demo ceiling, the success of a policy that put the object exactly at its nearest demo's goal "
+             "(the share within r). Per method, its check-seed successes in each band, where its cell keeps the "
+             "episode table (cells made before the campaign kept it show -). Where the goal is fixed, only the object "
+             "moves: the last column is the share of check episodes whose object starts beyond r of every demo's.", "",
+             "| task | r (cm) | " + " | ".join(f"goals {b}" for b in BANDS) + " | nearest-demo ceiling | "
+             + " | ".join(f"{method_label(m)} {BANDS[0]} / {BANDS[1]} / {BANDS[2]}" for m in METHODS + LOOKUPS)
+             + " | object beyond r |", "|---|---|" + "---|" * (len(BANDS) + 2 + len(METHODS + LOOKUPS))]
+    for task, c in coverage.items():
+        row = [task, f"{c['radius_cm']:g}"] + [f"{100 * c['share'][b]:.0f} %" for b in BANDS]
+        row.append(f"{100 * c['nearest_demo_ceiling']:.0f} %")
+        for m in METHODS + LOOKUPS:
+            bands = c["methods"].get(m)
+            row.append("-" if bands is None else " / ".join(f"{v['successes']}/{v['episodes']}" for v in bands.values()))
+        row.append(f"{100 * c['object_beyond_radius']:.0f} %")
+        lines.append("| " + " | ".join(row) + " |")
+    notes = sorted({c["radius_note"] for c in coverage.values() if not c["radius_note"].startswith("the object within")})
+    return lines + ["", "r: " + "; ".join(f"{t}: {c['radius_note']}" for t, c in coverage.items()
+                                          if not c["radius_note"].startswith("the object within")) + "." if notes else "", ""]
+
+
 def _apart(cells: dict) -> list[str]:
     """Pairs outside each other's 95 % intervals, the higher first."""
     names, out = sorted(cells), []
@@ -196,7 +258,7 @@ def markdown(result: dict) -> str:
               f"their check-seed episodes pooled, 95 % Wilson interval: {average}"
               + f" (the paper's over ten: {', '.join(f'{method_label(m)} {v}' for m, v in PAPER['average'].items())}).",
               "", *reading(result), "Commits and wall times per cell: results.json.", "", "![success](success.png)", ""]
-    lines += lookup_section(result)
+    lines += lookup_section(result) + coverage_section(result)
     phases = _phase_rows(result)
     if phases:
         lines += ["## How far the failing episodes got", "",

@@ -100,3 +100,18 @@ def test_the_lookup_references_sit_beside_the_table_in_the_methods_schema(tmp_pa
     row = next(line for line in script.markdown(result).splitlines() if line.startswith("| reach-v3 | 8/50"))
     # VGGT-DP (30/50) and the state policy (40/50) lie above the lookup's 8/50 outside the intervals; DP, DP3 do not
     assert row.endswith("| VGGT-DP, state (39-d) | DP, DP3 |")
+
+
+def test_the_goal_bands_rebuild_from_metaworld_for_a_task():
+    bands = load_script(PROJECT_ROOT / "scripts" / "goal_bands.py")
+    committed = json.loads((FOLDER / "goal_bands.json").read_text())
+    params = load_params(PROJECT_ROOT / committed["profile"])
+    first, last = committed["check_seeds"]
+    assert bands.task_bands("reach-v3", params.demos_for("reach-v3"), list(range(first, last + 1))) == \
+        committed["tasks"]["reach-v3"]
+
+
+def test_a_policy_at_its_nearest_demos_goal_succeeds_in_the_bands_within_the_radius():
+    script = _script()
+    assert [script._band(d, 7.0) for d in (0.0, 3.4, 3.5, 6.9, 7.0, 30.0)] == \
+        ["< r/2", "< r/2", "r/2-r", "r/2-r", ">= r", ">= r"]
