@@ -87,6 +87,7 @@ methods:                     # a method = an observation encoder and its setting
     patch_pool: 1            # k: each view's 8 x 8 patch grid average-pooled over k x k blocks before pruning
                              # (1: off, the paper; 2: 16 patches a view, a cheaper step: results/precision)
     position_embed: false    # a learned embedding per view and token slot, so the projector knows where a centred
+    pool_coordinates: false   # attention pooling also pools each token's patch centre (needs pool: attention)
                              # token sits in its view (false: the paper's projector; results/precision)
   # The baselines, on the same train/eval/report stages. They train their encoders end to end, which a
   # 2-core CPU cannot afford at the paper's size (DP's three full-width ResNet-18s: about 11 s per batch

@@ -20,6 +20,8 @@ profiles:
   position_embed: results/precision/profiles/position_embed.yaml
   seeds_23: results/precision/profiles/seeds_23.yaml
   position_embed_seeds_23: results/precision/profiles/position_embed_seeds_23.yaml
+  pool_attention: results/precision/profiles/pool_attention.yaml
+  pool_coordinates: results/precision/profiles/pool_coordinates.yaml
 cells:
 - profile: paper
   tasks:
@@ -162,6 +164,20 @@ cells:
   methods:
   - vggt_dp
   - state
+- profile: pool_attention
+  tasks:
+  - reach-v3
+  - stick-pull-v3
+  - pick-out-of-hole-v3
+  methods:
+  - vggt_dp
+- profile: pool_coordinates
+  tasks:
+  - reach-v3
+  - stick-pull-v3
+  - pick-out-of-hole-v3
+  methods:
+  - vggt_dp
 results: results/precision/{profile}/{method}/{task}.json
 tables:
 - cmd: python scripts/precision.py summary

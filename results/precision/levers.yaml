@@ -65,3 +65,8 @@ levers:
   # the two levers below train the default and position_embed anew, so the four seeds pooled can tell them apart
   seeds_23: {train: {seeds: [2, 3]}, eval: {seed: 600000}}
   position_embed_seeds_23: {methods: {vggt_dp: {position_embed: true}}, train: {seeds: [2, 3]}, eval: {seed: 600000}}
+  # issue "A visual policy that reaches goals its demos never showed", item 3: is the patch grid too coarse, or is
+  # the position lost in pooling? Attention pooling alone (the control), then each head's weighted mean of the
+  # kept patches' centres appended to its pooled value (coordinate-aware pooling)
+  pool_attention: {methods: {vggt_dp: {pool: attention}}}
+  pool_coordinates: {methods: {vggt_dp: {pool: attention, pool_coordinates: true}}}

@@ -324,3 +324,43 @@ class TestCheaperStepComputesTheSame:
                     + [f"{m}.{i}.{p}" for m in ("condition_mlp", "proprio_mlp", "proprio_decoder")
                        for i in (0, 2) for p in ("weight", "bias")])
         assert sorted(enc.state_dict()) == sorted(expected)
+
+
+class TestCoordinatePooling:
+    def test_off_the_encoder_is_the_one_without_the_lever(self):
+        default, off = encoder(pool="attention"), encoder(pool="attention", pool_coordinates=False)
+        assert default.state_dict().keys() == off.state_dict().keys()
+        for name, value in default.state_dict().items():
+            torch.testing.assert_close(off.state_dict()[name], value)
+        obs = observation(generator=torch.Generator().manual_seed(1))
+        torch.testing.assert_close(off.eval()(obs), default.eval()(obs))
+
+    def test_each_head_pools_the_patch_centres_it_weights(self):
+        enc = encoder(pool="attention", pool_coordinates=True)
+        x = torch.randn(3, V * (NP + 1), 32)
+        coordinates = enc.token_coordinates(None, 3)
+        assert coordinates.shape == (3, V * (NP + 1), 3)
+        with torch.no_grad():
+            enc.pool_key.weight.zero_()
+            enc.pool_key.bias.fill_(0.0)
+            marked = x.clone()
+            marked[:, :, 0] = 0.0
+            token = NP + 1 + 6  # the second view's sixth patch: row 1, column 1 of its 4 x 4 grid
+            marked[:, token, 0] = 1.0
+            enc.pool_key.weight[:, 0] = 1.0
+            enc.pool_query.fill_(20.0)
+            where = enc.attention_pool(marked, coordinates)[:, 32:].view(3, 2, 3)  # [B, heads, (u, v, patch)]
+        torch.testing.assert_close(where, torch.tensor([-0.25, -0.25, 1.0]).expand(3, 2, 3), atol=1e-3, rtol=0)
+
+    def test_pruned_tokens_keep_their_slots_coordinates(self):
+        enc = encoder(pool="attention", pool_coordinates=True).train()
+        slots = enc.kept_slots(B * TO * V, NP, torch.device("cpu"))
+        coordinates = enc.token_coordinates(slots, B * TO).view(B * TO * V, -1, 3)
+        torch.testing.assert_close(coordinates, enc.slot_coordinates[slots])
+        assert (coordinates[:, 0] == 0).all() and (coordinates[:, 1:, 2] == 1).all()  # camera token first
+        cond, _ = enc.encode(observation())
+        assert cond.shape == (B, enc.output_dim) and torch.isfinite(cond).all()
+
+    def test_it_needs_attention_pooling(self):
+        with pytest.raises(ConfigError, match="methods.vggt_dp.pool_coordinates"):
+            encoder(pool="mean", pool_coordinates=True)

@@ -1,6 +1,7 @@
 # Lever 'paper' of results/precision/levers.yaml, written by scripts/precision.py: params.yaml, the file's base and {}; budgets from results/ten-task/budget/budget.json.
 # Completed on 2026-12-23 with the keys the params loader then filled in from its own defaults: methods.vggt_dp.position_embed, methods.dp3.normalize_points
 # Completed on 2026-12-24 with eval.fresh_seeds: false (every snapshot on the same seeds, as before the key existed)
+# Completed on 2026-12-24 with methods.vggt_dp.pool_coordinates: false (the projector before the key existed)
 tasks:
   reach-v3:
     train_steps: 1000
@@ -85,6 +86,7 @@ methods:
     pool: mean
     patch_pool: 1
     position_embed: false
+    pool_coordinates: false
   dp:
     cameras:
     - corner2

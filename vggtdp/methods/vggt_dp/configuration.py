@@ -24,6 +24,9 @@ class VGGTDPConfig:
     pool: Literal["mean", "attention"] = "mean"  # tokens -> one vector: the mean (paper) or learned attention
     patch_pool: int = 1  # each view's patch grid average-pooled over k x k blocks before pruning (1: off, the paper)
     position_embed: bool = False  # a learned embedding per view and token slot (off: the paper's projector)
+    # attention pooling also pools each token's patch centre (u, v in [-1, 1] of its view, and a patch flag) with
+    # its head's weights, appended to the pooled value: where in the view a head looks (needs pool: attention)
+    pool_coordinates: bool = False
 
     def __post_init__(self):
         for name in ("width", "layers", "heads", "condition_dim", "proprio_dim", "patch_pool"):
@@ -31,5 +34,7 @@ class VGGTDPConfig:
         check(self.width % self.heads == 0, "methods.vggt_dp.heads", self.heads,
               f"must divide methods.vggt_dp.width ({self.width})")
         check(0.0 <= self.prune_ratio < 1.0, "methods.vggt_dp.prune_ratio", self.prune_ratio, "must be in [0, 1)")
+        check(not self.pool_coordinates or self.pool == "attention", "methods.vggt_dp.pool_coordinates",
+              self.pool_coordinates, "needs methods.vggt_dp.pool: attention")
         check(self.proprio_loss_weight >= 0, "methods.vggt_dp.proprio_loss_weight", self.proprio_loss_weight,
               "must be >= 0")

@@ -24,6 +24,18 @@ def pool_patches(tokens: Tensor, factor: int) -> Tensor:
     return torch.cat([tokens[..., :1, :], grid.mean(dim=(-4, -2)).flatten(-3, -2)], dim=-2)
 
 
+def slot_coordinates(n_patches: int) -> Tensor:
+    """[1 + n_patches, 3]: per token slot of a view, its patch's centre (u, v in [-1, 1], row-major square grid)
+    and 1; the camera token (slot 0) is (0, 0, 0)."""
+    side = math.isqrt(n_patches)
+    if side * side != n_patches:
+        raise ValueError(f"methods.vggt_dp.pool_coordinates needs a square patch grid, got {n_patches} patches")
+    centre = (torch.arange(side, dtype=torch.float32) + 0.5) / side * 2 - 1
+    v, u = torch.meshgrid(centre, centre, indexing="ij")
+    patches = torch.stack([u.flatten(), v.flatten(), torch.ones(n_patches)], dim=-1)
+    return torch.cat([torch.zeros(1, 3), patches])
+
+
 def _take(table: Tensor, rows: Tensor, slots: Tensor) -> Tensor:
     """table [M, T, D], rows [R], slots [R, n] -> [R, n, D]: out[r, j] = table[rows[r], slots[r, j]]. One
     index_select of whole D-vectors (a row copy), several times faster than advanced indexing."""
@@ -121,7 +133,11 @@ class VGGTDPEncoder(ObservationEncoder):
         if pool == "attention":  # one learned query per head scores every token; its softmax weights pool them
             self.pool_key = nn.Linear(width, width)
             self.pool_query = nn.Parameter(torch.randn(heads, width // heads) * 0.02)
-        self.condition_mlp = mlp(width, width, condition_dim)
+        self.pool_coordinates = config.pool_coordinates
+        if self.pool_coordinates:  # each kept slot's patch centre in its view's grid, and a patch flag (0: camera)
+            self.register_buffer("slot_coordinates", slot_coordinates(n_pooled), persistent=False)
+        pooled_dim = width + (heads * self.slot_coordinates.shape[-1] if self.pool_coordinates else 0)
+        self.condition_mlp = mlp(pooled_dim, width, condition_dim)
         self.proprio_mlp = mlp(proprio_input_dim, proprio_dim, proprio_dim)
         self.proprio_decoder = mlp(condition_dim, proprio_dim, proprio_input_dim)
 
@@ -237,19 +253,33 @@ class VGGTDPEncoder(ObservationEncoder):
         if tokens.ndim != 5 or tuple(tokens.shape[1:]) != expected:
             raise ValueError(f"obs['tokens'] must be [B, {', '.join(map(str, expected))}] "
                              f"(B, To, V, 1 + N_p, D), got {tuple(tokens.shape)}")
-        x = self.transformer(self.embed(*self._projector_input(tokens)))
-        pooled = x.mean(dim=1) if self.pool == "mean" else self.attention_pool(x)  # mean: camera tokens included (paper)
+        kept, slots = self._projector_input(tokens)
+        x = self.transformer(self.embed(kept, slots))
+        coordinates = self.token_coordinates(slots, x.shape[0]) if self.pool_coordinates else None
+        pooled = x.mean(dim=1) if self.pool == "mean" else self.attention_pool(x, coordinates)  # mean: the paper's
         return self.condition_mlp(pooled).reshape(tokens.shape[0], self.n_obs_steps, -1)
 
-    def attention_pool(self, x: Tensor) -> Tensor:
+    def token_coordinates(self, slots: Tensor | None, n_frames: int) -> Tensor:
+        """The transformer's tokens' coordinates [B * To, V * N_in, 3]: each one's slot's patch centre and patch
+        flag, for the slots pruning kept (`slots` [B * To * V, N_in]; None: every slot)."""
+        table = self.slot_coordinates  # [slots, 3]
+        per_view = table.expand(n_frames * self.n_views, *table.shape) if slots is None else table[slots]
+        return per_view.reshape(n_frames, -1, table.shape[-1])
+
+    def attention_pool(self, x: Tensor, coordinates: Tensor | None = None) -> Tensor:
         """[B, N, W] -> [B, W]: per head, a softmax over the N tokens of their keys' match with the head's query
         weights the head's slice of the tokens. A mean gives each of ~200 tokens 1/200; this can give a few
-        tokens (a goal marker of a few pixels sits in one patch) most of the weight."""
+        tokens (a goal marker of a few pixels sits in one patch) most of the weight. With `coordinates`
+        [B, N, c] (pool_coordinates), each head's weighted mean of them is appended: [B, W + H * c]."""
         heads, head_dim = self.pool_query.shape
         keys = self.pool_key(x).unflatten(-1, (heads, head_dim))  # [B, N, H, d]
         scores = (keys * self.pool_query.to(keys.dtype)).sum(-1).float() / head_dim ** 0.5  # [B, N, H]
         weights = scores.softmax(dim=1).to(x.dtype)
-        return (weights.unsqueeze(-1) * x.unflatten(-1, (heads, head_dim))).sum(1).flatten(1)
+        pooled = (weights.unsqueeze(-1) * x.unflatten(-1, (heads, head_dim))).sum(1).flatten(1)
+        if coordinates is None:
+            return pooled
+        where = torch.einsum("bnh,bnc->bhc", weights.float(), coordinates.float()).flatten(1).to(pooled.dtype)
+        return torch.cat([pooled, where], dim=-1)
 
     def encode(self, obs, with_aux=True):
         visual = self.visual_condition(window(obs, "tokens", self.n_obs_steps))
