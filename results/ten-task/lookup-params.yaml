@@ -108,6 +108,7 @@ methods:
     pool: mean
     patch_pool: 1
     position_embed: false
+    pool_coordinates: false
   dp:
     cameras:
     - corner2

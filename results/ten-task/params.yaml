@@ -3,6 +3,7 @@
 # Run: .venv/bin/python scripts/campaign.py run campaigns/ten-task.yaml --commit (campaigns/ten-task.yaml declares the campaign)
 # Completed on 2026-12-23 with the keys the params loader then filled in from its own defaults: methods.vggt_dp.patch_pool, methods.vggt_dp.position_embed, methods.dp3.normalize_points
 # Completed on 2026-12-24 with eval.fresh_seeds: false (every snapshot on the same seeds, as before the key existed)
+# Completed on 2026-12-24 with methods.vggt_dp.pool_coordinates: false (the projector before the key existed)
 tasks:
   disassemble-v3:
     train_steps: 1000
@@ -101,6 +102,7 @@ methods:
     pool: mean
     patch_pool: 1
     position_embed: false
+    pool_coordinates: false
   dp:
     cameras:
     - corner2
