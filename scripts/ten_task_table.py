@@ -45,7 +45,9 @@ def cell(record: dict) -> dict:
     return {"steps": record["train"]["seeds"]["0"]["steps"], "successes": check["successes"],
             "episodes": check["episodes"], "ci95": [round(v, 4) for v in check["ci95"]],
             "protocol_mean": round(record["success_mean"], 4), "commit": record["commit"],
-            "cell_wall_min": round(record["cell_wall_s"] / 60, 1), "machine": record.get("machine"),
+            # the old scheduler timed the whole cell; a campaign's stages are timed by DVC's and MLflow's runs
+            "cell_wall_min": round(record["cell_wall_s"] / 60, 1) if "cell_wall_s" in record else None,
+            "machine": record.get("machine"),
             "check_failures": record.get("phases", {}).get("check_seeds", {}).get("failures", {})}
 
 
