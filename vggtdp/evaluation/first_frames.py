@@ -14,6 +14,7 @@ from tqdm import tqdm
 
 from vggtdp.config import EnvConfig, PointCloudConfig
 from vggtdp.envs.metaworld_env import MetaWorldEnv
+from vggtdp.envs.pointcloud import project
 
 
 def first_frames(task: str, env_cfg: EnvConfig, seeds: list[int], point_cloud: PointCloudConfig | None = None,
@@ -49,6 +50,26 @@ def marker_pixels(env, site: str = "goal", threshold: int = 8) -> dict[str, int]
     with hidden(env.model.site(site).rgba):
         without = env.rig.render(env.data, depth=False)
     return {c: changed_pixels(shown[c].rgb, without[c].rgb, threshold) for c in shown}
+
+
+def goal_pixels(env, extrinsics: dict[str, np.ndarray], goal: np.ndarray) -> dict[str, np.ndarray]:
+    """The world point `goal` (e.g. the state's last three entries) in each of the env's views: (u, v), the
+    pixel at row v and column u centred on integers (vggtdp.envs.pointcloud's convention), through each
+    camera's intrinsics and `extrinsics` (the observation's, camera-to-world): a goal label from calibration."""
+    return {c: project(np.asarray(goal, dtype=float)[None], env.intrinsics[c], extrinsics[c])[0][0] for c in extrinsics}
+
+
+def marker_centroids(env, site: str = "goal", threshold: int = 8) -> dict[str, np.ndarray | None]:
+    """The mean (u, v) of the pixels the `site` marker covers in each view of the current frame (those whose
+    colour changes when it is hidden, as marker_pixels counts them); None in a view where it covers none."""
+    shown = env.rig.render(env.data, depth=False)
+    with hidden(env.model.site(site).rgba):
+        without = env.rig.render(env.data, depth=False)
+    out = {}
+    for camera in shown:
+        rows, cols = np.nonzero(np.abs(shown[camera].rgb.astype(np.int16) - without[camera].rgb).max(-1) > threshold)
+        out[camera] = np.array([cols.mean(), rows.mean()]) if len(rows) else None
+    return out
 
 
 @contextlib.contextmanager
