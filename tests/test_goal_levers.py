@@ -1,0 +1,40 @@
+"""VGGT-DP's levers in the far band: results/goal's summary from the precision cells' episode tables."""
+
+import json
+
+from tests.conftest import PROJECT_ROOT, load_script
+
+FOLDER = PROJECT_ROOT / "results" / "goal"
+
+
+def _script():
+    return load_script(PROJECT_ROOT / "scripts" / "goal_levers.py")
+
+
+def _record(rows, kind="protocol"):
+    return {"episode_table": {"columns": ["seeds", "seed", "success"], "data": [[kind, s, ok] for s, ok in rows]
+                              + [["demo_seeds", 3, True]]}}
+
+
+def test_the_far_band_counts_new_goals_at_or_beyond_the_radius_from_every_demo_goal():
+    script = _script()
+    rows = script.new_seed_rows(_record([(10, True), (11, False), (12, True), (13, False)]))
+    assert [r["seed"] for r in rows] == [10, 11, 12, 13]  # the demo replay is not a new seed
+    nearest = {"10": 1.0, "11": 7.0, "12": 9.5, "13": 3.4}
+    assert script.score(rows, nearest, radius_cm=7.0) == {"successes": 2, "episodes": 4, "far_successes": 1,
+                                                          "far_episodes": 2}
+
+
+def test_a_cell_with_check_seeds_is_scored_on_them():
+    rows = _script().new_seed_rows(_record([(200000, True)], kind="check_seeds") | {})
+    assert [r["seeds"] for r in rows] == ["check_seeds"]
+
+
+def test_the_committed_summary_reads_as_its_json_says():
+    script = _script()
+    summary = json.loads((FOLDER / "summary.json").read_text())
+    assert script.markdown(summary) == (FOLDER / "summary.md").read_text()
+    for task, designs in summary["tasks"].items():
+        for design, c in designs.items():
+            assert {"steps", "successes", "episodes", "far_successes", "far_episodes", "commit"} <= set(c)
+            assert c["far_episodes"] <= c["episodes"] and c["far_successes"] <= c["successes"]
