@@ -165,7 +165,9 @@ viewpoint:                   # per-step camera orientation noise of +-degrees (p
   task: disassemble-v3
   method: vggt_dp
   degrees: [0, 5, 10, 15]
+  offsets: []                # fixed offsets (degrees), each camera turned once for the whole episode ([]: none)
   cameras: null              # null: every camera the policy sees
+  calibrated: true           # extrinsics (DP3's point clouds) from the moved pose; false: the nominal pose
   n_episodes: 20
 
 diagnose:                    # where the episode's information is lost (docs/diagnostics.md): probe@<task>, eval

@@ -1,6 +1,7 @@
 """DVC stage `viewpoint`: rerun the best EMA snapshot of `viewpoint.method` on `viewpoint.task` with
-per-step camera orientation noise of +-d degrees -> the success curve (--details, --plot) and its points as
-headline figures (--metrics)."""
+per-step camera orientation noise of +-d degrees (`viewpoint.degrees`) and with each camera turned by a fixed d
+degrees for the whole episode (`viewpoint.offsets`) -> the success curves (--details, --plot, each point's
+`mode`: noise or offset) and their points as headline figures (--metrics)."""
 
 import json
 import sys
@@ -32,23 +33,27 @@ def main() -> int:
     curve = []
     with stage_run("viewpoint", params.tracking, params={"viewpoint": asdict(cfg), "checkpoint": str(checkpoint)},
                    inputs=[args.params, str(checkpoint)], method=cfg.method):
-        for degrees in cfg.degrees:
-            if degrees == 0 and cfg.n_episodes == params.eval.n_episodes:
-                # the eval stage already rolled this snapshot out, unperturbed, on the same seeds
-                success = evaluation["per_seed"][str(seed)]["by_epoch"][str(best_epoch)]
-                curve.append({"degrees": degrees, "success": success})
-                mlflow.log_metric("success", success, step=0)
-                print(f"viewpoint {cfg.method} {cfg.task} +-0 deg: success {success:.2f} (from the eval stage)")
-                continue
-            # the policy's provenance names the encoder its tokens came from (checked before it rolls out)
-            evaluator = Evaluator(params, cfg.method, cfg.task, noise_degrees=degrees, noise_cameras=cfg.cameras)
-            try:
-                summary = evaluator.evaluate(checkpoint, evaluator.protocol_seeds(cfg.n_episodes))
-            finally:
-                evaluator.close()
-            curve.append({"degrees": degrees, "success": summary.success_rate})
-            mlflow.log_metric("success", summary.success_rate, step=int(degrees))
-            print(f"viewpoint {cfg.method} {cfg.task} +-{degrees:g} deg: success {summary.success_rate:.2f}")
+        for mode, angles in (("noise", cfg.degrees), ("offset", cfg.offsets)):
+            for degrees in angles:
+                if degrees == 0 and cfg.n_episodes == params.eval.n_episodes and not params.eval.fresh_seeds:
+                    # the eval stage already rolled this snapshot out, unperturbed, on the same seeds
+                    success = evaluation["per_seed"][str(seed)]["by_epoch"][str(best_epoch)]
+                    curve.append({"mode": mode, "degrees": degrees, "success": success,
+                                  "successes": round(success * cfg.n_episodes), "episodes": cfg.n_episodes})
+                    mlflow.log_metric("success", success, step=0)
+                    print(f"viewpoint {cfg.method} {cfg.task} +-0 deg: success {success:.2f} (from the eval stage)")
+                    continue
+                # the policy's provenance names the encoder its tokens came from (checked before it rolls out)
+                evaluator = Evaluator(params, cfg.method, cfg.task, noise_degrees=degrees, noise_cameras=cfg.cameras,
+                                      noise_held=mode == "offset", nominal_extrinsics=not cfg.calibrated)
+                try:
+                    summary = evaluator.evaluate(checkpoint, evaluator.protocol_seeds(cfg.n_episodes))
+                finally:
+                    evaluator.close()
+                curve.append({"mode": mode, "degrees": degrees, "success": summary.success_rate,
+                              "successes": sum(e.success for e in summary.episodes), "episodes": len(summary.episodes)})
+                mlflow.log_metric(f"success_{mode}", summary.success_rate, step=int(degrees))
+                print(f"viewpoint {cfg.method} {cfg.task} {mode} {degrees:g} deg: success {summary.success_rate:.2f}")
         headlines.write({"method": cfg.method, "task": cfg.task, "checkpoint": str(checkpoint), "curve": curve},
                         headlines.viewpoint(curve), details=args.details, metrics=args.metrics)
         write_json(args.plot, curve)

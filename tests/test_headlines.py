@@ -53,3 +53,10 @@ def test_write_keeps_the_whole_record_beside_the_headline(tmp_path):
                     metrics=tmp_path / "m" / "x.json")
     assert json.loads((tmp_path / "d" / "x.json").read_text()) == {"a": 1, "b": {"c": [1, 2]}}
     assert json.loads((tmp_path / "m" / "x.json").read_text()) == {"a": 1}
+
+
+def test_viewpoint_headlines_name_fixed_offsets_apart_from_per_step_noise():
+    curve = [{"mode": "noise", "degrees": 0, "success": 0.75}, {"mode": "noise", "degrees": 10, "success": 0.1},
+             {"mode": "offset", "degrees": 10, "success": 0.25}, {"degrees": 5, "success": 0.5}]  # no mode: noise
+    assert headlines.viewpoint(curve) == {"success_0deg": 0.75, "success_10deg": 0.1, "success_offset_10deg": 0.25,
+                                          "success_5deg": 0.5}

@@ -530,17 +530,25 @@ class DiagnoseConfig:
 
 @dataclass
 class ViewpointConfig:
-    """Camera-viewpoint perturbation: per-step roll/pitch/yaw noise uniform in [-d, +d] degrees."""
+    """Camera-viewpoint perturbation: per-step roll/pitch/yaw noise uniform in [-d, +d] degrees (the paper's), and
+    fixed offsets: each camera turned by exactly d degrees about an axis drawn per episode, held for the whole
+    episode (a camera knocked once, the deployment case)."""
 
     task: str = "stick-pull-v3"
     method: str = "vggt_dp"
     degrees: list[float] = field(default_factory=lambda: [0.0, 5.0, 10.0, 15.0])
+    offsets: list[float] = field(default_factory=list)  # fixed offsets, degrees ([]: none)
     cameras: list[str] | None = None  # perturbed cameras (null: every camera the policy sees)
+    # the observations' extrinsics (and DP3's point clouds) from the moved camera's true pose, a calibrated rig;
+    # false: from the nominal pose, a camera out of calibration
+    calibrated: bool = True
     n_episodes: int = 20
 
     def __post_init__(self):
         _check(len(self.degrees) > 0 and all(0 <= d <= 180 for d in self.degrees), "viewpoint.degrees",
                self.degrees, "must be a non-empty list of angles in [0, 180]")
+        _check(all(0 < d <= 180 for d in self.offsets), "viewpoint.offsets", self.offsets,
+               "must be angles in (0, 180] (the unperturbed point is viewpoint.degrees' 0)")
         if self.cameras is not None:
             _check_cameras("viewpoint.cameras", self.cameras)
         _at_least("viewpoint.n_episodes", self.n_episodes, 1)

@@ -55,7 +55,9 @@ def evaluation(result: dict) -> dict:
 
 
 def viewpoint(curve: list[dict]) -> dict:
-    return {f"success_{point['degrees']:g}deg": round(point["success"], 3) for point in curve}
+    """Each point's success: per-step noise as success_<d>deg, fixed offsets as success_offset_<d>deg."""
+    return {f"success_{'offset_' if point.get('mode') == 'offset' else ''}{point['degrees']:g}deg": round(point["success"], 3)
+            for point in curve}
 
 
 def pretrain(report: dict) -> dict:

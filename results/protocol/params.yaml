@@ -160,6 +160,8 @@ eval:
   device: auto
   threads: 1
 viewpoint:
+  offsets: []
+  calibrated: true
   task: disassemble-v3
   method: vggt_dp
   degrees:

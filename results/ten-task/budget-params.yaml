@@ -6,6 +6,7 @@
 #       --out results/ten-task/budget --work data/ten-task/budget --commit
 # Completed on 2026-12-23 with the keys the params loader then filled in from its own defaults: eval.n_action_steps
 # Completed on 2026-12-24 with eval.fresh_seeds: false (every snapshot on the same seeds, as before the key existed)
+# Completed on 2026-12-24 with viewpoint.offsets: [] and viewpoint.calibrated: true (the stage before the keys existed)
 tasks:
   disassemble-v3:
     train_steps: 3000
@@ -134,6 +135,8 @@ eval:
   threads: 1
   n_action_steps: null
 viewpoint:
+  offsets: []
+  calibrated: true
   task: stick-pull-v3
   method: state
   degrees:

@@ -171,6 +171,8 @@ eval:
   device: auto
   threads: 1
 viewpoint:
+  offsets: []
+  calibrated: true
   task: disassemble-v3
   method: vinn
   degrees:

@@ -81,6 +81,50 @@ def test_same_seed_same_episode_other_seed_other_scene(env):
     assert not np.allclose(a.state[4:7], c.state[4:7])
 
 
+def _turn_degrees(a: np.ndarray, b: np.ndarray) -> float:
+    relative = a[:3, :3].T @ b[:3, :3]
+    return float(np.degrees(np.arccos(np.clip((np.trace(relative) - 1) / 2, -1, 1))))
+
+
+def test_a_fixed_offset_turns_each_camera_by_exactly_its_angle_for_the_whole_episode(env):
+    env.reset(seed=3)
+    clean = env.rig.render(env.data)["corner2"]
+    env.set_camera_noise(10.0, ["corner2"], seed=7, held=True)
+    try:
+        first, second = (env.rig.render(env.data)["corner2"] for _ in range(2))
+        env.set_camera_noise(10.0, ["corner2"], seed=7, held=True)
+        again = env.rig.render(env.data)["corner2"]
+        env.set_camera_noise(10.0, ["corner2"], seed=8, held=True)
+        other = env.rig.render(env.data)["corner2"]
+    finally:
+        env.set_camera_noise(0.0)
+    assert _turn_degrees(clean.extrinsics, first.extrinsics) == pytest.approx(10.0, abs=1e-6)
+    np.testing.assert_array_equal(first.rgb, second.rgb)  # held: the same pose at every render
+    np.testing.assert_array_equal(first.rgb, again.rgb)  # its seed draws its axis again
+    assert _turn_degrees(first.extrinsics, other.extrinsics) > 0.1  # another episode, another axis
+    assert not np.array_equal(first.rgb, clean.rgb)
+    np.testing.assert_array_equal(env.rig.render(env.data)["corner2"].rgb, clean.rgb)
+
+
+def test_a_camera_out_of_calibration_reports_its_nominal_pose(env):
+    env.reset(seed=3)
+    clean = env.rig.render(env.data)["corner2"]
+    clean_cloud = env.reset(seed=3).point_cloud
+    clouds = {}
+    try:
+        for nominal in (False, True):
+            env.set_camera_noise(10.0, ["corner2"], seed=7, held=True, nominal_extrinsics=nominal)
+            moved = env.rig.render(env.data)["corner2"]
+            clouds[nominal] = env.reset(seed=3).point_cloud
+    finally:
+        env.set_camera_noise(0.0)
+    np.testing.assert_array_equal(moved.extrinsics, clean.extrinsics)  # what the rig believes
+    assert not np.array_equal(moved.rgb, clean.rgb)  # what the camera sees
+    # with the moved pose the fused cloud stays on the scene (its centroid within 1 cm); with the stale one it moves
+    shift = {n: float(np.linalg.norm(c.mean(0) - clean_cloud.mean(0))) for n, c in clouds.items()}
+    assert shift[False] < 0.01 < 0.02 < shift[True]
+
+
 def test_camera_orientation_noise_is_per_step_and_restored(env):
     env.reset(seed=3)
     clean = env.rig.render(env.data)["corner2"]

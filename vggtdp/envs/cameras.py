@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import mujoco
 import numpy as np
@@ -31,6 +31,14 @@ def rotation_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
     return rz @ rx @ ry
 
 
+def rotation_about(axis: np.ndarray, degrees: float) -> np.ndarray:
+    """The rotation of `degrees` about the unit `axis` (Rodrigues)."""
+    x, y, z = axis
+    k = np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]])
+    angle = np.deg2rad(degrees)
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+
+
 class CameraRig:
     """Renders a fixed set of named cameras of one MuJoCo model. One GL context per rig (and process)."""
 
@@ -54,6 +62,8 @@ class CameraRig:
         self.renderer = mujoco.Renderer(model, self.height, self.width)
         self.noise_degrees: dict[str, float] = {}
         self.noise_rng = np.random.default_rng(0)
+        self.held_rotations: dict[str, np.ndarray] = {}  # camera -> the rotation it is knocked by, every render
+        self.nominal_extrinsics = False  # frames report the unperturbed pose (a rig out of calibration)
 
     def intrinsics(self, name: str) -> np.ndarray:
         """3x3 pinhole matrix in OpenCV convention (pixel centres at integer coordinates)."""
@@ -71,28 +81,42 @@ class CameraRig:
         pose[:3, :3], pose[:3, 3] = rot, data.cam_xpos[cid]
         return pose
 
-    def set_orientation_noise(self, degrees: dict[str, float], seed: int) -> None:
-        """Per-render roll/pitch/yaw noise, each uniform in [-d, +d] degrees, for the named cameras."""
+    def set_orientation_noise(self, degrees: dict[str, float], seed: int, *, held: bool = False,
+                              nominal_extrinsics: bool = False) -> None:
+        """Roll/pitch/yaw noise for the named cameras: per render, each uniform in [-d, +d] degrees; or, `held`, one
+        rotation of exactly d degrees about an axis drawn from `seed`, kept for every render (a camera knocked
+        once). `nominal_extrinsics`: the frames report the unperturbed pose, as a rig whose calibration predates
+        the knock; otherwise the moved camera's true one."""
         for name in degrees:
             if name not in self.ids:
                 raise ValueError(f"noise camera {name!r} is not rendered by this rig ({self.cameras})")
-        self.noise_degrees = {k: float(v) for k, v in degrees.items() if v > 0}
         self.noise_rng = np.random.default_rng(seed)
+        self.nominal_extrinsics = nominal_extrinsics
+        active = {k: float(v) for k, v in degrees.items() if v > 0}
+        self.noise_degrees = {} if held else active
+        self.held_rotations = {}
+        for name, angle in (active.items() if held else ()):
+            axis = self.noise_rng.normal(size=3)
+            self.held_rotations[name] = rotation_about(axis / np.linalg.norm(axis), angle)
 
     def render(self, data: mujoco.MjData, *, depth: bool = True) -> dict[str, CameraFrame]:
         frames = {}
         for name, cid in self.ids.items():
             original = data.cam_xmat[cid].copy()
             delta = self.noise_degrees.get(name, 0.0)
+            turn = self.held_rotations.get(name)
             if delta:
                 # update_scene reads the camera pose from data.cam_xmat, so perturb it there for this
                 # render only; the next mj_forward/mj_step recomputes it anyway, we restore it now.
-                rpy = self.noise_rng.uniform(-delta, delta, size=3)
-                data.cam_xmat[cid] = (original.reshape(3, 3) @ rotation_from_rpy(*rpy)).ravel()
+                turn = rotation_from_rpy(*self.noise_rng.uniform(-delta, delta, size=3))
+            if turn is not None:
+                data.cam_xmat[cid] = (original.reshape(3, 3) @ turn).ravel()
             try:
                 frames[name] = self._render_one(data, name, cid, depth)
             finally:
                 data.cam_xmat[cid] = original
+            if turn is not None and self.nominal_extrinsics:
+                frames[name] = replace(frames[name], extrinsics=self.extrinsics(data, name))
         return frames
 
     def render_moved(self, data: mujoco.MjData, name: str, *, offset=(0.0, 0.0, 0.0), rpy=(0.0, 0.0, 0.0),

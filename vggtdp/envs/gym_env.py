@@ -18,17 +18,19 @@ PHASE_INFO = ("near_object", "grasp_success", "obj_to_target")
 class MetaWorldGymEnv(gym.Env):
     """Observation: {"rgb": [V, H, W, 3] uint8 of `cameras`, "proprio", "gripper", "state",
     ("point_cloud")}. An episode terminates at its first success and is truncated at `max_steps`.
-    `reset(seed=s)` reproduces episode s; camera orientation noise (`noise_degrees`) is seeded by it too.
+    `reset(seed=s)` reproduces episode s; camera orientation noise (`noise_degrees`, per step, or `noise_held`: a
+    fixed turn for the episode) is seeded by it too.
     """
 
     metadata = {"render_modes": []}
 
     def __init__(self, task: str, env_cfg: EnvConfig, cameras: list[str], max_steps: int,
                  point_cloud: PointCloudConfig | None = None, noise_degrees: float = 0.0,
-                 noise_cameras: list[str] | None = None):
+                 noise_cameras: list[str] | None = None, noise_held: bool = False, nominal_extrinsics: bool = False):
         self.env = MetaWorldEnv(task, env_cfg, point_cloud, depth=False)
         self.cameras, self.max_steps = list(cameras), max_steps
         self.noise_degrees, self.noise_cameras = noise_degrees, noise_cameras or list(cameras)
+        self.noise_held, self.nominal_extrinsics = noise_held, nominal_extrinsics
         size = env_cfg.image_size
         spaces = {
             "rgb": gym.spaces.Box(0, 255, (len(cameras), size, size, 3), np.uint8),
@@ -61,7 +63,8 @@ class MetaWorldGymEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is None:
             raise ValueError("MetaWorldGymEnv.reset needs the episode seed")
-        self.env.set_camera_noise(self.noise_degrees, self.noise_cameras, seed=seed)
+        self.env.set_camera_noise(self.noise_degrees, self.noise_cameras, seed=seed, held=self.noise_held,
+                                  nominal_extrinsics=self.nominal_extrinsics)
         self._t = 0
         self._last = self._obs(self.env.reset(seed))
         return self._last, {"seed": seed}

@@ -70,10 +70,14 @@ class MetaWorldEnv:
     def intrinsics(self) -> dict[str, np.ndarray]:
         return {name: self.rig.intrinsics(name) for name in self.cameras} if self.rig else {}
 
-    def set_camera_noise(self, degrees: float, cameras: list[str] | None = None, seed: int = 0) -> None:
-        """Per-step roll/pitch/yaw noise of +-degrees for `cameras` (default: all); 0 turns it off."""
+    def set_camera_noise(self, degrees: float, cameras: list[str] | None = None, seed: int = 0, *,
+                         held: bool = False, nominal_extrinsics: bool = False) -> None:
+        """Per-step roll/pitch/yaw noise of +-degrees for `cameras` (default: all), or `held`: each camera turned
+        by exactly `degrees` about an axis drawn from `seed`, for the whole episode; 0 turns it off.
+        `nominal_extrinsics`: observations (and point clouds) use the unperturbed poses."""
         cameras = self.cameras if cameras is None else cameras
-        self.rig.set_orientation_noise({c: degrees for c in cameras}, seed)
+        self.rig.set_orientation_noise({c: degrees for c in cameras}, seed, held=held,
+                                       nominal_extrinsics=nominal_extrinsics)
 
     def reset(self, seed: int, *, render: bool = True) -> Observation:
         env = self._env

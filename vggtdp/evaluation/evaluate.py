@@ -76,7 +76,8 @@ class Evaluator:
     """One vector env (parallel processes) reused for every checkpoint of a (method, task)."""
 
     def __init__(self, params: Params, method: str, task: str, *, tokens_path: str | Path | None = None,
-                 noise_degrees: float = 0.0, noise_cameras: list[str] | None = None):
+                 noise_degrees: float = 0.0, noise_cameras: list[str] | None = None, noise_held: bool = False,
+                 nominal_extrinsics: bool = False):
         torch.set_num_threads(params.eval.threads)
         self.params, self.method, self.task = params, methods.get(method), task
         needs_cloud = self.method.reads_point_cloud
@@ -84,7 +85,8 @@ class Evaluator:
         self.vec_env = make_vector_env(task, params.env, self.method.cameras(params), n_envs=params.eval.n_envs,
                                        max_steps=params.eval.max_steps,
                                        point_cloud=params.point_cloud if needs_cloud else None,
-                                       noise_degrees=noise_degrees, noise_cameras=noise_cameras)
+                                       noise_degrees=noise_degrees, noise_cameras=noise_cameras,
+                                       noise_held=noise_held, nominal_extrinsics=nominal_extrinsics)
 
     def protocol_seeds(self, n_episodes: int) -> list[int]:
         """The evaluation seeds eval.seed ... of the paper's protocol (disjoint from the demo seeds)."""

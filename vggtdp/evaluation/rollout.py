@@ -86,10 +86,12 @@ def _make_env(*args, in_worker: bool):
 
 def make_vector_env(task: str, env_cfg: EnvConfig, cameras: list[str], *, n_envs: int, max_steps: int,
                     point_cloud: PointCloudConfig | None = None, noise_degrees: float = 0.0,
-                    noise_cameras: list[str] | None = None) -> gym.vector.VectorEnv:
-    """n_envs MetaWorld envs, each in its own process; `noise_degrees` perturbs `noise_cameras` (default all)."""
+                    noise_cameras: list[str] | None = None, noise_held: bool = False,
+                    nominal_extrinsics: bool = False) -> gym.vector.VectorEnv:
+    """n_envs MetaWorld envs, each in its own process; `noise_degrees` perturbs `noise_cameras` (default all),
+    per step or (`noise_held`) by one fixed turn an episode (vggtdp.envs.cameras.CameraRig.set_orientation_noise)."""
     env_cfg = dataclasses.replace(env_cfg, cameras=list(cameras))  # render only what the policy sees
-    args = (task, env_cfg, cameras, max_steps, point_cloud, noise_degrees, noise_cameras)
+    args = (task, env_cfg, cameras, max_steps, point_cloud, noise_degrees, noise_cameras, noise_held, nominal_extrinsics)
     fns = [_make_env(*args, in_worker=n_envs > 1) for _ in range(n_envs)]
     if n_envs == 1:
         return gym.vector.SyncVectorEnv(fns, autoreset_mode=gym.vector.AutoresetMode.DISABLED)

@@ -291,10 +291,15 @@ def viewpoint_figure(curve: list[dict] | None, out: Path) -> Path:
     fig, ax = plt.subplots(figsize=(4.5, 3))
     paper = PAPER["viewpoint"]["curve"]
     ax.plot([p[0] for p in paper], [p[1] for p in paper], "o--", color="gray", label="paper (VGGT-DP)")
-    if curve:
-        ax.plot([c["degrees"] for c in curve], [100 * c["success"] for c in curve], "o-", color="tab:blue",
-                label="ours")
-    ax.set_xlabel("viewpoint rotation noise (± degrees)")
+    noise = [c for c in curve or [] if c.get("mode", "noise") == "noise"]
+    offset = [c for c in curve or [] if c.get("mode") == "offset"]
+    if noise:
+        ax.plot([c["degrees"] for c in noise], [100 * c["success"] for c in noise], "o-", color="tab:blue",
+                label="ours, per-step noise")
+    if offset:
+        ax.plot([c["degrees"] for c in offset], [100 * c["success"] for c in offset], "s-", color="tab:orange",
+                label="ours, fixed offset")
+    ax.set_xlabel("viewpoint rotation: per-step noise (± degrees) or fixed offset (degrees)")
     ax.set_ylabel("success (%)")
     ax.set_title(f"viewpoint robustness, {PAPER['viewpoint']['task']}", fontsize=9)
     ax.grid(alpha=0.3)

@@ -1,4 +1,5 @@
 # Lever 'pool_attention' of results/precision/levers.yaml, written by scripts/precision.py: params.yaml, the file's base and {'methods': {'vggt_dp': {'pool': 'attention'}}}; budgets from results/ten-task/budget/budget.json.
+# Completed on 2026-12-24 with viewpoint.offsets: [] and viewpoint.calibrated: true (the stage before the keys existed)
 tasks:
   reach-v3:
     train_steps: 1000
@@ -157,6 +158,8 @@ eval:
   device: auto
   threads: 1
 viewpoint:
+  offsets: []
+  calibrated: true
   task: reach-v3
   method: vggt_dp
   degrees:

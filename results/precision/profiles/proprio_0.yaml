@@ -2,6 +2,7 @@
 # Completed on 2026-12-23 with the keys the params loader then filled in from its own defaults: methods.vggt_dp.position_embed, methods.dp3.normalize_points
 # Completed on 2026-12-24 with eval.fresh_seeds: false (every snapshot on the same seeds, as before the key existed)
 # Completed on 2026-12-24 with methods.vggt_dp.pool_coordinates: false (the projector before the key existed)
+# Completed on 2026-12-24 with viewpoint.offsets: [] and viewpoint.calibrated: true (the stage before the keys existed)
 tasks:
   reach-v3:
     train_steps: 1000
@@ -152,6 +153,8 @@ eval:
   device: auto
   threads: 1
 viewpoint:
+  offsets: []
+  calibrated: true
   task: reach-v3
   method: vggt_dp
   degrees:
