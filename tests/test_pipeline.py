@@ -24,7 +24,7 @@ METHODS = ("vggt_dp", "dp", "dp3", "state")
 TASKS = ["reach-v3", "button-press-topdown-v3"]
 TINY = {
     "tasks": {task: {} for task in TASKS},
-    "viewpoint": {"task": "reach-v3", "degrees": [0, 10], "n_episodes": 2},
+    "viewpoint": {"task": "reach-v3", "degrees": [0, 10], "offsets": [10], "n_episodes": 2},
     "env": {"cameras": ["corner2"], "image_size": 28},
     "point_cloud": {"num_points": 32, "presample": 512},
     "demos": {"n_episodes": 1, "max_attempts": 5, "max_steps": 200, "stop_after_success": 5, "min_success_steps": 3},
@@ -140,7 +140,8 @@ def test_dvc_repro_runs_the_pipeline_and_reruns_only_what_changed(project):
     bench = json.loads((copy / "bench" / "latency.json").read_text())
     assert {(r["n_obs_steps"], r["batch_size"]) for r in bench["records"]} == {(1, 1), (1, 2), (2, 1), (2, 2)}
     viewpoint = json.loads((copy / "details" / "viewpoint.json").read_text())
-    assert [c["degrees"] for c in viewpoint["curve"]] == [0, 10]
+    assert [(c["mode"], c["degrees"]) for c in viewpoint["curve"]] == [("noise", 0), ("noise", 10), ("offset", 10)]
+    assert all(c["episodes"] == 2 and 0 <= c["successes"] <= 2 for c in viewpoint["curve"])
     report = (copy / "report" / "results.md").read_text()
     assert "reach-v3" in report and "42.0 ± 8.0" in report  # ours beside the paper's number
     assert "| DP (ours) | DP (paper) | DP3 (ours) | DP3 (paper) |" in report  # all three columns
