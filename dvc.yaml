@@ -410,7 +410,8 @@ stages:
 
   viewpoint:
     cmd: >-
-      scripts/stage.sh python stages/viewpoint.py --evaluation details/eval/${viewpoint.method}/${viewpoint.task}.json
+      scripts/stage.sh python stages/viewpoint.py --method ${viewpoint.method} --task ${viewpoint.task}
+      --evaluation details/eval/${viewpoint.method}/${viewpoint.task}.json
       --models models/${viewpoint.method}/${viewpoint.task} --details details/viewpoint.json
       --metrics metrics/viewpoint.json --plot plots/viewpoint.json
     deps:

@@ -124,9 +124,10 @@ def main() -> int:
     record = sub.add_parser("record", help="a cell's stage: its record from its eval and train records")
     for flag in ("--profile", "--eval", "--train", "--out"):
         record.add_argument(flag, required=True)
+    record.add_argument("--viewpoint", type=Path, help="the cell's viewpoint curves (a cell with `viewpoint: true`)")
     args = parser.parse_args()
     if args.command == "record":
-        write_record(Path(args.eval), Path(args.train), args.profile, Path(args.out))
+        write_record(Path(args.eval), Path(args.train), args.profile, Path(args.out), viewpoint=args.viewpoint)
         return 0
     campaign = load_campaign(args.campaign, ROOT)
     if args.command == "write":  # kept, for plain `dvc status` / `dvc repro` of it (delete it when done)

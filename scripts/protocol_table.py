@@ -19,7 +19,6 @@ Writes summary.json, protocol.md and inflation.png beside cells/. Reads nothing 
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
@@ -30,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from vggtdp.evaluation.protocol import wilson_interval  # noqa: E402
 from vggtdp.outputs import save_figure  # noqa: E402
-from vggtdp.report.results import method_label  # noqa: E402
+from vggtdp.report.results import method_label, summary_cli  # noqa: E402
 
 TOP_K = 5
 DRAWS = 4000  # bootstrap and simulation draws
@@ -155,15 +154,7 @@ def figure(summary: dict, path: Path) -> None:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("folder", type=Path, help="the campaign's folder (holding cells/)")
-    args = parser.parse_args()
-    summary = summarise(args.folder)
-    (args.folder / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    (args.folder / "protocol.md").write_text(markdown(summary))
-    figure(summary, args.folder / "inflation.png")
-    print(f"{sum(len(c) for c in summary['tasks'].values())} cells -> {args.folder}/protocol.md")
-    return 0
+    return summary_cli(__doc__, summarise, markdown, figure, ("protocol.md", "inflation.png"))
 
 
 if __name__ == "__main__":

@@ -3,6 +3,7 @@ per-step camera orientation noise of +-d degrees (`viewpoint.degrees`) and with 
 degrees for the whole episode (`viewpoint.offsets`) -> the success curves (--details, --plot, each point's
 `mode`: noise or offset) and their points as headline figures (--metrics)."""
 
+import dataclasses
 import json
 import sys
 from dataclasses import asdict
@@ -17,12 +18,15 @@ from vggtdp.stage_cli import parse, run, stage_parser
 
 def main() -> int:
     parser = stage_parser(__doc__, record="the curve, with the snapshot it comes from")
+    parser.add_argument("--method", help="the method scored (default: viewpoint.method; a campaign names each cell's)")
+    parser.add_argument("--task", help="the task (default: viewpoint.task)")
     parser.add_argument("--evaluation", required=True, type=Path,
                         help="the eval stage's record of viewpoint.method on viewpoint.task (its best snapshot)")
     parser.add_argument("--models", required=True, type=Path, help="that method's models folder for the task")
     parser.add_argument("--plot", required=True, help="the curve as DVC plot data (JSON)")
     args, params = parse(parser)
-    cfg = params.viewpoint
+    cfg = dataclasses.replace(params.viewpoint, method=args.method or params.viewpoint.method,
+                              task=args.task or params.viewpoint.task)
     evaluation = json.loads(args.evaluation.read_text())
     seed = params.train.seeds[0]
     best_epoch = evaluation["per_seed"][str(seed)]["best_epochs"][0]  # the chosen checkpoint

@@ -130,6 +130,9 @@ def test_a_campaign_naming_what_is_not_there_is_refused(declared):
         bad.write_text(yaml.safe_dump({"profiles": {"tiny": PROFILE}, "cells": cells, "results": RESULTS}))
         with pytest.raises(CampaignError, match=message):
             load_campaign(bad, declared)
+    bad.write_text(f"profiles: {{off: {PROFILE}}}\ncells: [{{profile: off}}]\nresults: {RESULTS}\n")
+    with pytest.raises(CampaignError, match=r"profile names \[False\] are not names: YAML reads off"):
+        load_campaign(bad, declared)
 
 
 def test_an_evaluation_of_another_profiles_policies_trains_nothing(declared):
@@ -144,6 +147,27 @@ def test_an_evaluation_of_another_profiles_policies_trains_nothing(declared):
     made = stages(load_campaign(spec, declared))
     assert not any(n.startswith("train.replan") or n.startswith("demos.replan") for n in made)
     assert "--models campaigns/two/run/tiny/models/state/reach-v3" in made["eval.replan.state.reach-v3"]["cmd"]
+
+
+def test_a_viewpoint_cell_scores_its_own_method_and_task_under_camera_changes(declared):
+    spec = declared / "campaigns" / "views.yaml"
+    spec.write_text(yaml.safe_dump({"profiles": {"tiny": PROFILE},
+                                    "cells": [{"profile": "tiny", "methods": ["state"], "viewpoint": True},
+                                              {"profile": "tiny", "methods": ["vggt_dp"]}],
+                                    "results": "campaigns/views/{profile}/{method}/{task}.json"}))
+    made = stages(load_campaign(spec, declared))
+    assert sorted(n for n in made if n.startswith("viewpoint.")) == [
+        "viewpoint.tiny.state.button-press-topdown-v3", "viewpoint.tiny.state.reach-v3"]
+    view = made["viewpoint.tiny.state.reach-v3"]
+    work = "campaigns/views/run/tiny"
+    assert f"--params {PROFILE} --method state --task reach-v3" in view["cmd"]
+    assert f"--evaluation {work}/details/eval/state/reach-v3.json" in view["cmd"]
+    assert f"--details {work}/details/viewpoint/state/reach-v3.json" in view["cmd"]  # one curve per cell
+    assert "vggtdp/methods/state" in view["deps"] and f"{work}/models/state/reach-v3" in view["deps"]
+    record = made["cell.tiny.state.reach-v3"]
+    assert f"--viewpoint {work}/details/viewpoint/state/reach-v3.json" in record["cmd"]
+    assert f"{work}/details/viewpoint/state/reach-v3.json" in record["deps"]
+    assert "--viewpoint" not in made["cell.tiny.vggt_dp.reach-v3"]["cmd"]
 
 
 # ---- running it -----------------------------------------------------------------------------------------------

@@ -53,7 +53,9 @@ def test_the_average_pools_the_tasks_every_method_ran_with_an_interval():
 
 
 @pytest.mark.parametrize("profile", sorted(p.relative_to(PROJECT_ROOT).as_posix() for p in [
-    *FOLDER.glob("*params.yaml"), *(PROJECT_ROOT / "results" / "precision" / "profiles").glob("*.yaml")]))
+    *FOLDER.glob("*params.yaml"), *(PROJECT_ROOT / "results" / "precision" / "profiles").glob("*.yaml"),
+    *(PROJECT_ROOT / "results" / "protocol").glob("*params.yaml"),
+    *(PROJECT_ROOT / "results" / "viewpoint").glob("*params.yaml")]))
 def test_every_committed_campaign_profile_still_loads(profile):
     # a profile is a complete params file: a section added to params.yaml must be added to it too, or the
     # campaign cannot continue from it

@@ -58,6 +58,7 @@ class Cell:
     method: str
     task: str
     models_from: str | None = None  # another profile whose trained policies this cell evaluates
+    viewpoint: bool = False  # the cell also runs the viewpoint stage (its profile's `viewpoint` curves) on its policy
 
     @property
     def trains(self) -> str:
@@ -100,6 +101,10 @@ def load_campaign(path: str | Path, root: Path = ROOT) -> Campaign:
     for key in ("profiles", "cells", "results"):
         if key not in data:
             raise CampaignError(f"{file}: `{key}` is missing (see vggtdp/campaigns.py for the layout)")
+    odd = [name for name in data["profiles"] if not isinstance(name, str)]
+    if odd:  # YAML 1.1 reads off/on/yes/no as booleans
+        raise CampaignError(f"{file}: profile names {odd} are not names: YAML reads off, on, yes and no as booleans; "
+                            f"quote them or rename them")
     profiles = {name: Path(p) for name, p in data["profiles"].items()}
     params = {}
     for name, profile in profiles.items():
@@ -123,7 +128,7 @@ def load_campaign(path: str | Path, root: Path = ROOT) -> Campaign:
                 if method not in p.run_methods:
                     raise CampaignError(f"{file}: cells[{i}] method {method} does not run in {profiles[name]} "
                                         f"(pipeline: {p.run_methods})")
-                cells.append(Cell(name, method, task, source))
+                cells.append(Cell(name, method, task, source, bool(entry.get("viewpoint", False))))
     if len(set(cells)) != len(cells):
         raise CampaignError(f"{file}: a cell is listed twice")
     return Campaign(data.get("name", file.stem), file, profiles, cells, data["results"], data.get("tables") or [],
@@ -220,13 +225,21 @@ def stages(campaign: Campaign) -> dict[str, dict]:
             _family(cell.method, "eval"), values, profile, work, drop=drop, moved=moved, main=main)
         details = f"{work}/details"
         record = campaign.record(cell)
+        curves = []  # the viewpoint stage's record, when the cell runs it
+        if cell.viewpoint:
+            curves = [f"{details}/viewpoint/{cell.method}/{cell.task}.json"]
+            per_cell = {f"{kind}/viewpoint.json": f"{work}/{kind}/viewpoint/{cell.method}/{cell.task}.json"
+                        for kind in ("details", "metrics", "plots")}
+            out[f"viewpoint.{cell.profile}.{cell.method}.{cell.task}"] = instantiate(
+                "viewpoint", {**values, "viewpoint.method": cell.method, "viewpoint.task": cell.task}, profile, work,
+                moved={**moved, **per_cell}, main=main)
         out[f"cell.{cell.profile}.{cell.method}.{cell.task}"] = {
             "cmd": f"python scripts/campaign.py record --profile {profile.as_posix()} --eval {details}/eval/{cell.method}/"
                    f"{cell.task}.json --train {campaign.work(cell.trains)}/details/train/{cell.method}/{cell.task}.json "
-                   f"--out {record}",
+                   + "".join(f"--viewpoint {c} " for c in curves) + f"--out {record}",
             "deps": ["scripts/campaign.py", *code_deps("scripts/campaign.py"),
                      f"{details}/eval/{cell.method}/{cell.task}.json",
-                     f"{campaign.work(cell.trains)}/details/train/{cell.method}/{cell.task}.json"],
+                     f"{campaign.work(cell.trains)}/details/train/{cell.method}/{cell.task}.json", *curves],
             "outs": [{record: {"cache": False}}]}
     for i, table in enumerate(campaign.tables):
         out[f"table.{i}"] = {"cmd": table["cmd"],
@@ -303,11 +316,15 @@ def stale(campaign: Campaign, root: Path = ROOT) -> set[str]:
 
 # ---- a cell's record ------------------------------------------------------------------------------------------
 
-def cell_record(eval_details: Path, train_details: Path, profile: str, params: Params, root: Path) -> dict:
-    """One finished cell, as the campaign keeps it in git: the evaluation's record, the training's beside it, the
-    profile and machine, and every episode's row from the eval run's MLflow table (when the store has it)."""
+def cell_record(eval_details: Path, train_details: Path, profile: str, params: Params, root: Path,
+                viewpoint: Path | None = None) -> dict:
+    """One finished cell, as the campaign keeps it in git: the evaluation's record, the training's beside it (and
+    the viewpoint stage's curves, when the cell runs it), the profile and machine, and every episode's row from the
+    eval run's MLflow table (when the store has it)."""
     result = json.loads(Path(eval_details).read_text())
     result["train"] = json.loads(Path(train_details).read_text())
+    if viewpoint is not None:
+        result["viewpoint"] = json.loads(Path(viewpoint).read_text())
     result["profile"] = profile
     result["machine"] = describe_machine()
     try:
@@ -318,10 +335,12 @@ def cell_record(eval_details: Path, train_details: Path, profile: str, params: P
     return result
 
 
-def write_record(eval_details: Path, train_details: Path, profile: str, out: Path, root: Path | None = None) -> Path:
+def write_record(eval_details: Path, train_details: Path, profile: str, out: Path, root: Path | None = None,
+                 viewpoint: Path | None = None) -> Path:
     """The cell stage: its record from the eval and train stages' records (run from the project root)."""
     root = root or Path.cwd()
-    return write_json(out, cell_record(eval_details, train_details, profile, load_params(root / profile), root))
+    return write_json(out, cell_record(eval_details, train_details, profile, load_params(root / profile), root,
+                                       viewpoint))
 
 
 def stable(record, volatile: tuple[str, ...] = VOLATILE):

@@ -30,6 +30,22 @@ def method_label(method: str) -> str:
 SEED_SETS = {"eval": "evaluation seeds (protocol)", "demo_seeds": "its demo seeds", "check_seeds": "check seeds"}
 
 
+def summary_cli(doc: str, summarise, markdown, figure, names: tuple[str, str]) -> int:
+    """The command line of a campaign's summary script: `script.py FOLDER` -> FOLDER/summary.json, FOLDER/<names[0]>
+    (markdown(summary)) and FOLDER/<names[1]> (figure(summary, path)), from summarise(FOLDER)."""
+    import argparse
+
+    parser = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("folder", type=Path, help="the campaign's folder (holding cells/)")
+    folder = parser.parse_args().folder
+    summary = summarise(folder)
+    (folder / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (folder / names[0]).write_text(markdown(summary))
+    figure(summary, folder / names[1])
+    print(f"{len(summary['tasks'])} tasks -> {folder / names[0]}")
+    return 0
+
+
 def results_table(tasks: list[str], methods: list[str], eval_dir: Path) -> dict:
     """{"rows": [{task, ours: {method: [mean, std] %}, ci95: {method: [low, high] %}, episodes: {...},
     seed_sets: {method: {set: [successes, episodes]}}, runs: {method: MLflow run}, paper: {...}}],
