@@ -193,6 +193,20 @@ def test_dvc_repro_runs_every_cell_and_a_rerun_recomputes_nothing(serial):
 
 
 @pytest.mark.slow
+def test_a_viewpoint_cell_runs_and_its_record_keeps_both_curves(serial):
+    root, _ = serial
+    (root / "campaigns" / "views.yaml").write_text(yaml.safe_dump(
+        {"profiles": {"tiny": PROFILE}, "cells": [{"profile": "tiny", "methods": ["state"], "tasks": ["reach-v3"],
+                                                   "viewpoint": True}],
+         "results": "campaigns/views-results/{method}/{task}.json"}))
+    _campaign(root, "run", "campaigns/views.yaml")
+    record = json.loads((root / "campaigns" / "views-results" / "state" / "reach-v3.json").read_text())
+    assert record["viewpoint"]["method"] == "state" and record["viewpoint"]["task"] == "reach-v3"
+    assert [(c["mode"], c["degrees"]) for c in record["viewpoint"]["curve"]] == [("noise", 0), ("noise", 10),
+                                                                                ("offset", 10)]
+
+
+@pytest.mark.slow
 def test_a_params_change_makes_exactly_the_cells_it_reaches_stale(serial, tmp_path):
     root, _ = serial
     profile = yaml.safe_load((root / PROFILE).read_text())
