@@ -86,8 +86,12 @@ def _policy(method, encoder, params=PARAMS):
     return policy, train_obs, views
 
 
+# the trained methods: a lookup (VINN) takes no training step, and its call is a nearest-neighbour search
+TRAINED = [m for m in sorted(PARAMS.methods) if methods.get(m).policy_class() is None]
+
+
 @pytest.mark.benchmark(group="methods")
-@pytest.mark.parametrize("variant", sorted(PARAMS.methods) + sorted(VARIANTS))
+@pytest.mark.parametrize("variant", TRAINED + sorted(VARIANTS))
 def test_method_speed_at_the_default_params(benchmark, variant, encoder, monkeypatch):
     torch.set_num_threads(PARAMS.train.threads)
     method, params = _method_and_params(variant)
