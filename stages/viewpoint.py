@@ -3,10 +3,9 @@ per-step camera orientation noise of +-d degrees (`viewpoint.degrees`) and with 
 degrees for the whole episode (`viewpoint.offsets`) -> the success curves (--details, --plot, each point's
 `mode`: noise or offset) and their points as headline figures (--metrics)."""
 
-import dataclasses
 import json
 import sys
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 from vggtdp import headlines
@@ -25,7 +24,7 @@ def main() -> int:
     parser.add_argument("--models", required=True, type=Path, help="that method's models folder for the task")
     parser.add_argument("--plot", required=True, help="the curve as DVC plot data (JSON)")
     args, params = parse(parser)
-    cfg = dataclasses.replace(params.viewpoint, method=args.method or params.viewpoint.method,
+    cfg = replace(params.viewpoint, method=args.method or params.viewpoint.method,
                               task=args.task or params.viewpoint.task)
     evaluation = json.loads(args.evaluation.read_text())
     seed = params.train.seeds[0]
