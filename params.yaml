@@ -34,6 +34,10 @@ demos:
   seed: 0                    # attempt i uses episode seed seed + i
   chunk_steps: 100
   workers: 2                 # processes rendering kept episodes in parallel (one per core)
+  view_augment:              # viewpoint augmentation: every frame also rendered from moved cameras
+    copies: 0                # K poses per camera, each held for its episode (0: none, the paper)
+    degrees: 10.0            # each copy's roll, pitch and yaw uniform in +-degrees
+    position: 0.05           # and its offset on each world axis uniform in +-position (metres)
 
 encoder:                     # the frozen VGGT aggregator (tokens stage, FTR, bench)
   arch: cpu-small            # preset of vggtdp.encoders.vggt (vggt-1b: the official model)
@@ -141,6 +145,7 @@ train:                       # paper: 3000 epochs, batch 128, lr 1e-4, 500 warm-
   precision: fp32            # bf16: autocast forward, 1.0-1.7x the samples/s of fp32 on an AMX CPU, but 12-35x
                              # slower where it is emulated (AVX2-only CPUs; it warns): docs/diagnostics.md
   log_every: 10
+  view_draw: window          # with view copies: one camera pose per window, or `frame`: one per frame
 
 eval:                        # the paper's protocol (every 200 epochs, 20 episodes, top-5 mean)
   n_episodes: 20

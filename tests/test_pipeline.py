@@ -27,7 +27,8 @@ TINY = {
     "viewpoint": {"task": "reach-v3", "degrees": [0, 10], "offsets": [10], "n_episodes": 2},
     "env": {"cameras": ["corner2"], "image_size": 28},
     "point_cloud": {"num_points": 32, "presample": 512},
-    "demos": {"n_episodes": 1, "max_attempts": 5, "max_steps": 200, "stop_after_success": 5, "min_success_steps": 3},
+    "demos": {"n_episodes": 1, "max_attempts": 5, "max_steps": 200, "stop_after_success": 5, "min_success_steps": 3,
+              "view_augment": {"copies": 1, "degrees": 10.0, "position": 0.05}},  # every method trains on the copies
     "encoder": {"image_size": 56, "batch_size": 16},
     "policy": {"horizon": 8, "n_obs_steps": 2, "n_action_steps": 4, "down_dims": [16, 32], "diffusion_step_embed_dim": 16},
     "methods": {"vggt_dp": {"width": 32, "layers": 1, "heads": 2, "condition_dim": 16, "proprio_dim": 16},
@@ -119,6 +120,7 @@ def test_dvc_repro_runs_the_pipeline_and_reruns_only_what_changed(project):
         assert store.n_episodes == 1
         tokens = open_token_store(copy / "data" / "tokens" / f"{task}.zarr", demos=store)
         assert tokens["tokens"].shape == (store.n_steps, 1, 1 + (56 // 14) ** 2, 384)
+        assert store.view_copies == 1 and tokens["tokens_views"].shape == (store.n_steps, 1, 1, 1 + (56 // 14) ** 2, 384)
         assert tokens.attrs["weights"] == "sha256:" + file_sha256(copy / CHECKPOINT)  # the pretrain stage's
         policy = load_policy(copy / "models" / "vggt_dp" / task / "seed_0" / "policy.pt")
         assert policy.hparams["obs_encoder"]["kwargs"]["n_patch_tokens"] == (56 // 14) ** 2
@@ -225,12 +227,26 @@ def test_dvc_repro_runs_the_pipeline_and_reruns_only_what_changed(project):
     (copy / "params.yaml").write_text(yaml.safe_dump(params))
 
     # a different encoder setting always recomputes the tokens, and retrains only the methods that read them
-    params["encoder"]["layer"] = 0
+    layer, params["encoder"]["layer"] = params["encoder"]["layer"], 0
     (copy / "params.yaml").write_text(yaml.safe_dump(params))
     status = _run(["dvc", "status"], copy, env)
     assert re.search(r"^tokens@reach-v3", status, re.M) and "train_on_tokens@vggt_dp-reach-v3" in status
     assert not re.search(r"^demos@", status, re.M)
     assert not re.search(r"^(train|eval)@", status, re.M), status  # DP, DP3 and state stay up to date
+    params["encoder"]["layer"] = layer
+
+    # the viewpoint augmentation is the demos' (the rerun reaches tokens and training through their data deps);
+    # how training draws the copies is training's alone
+    params["demos"]["view_augment"]["degrees"] = 5.0
+    (copy / "params.yaml").write_text(yaml.safe_dump(params))
+    status = _run(["dvc", "status"], copy, env)
+    assert all(re.search(rf"^demos@{t}:", status, re.M) for t in TASKS), status
+    assert not re.search(r"^(pretrain|bench|tokens@)", status, re.M), status
+    params["demos"]["view_augment"]["degrees"] = 10.0
+    params["train"]["view_draw"] = "frame"
+    (copy / "params.yaml").write_text(yaml.safe_dump(params))
+    status = _run(["dvc", "status"], copy, env)
+    assert re.search(r"^train@dp-reach-v3:", status, re.M) and not re.search(r"^(demos|tokens)@", status, re.M)
 
 
 @pytest.mark.slow

@@ -86,6 +86,26 @@ class PointCloudConfig:
 
 
 @dataclass
+class ViewAugmentConfig:
+    """Viewpoint augmentation: every demo frame also rendered from `copies` camera poses around each nominal camera,
+    one pose per camera, copy and episode (drawn from the episode's seed, held for the whole episode: a camera
+    placed elsewhere, the fixed-offset case). Each copy turned by roll, pitch and yaw each uniform in +-degrees
+    and moved by each world axis uniform in +-position metres; its extrinsics (the moved camera's true ones),
+    depth and DP3 point cloud are stored with it. 0 copies: none (the paper)."""
+
+    copies: int = 0
+    degrees: float = 10.0
+    position: float = 0.05  # metres
+
+    def __post_init__(self):
+        _at_least("demos.view_augment.copies", self.copies, 0)
+        _check(0 <= self.degrees <= 45, "demos.view_augment.degrees", self.degrees, "must be in [0, 45]")
+        _check(0 <= self.position <= 0.5, "demos.view_augment.position", self.position, "must be in [0, 0.5] metres")
+        _check(self.copies == 0 or self.degrees > 0 or self.position > 0, "demos.view_augment.copies", self.copies,
+               "copies of an unmoved camera are the frames themselves: set degrees or position above 0, or copies 0")
+
+
+@dataclass
 class DemosConfig:
     """Scripted-expert demonstrations (paper: 10 per task)."""
 
@@ -97,6 +117,7 @@ class DemosConfig:
     seed: int = 0  # attempt i uses episode seed `seed + i`
     chunk_steps: int = 100  # zarr chunk length along time
     workers: int = 2  # processes that render kept episodes in parallel (one GL context each)
+    view_augment: ViewAugmentConfig = field(default_factory=ViewAugmentConfig)
 
     def __post_init__(self):
         _at_least("demos.n_episodes", self.n_episodes, 1)
@@ -396,6 +417,10 @@ class TrainConfig:
     # (vggtdp.runtime.resolve_dtype warns). fp32: full precision throughout.
     precision: Literal["fp32", "bf16"] = "fp32"
     log_every: int = 10  # steps between MLflow loss logs
+    # With demos.view_augment copies: a training sample takes its camera pose from one of the 1 + copies (0: the
+    # nominal cameras) for its whole observation window ("window": a camera placed elsewhere) or for each frame
+    # on its own ("frame": a camera shaking between frames). Without copies it changes nothing.
+    view_draw: Literal["window", "frame"] = "window"
 
     def __post_init__(self):
         for name in ("epochs", "batch_size", "checkpoint_every", "threads", "log_every"):

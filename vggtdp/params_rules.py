@@ -32,6 +32,9 @@ def check_params(params) -> None:
                    f"pipeline.{right}")
     _check(len(params.run_methods) > 0, "pipeline", params.pipeline,
            f"list at least one of the methods {sorted(params.methods)} under token_methods or demo_methods")
+    _check(not (params.augment.shifted_copies and params.demos.view_augment.copies), "augment.shifted_copies",
+           params.augment.shifted_copies, "must be 0 with demos.view_augment.copies above 0: a training frame takes "
+           "one kind of copy, shifted views or moved cameras, not both")
     if params.encoder.cameras is not None:
         _check_cameras("encoder.cameras", params.encoder.cameras, params.env.cameras, "the recorded env.cameras")
     for task in params.tasks:

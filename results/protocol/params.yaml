@@ -4,6 +4,7 @@
 # the snapshot that protocol ships on 100 held-out check seeds. VINN (no training: every snapshot is one lookup)
 # measures what selecting on noise alone adds.
 # Run: .venv/bin/python scripts/campaign.py run campaigns/protocol.yaml --cells protocol:state:reach-v3 --commit
+# Completed on 2026-12-24 with demos.view_augment.copies: 0 and train.view_draw: window (no viewpoint copies, as before the keys existed)
 tasks:
   reach-v3:
     train_steps: 1000
@@ -44,6 +45,10 @@ demos:
   seed: 0
   chunk_steps: 100
   workers: 2
+  view_augment:
+    copies: 0
+    degrees: 10.0
+    position: 0.05
 encoder:
   arch: cpu-small
   checkpoint: models/pretrained/cpu-small-geometry.safetensors
@@ -142,6 +147,7 @@ train:
   device: auto
   precision: fp32
   log_every: 10
+  view_draw: window
 eval:
   n_episodes: 20
   max_steps: 200

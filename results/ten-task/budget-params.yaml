@@ -7,6 +7,7 @@
 # Completed on 2026-12-23 with the keys the params loader then filled in from its own defaults: eval.n_action_steps
 # Completed on 2026-12-24 with eval.fresh_seeds: false (every snapshot on the same seeds, as before the key existed)
 # Completed on 2026-12-24 with viewpoint.offsets: [] and viewpoint.calibrated: true (the stage before the keys existed)
+# Completed on 2026-12-24 with demos.view_augment.copies: 0 and train.view_draw: window (no viewpoint copies, as before the keys existed)
 tasks:
   disassemble-v3:
     train_steps: 3000
@@ -59,6 +60,10 @@ demos:
   seed: 0
   chunk_steps: 100
   workers: 2
+  view_augment:
+    copies: 0
+    degrees: 10.0
+    position: 0.05
 encoder:
   arch: cpu-small
   checkpoint: models/pretrained/cpu-small-geometry.safetensors
@@ -117,6 +122,7 @@ train:
   device: auto
   precision: fp32
   log_every: 10
+  view_draw: window
 eval:
   n_episodes: 20
   max_steps: 200

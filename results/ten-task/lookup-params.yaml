@@ -2,6 +2,7 @@
 # (each task's budget, the table's eval protocol) running VINN on the frozen tokens and on the state instead of the
 # four learned methods; no training, so train_steps only name the snapshots (one lookup, saved at each).
 # Run: .venv/bin/python scripts/campaign.py run campaigns/ten-task.yaml --cells lookup:vinn:reach-v3 --commit
+# Completed on 2026-12-24 with demos.view_augment.copies: 0 and train.view_draw: window (no viewpoint copies, as before the keys existed)
 tasks:
   disassemble-v3:
     train_steps: 1000
@@ -54,6 +55,10 @@ demos:
   seed: 0
   chunk_steps: 100
   workers: 2
+  view_augment:
+    copies: 0
+    degrees: 10.0
+    position: 0.05
 encoder:
   arch: cpu-small
   checkpoint: models/pretrained/cpu-small-geometry.safetensors
@@ -153,6 +158,7 @@ train:
   device: auto
   precision: fp32
   log_every: 10
+  view_draw: window
 eval:
   n_episodes: 20
   max_steps: 200

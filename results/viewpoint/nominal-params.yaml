@@ -1,5 +1,6 @@
 # results/viewpoint/params.yaml with the rig out of calibration (viewpoint.calibrated: false): the policy sees the
 # nominal camera poses, so DP3 fuses its point cloud with a stale calibration. Evaluates the `off` profile's DP3.
+# Completed on 2026-12-24 with demos.view_augment.copies: 0 and train.view_draw: window (no viewpoint copies, as before the keys existed)
 tasks:
   disassemble-v3:
     train_steps: 1000
@@ -36,6 +37,10 @@ demos:
   seed: 0
   chunk_steps: 100
   workers: 2
+  view_augment:
+    copies: 0
+    degrees: 10.0
+    position: 0.05
 encoder:
   arch: cpu-small
   checkpoint: models/pretrained/cpu-small-geometry.safetensors
@@ -129,6 +134,7 @@ train:
   device: auto
   precision: fp32
   log_every: 10
+  view_draw: window
 eval:
   n_episodes: 20
   max_steps: 200

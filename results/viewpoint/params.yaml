@@ -3,6 +3,7 @@
 # rolls out on), and the viewpoint stage at 0/5/10/15 degrees of per-step noise and fixed offsets of 5/10/15 degrees,
 # 40 episodes a point; the camera rig calibrated (the policy sees the moved cameras' true poses).
 # Run: .venv/bin/python scripts/campaign.py run campaigns/viewpoint.yaml --cells no_augment:dp3:disassemble-v3 --commit
+# Completed on 2026-12-24 with demos.view_augment.copies: 0 and train.view_draw: window (no viewpoint copies, as before the keys existed)
 tasks:
   disassemble-v3:
     train_steps: 1000
@@ -39,6 +40,10 @@ demos:
   seed: 0
   chunk_steps: 100
   workers: 2
+  view_augment:
+    copies: 0
+    degrees: 10.0
+    position: 0.05
 encoder:
   arch: cpu-small
   checkpoint: models/pretrained/cpu-small-geometry.safetensors
@@ -132,6 +137,7 @@ train:
   device: auto
   precision: fp32
   log_every: 10
+  view_draw: window
 eval:
   n_episodes: 20
   max_steps: 200

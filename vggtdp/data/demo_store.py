@@ -10,9 +10,12 @@ Layout of `<task>.zarr` (N steps in all, E episodes, V cameras, H = W = image si
     data/depth/<camera>      float16 [N, H, W] metres along the optical axis, 0 = nothing seen
     data/extrinsics/<camera> float32 [N, 4, 4] camera-to-world, OpenCV axes (moving cameras move)
     data/point_cloud         float32 [N, P, 3 or 6]  world xyz (+ rgb in [0, 1])
+    data/view_copies/...     only with demos.view_augment copies K > 0: each frame from K moved cameras,
+        rgb/<camera> uint8 [N, K, H, W, 3], depth/<camera> float16 [N, K, H, W], extrinsics/<camera>
+        float32 [N, K, 4, 4] (the moved camera's), point_cloud float32 [N, K, P, 3 or 6] (fused from them)
     meta/episode_ends        int64   [E]       exclusive end index of each episode
     meta/episode_seeds       int64   [E]       the seed that reproduces each episode
-Root attributes: format, format_version, complete, task, cameras (intrinsics per camera), image_size,
+Root attributes: format, format_version, complete, task, cameras (intrinsics per camera), image_size, view_copies,
 point_cloud settings, the params used, package versions, a summary of the generation and the sha256 of
 every chunk file (chunk_sha256, checked by open_demo_store).
 """
@@ -36,7 +39,10 @@ class DemoStoreError(ValueError):
     """A demo store that is missing, half-written or inconsistent; the message says what and how to fix."""
 
 
-def _per_step_arrays(cameras: list[str], image_size: int, cloud_shape: tuple[int, int]) -> dict:
+VIEW_COPIES = "data/view_copies"
+
+
+def _per_step_arrays(cameras: list[str], image_size: int, cloud_shape: tuple[int, int], view_copies: int = 0) -> dict:
     """name -> (per-step shape, dtype) of every time-indexed array."""
     h = w = image_size
     arrays = {
@@ -51,20 +57,35 @@ def _per_step_arrays(cameras: list[str], image_size: int, cloud_shape: tuple[int
         arrays[f"data/rgb/{cam}"] = ((h, w, 3), "uint8")
         arrays[f"data/depth/{cam}"] = ((h, w), "float16")
         arrays[f"data/extrinsics/{cam}"] = ((4, 4), "float32")
+    if view_copies:
+        k = view_copies
+        arrays[f"{VIEW_COPIES}/point_cloud"] = ((k, *cloud_shape), "float32")
+        for cam in cameras:
+            arrays[f"{VIEW_COPIES}/rgb/{cam}"] = ((k, h, w, 3), "uint8")
+            arrays[f"{VIEW_COPIES}/depth/{cam}"] = ((k, h, w), "float16")
+            arrays[f"{VIEW_COPIES}/extrinsics/{cam}"] = ((k, 4, 4), "float32")
     return arrays
+
+
+def _layout(attrs: dict) -> dict:
+    return _per_step_arrays(attrs["cameras_order"], attrs["image_size"], tuple(attrs["point_cloud"]["shape"]),
+                            attrs.get("view_copies", 0))
 
 
 class DemoStoreWriter:
     """Appends episodes to an atomic store (see vggtdp.data.zarr_io): `commit()` makes it valid."""
 
     def __init__(self, path: str | Path, *, cameras: list[str], image_size: int,
-                 cloud_shape: tuple[int, int], chunk_steps: int, attrs: dict):
+                 cloud_shape: tuple[int, int], chunk_steps: int, attrs: dict, view_copies: int = 0):
+        # a store without copies keeps the attributes it had before they existed
         self.store = AtomicZarrGroup(path, {**attrs, "format": FORMAT, "format_version": FORMAT_VERSION,
-                                            "cameras_order": list(cameras)})
+                                            "cameras_order": list(cameras),
+                                            **({"view_copies": view_copies} if view_copies else {})})
         self.path, self.root = self.store.path, self.store.root
+        layout = _per_step_arrays(cameras, image_size, cloud_shape, view_copies)
         try:
             self.arrays = {name: self.store.create_timeseries(name, shape, dtype, chunk_steps)
-                           for name, (shape, dtype) in _per_step_arrays(cameras, image_size, cloud_shape).items()}
+                           for name, (shape, dtype) in layout.items()}
         except BaseException:
             self.store.abort()  # releases the store's lock
             raise
@@ -117,6 +138,11 @@ class DemoStore:
         return list(self.root.attrs["cameras_order"])
 
     @property
+    def view_copies(self) -> int:
+        """K: how many moved-camera copies of every frame the store holds (demos.view_augment.copies)."""
+        return int(self.root.attrs.get("view_copies", 0))
+
+    @property
     def episode_ends(self) -> np.ndarray:
         return self.root["meta/episode_ends"][:]
 
@@ -152,8 +178,7 @@ def open_demo_store(path: str | Path) -> DemoStore:
                              f"{FORMAT_VERSION}; {regenerate}")
     if not attrs.get("complete"):
         raise DemoStoreError(f"demo store {path} is incomplete (its writer did not finish); {regenerate}")
-    cameras = attrs["cameras_order"]
-    expected = _per_step_arrays(cameras, attrs["image_size"], tuple(attrs["point_cloud"]["shape"]))
+    expected = _layout(attrs)
     try:
         ends = root["meta/episode_ends"][:]
     except Exception as err:
@@ -198,8 +223,7 @@ def demo_identity(store: DemoStore, arrays: list[str] | None = None) -> dict:
 
 def verify_chunks(store: DemoStore) -> None:
     """Decode every chunk once (slow for big stores; open_demo_store's hashes already catch changed bytes)."""
-    for name in _per_step_arrays(store.cameras, store.attrs["image_size"],
-                                 tuple(store.attrs["point_cloud"]["shape"])):
+    for name in _layout(store.attrs):
         array = store[name]
         for start in range(0, array.shape[0], array.chunks[0]):
             try:

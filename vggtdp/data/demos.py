@@ -19,7 +19,8 @@ import numpy as np
 from tqdm import tqdm
 
 from vggtdp.config import DemosConfig, EnvConfig, PointCloudConfig
-from vggtdp.data.demo_store import DemoStoreWriter
+from vggtdp.data.demo_store import VIEW_COPIES, DemoStoreWriter
+from vggtdp.envs.cameras import draw_view_poses
 from vggtdp.envs.metaworld_env import MetaWorldEnv
 from vggtdp.runtime import die_with_parent
 
@@ -50,7 +51,11 @@ class DemoSummary:
 
 def run_episode(env: MetaWorldEnv, seed: int, cfg: DemosConfig, *, render: bool,
                 record: dict[str, list] | None = None) -> EpisodeOutcome:
-    """Roll out the expert from `seed` under the episode-length rule; append frames to `record`."""
+    """Roll out the expert from `seed` under the episode-length rule; append frames to `record` (with their
+    moved-camera copies when cfg.view_augment asks for them: poses drawn from `seed`)."""
+    views = cfg.view_augment
+    if render and views.copies:
+        env.set_view_poses(draw_view_poses(seed, env.cameras, views.copies, views.degrees, views.position))
     obs = env.reset(seed, render=render)
     first_success, success_steps, t = None, 0, 0
     while t < cfg.max_steps:
@@ -79,6 +84,21 @@ def _append(record: dict[str, list], obs, action, success) -> None:
         record[f"data/rgb/{cam}"].append(obs.rgb[cam])
         record[f"data/depth/{cam}"].append(obs.depth[cam])
         record[f"data/extrinsics/{cam}"].append(obs.extrinsics[cam])
+    copies = obs.view_copies
+    if copies is not None:
+        record[f"{VIEW_COPIES}/point_cloud"].append(copies.point_cloud)
+        for cam in copies.rgb:
+            record[f"{VIEW_COPIES}/rgb/{cam}"].append(copies.rgb[cam])
+            record[f"{VIEW_COPIES}/depth/{cam}"].append(copies.depth[cam])
+            record[f"{VIEW_COPIES}/extrinsics/{cam}"].append(copies.extrinsics[cam])
+
+
+def _demos_params(demos: DemosConfig) -> dict:
+    """The demos section as the store records it; without copies, as it was before they existed."""
+    out = asdict(demos)
+    if not demos.view_augment.copies:
+        del out["view_augment"]
+    return out
 
 
 def _versions() -> dict[str, str]:
@@ -140,7 +160,7 @@ def generate_demos(task: str, out: str | Path, *, demos: DemosConfig, env_cfg: E
         "image_size": env_cfg.image_size,
         "cameras": {c: {"intrinsics": env.intrinsics[c].tolist()} for c in env.cameras},
         "point_cloud": {**asdict(point_cloud), "shape": list(cloud_shape)},
-        "params": {"demos": asdict(demos), "env": asdict(env_cfg)},
+        "params": {"demos": _demos_params(demos), "env": asdict(env_cfg)},
         "proprio_layout": "q_t: arm joints right_j0..right_j6 (rad), x_t: end-effector xyz (m)",
         "versions": _versions(),
     }
@@ -170,7 +190,8 @@ def generate_demos(task: str, out: str | Path, *, demos: DemosConfig, env_cfg: E
         # 2. Replay the kept seeds with cameras and write them, in seed order.
         t0 = time.perf_counter()
         with DemoStoreWriter(out, cameras=env.cameras, image_size=env_cfg.image_size, cloud_shape=cloud_shape,
-                             chunk_steps=demos.chunk_steps, attrs=attrs) as writer, \
+                             chunk_steps=demos.chunk_steps, attrs=attrs,
+                             view_copies=demos.view_augment.copies) as writer, \
                 tqdm(total=len(probes), desc=f"record {task}", unit="ep", disable=not progress) as bar:
             for seed, record, replay in _recordings(task, list(probes), demos, env_cfg, point_cloud,
                                                     list(writer.arrays), env):

@@ -4,7 +4,9 @@ As in Diffusion Policy, a window may start up to n_obs_steps - 1 steps before an
 to n_action_steps - 1 steps after it; out-of-episode frames repeat the episode's first or last frame.
 All arrays a method needs are held in memory (tokens in fp16) and batches are gathered by index, so
 the frozen encoder never runs during training. With shifted token copies (augment.shifted_copies), a
-training batch (`batch(..., augment=True)`) takes each sample's frame from one of its 1 + K copies.
+training batch (`batch(..., augment=True)`) takes each sample's frame from one of its 1 + K copies. With viewpoint
+copies (demos.view_augment, `view_copies=True`), it takes the tokens, images and point clouds of each sample
+from one of its 1 + K camera poses, for the whole window or frame by frame (`view_draw`).
 Every array read is checked finite before training, and the token store against the demos it was made from.
 """
 
@@ -15,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from vggtdp.data.demo_store import DemoStore, DemoStoreError
+from vggtdp.data.demo_store import VIEW_COPIES, DemoStore, DemoStoreError
 from vggtdp.data.token_store import TokenStoreError, open_token_store
 
 # obs key -> where it is read from: a demo store array, or the token store's "tokens"
@@ -60,7 +62,8 @@ class WindowDataset:
 
     def __init__(self, demos: DemoStore, obs_keys: tuple[str, ...], *, horizon: int, n_obs_steps: int,
                  n_action_steps: int, tokens_path: str | Path | None = None, cameras: list[str] | None = None,
-                 fingerprint_hash: str | None = None, shifted_copies: int = 0, task: str | None = None):
+                 fingerprint_hash: str | None = None, shifted_copies: int = 0, task: str | None = None,
+                 view_copies: bool = False, view_draw: str = "window"):
         demo_task = demos.attrs.get("task")
         if task is not None and demo_task != task:
             raise DemoStoreError(f"demo store {demos.path} holds demos of {demo_task}, but training is for {task}: "
@@ -68,6 +71,11 @@ class WindowDataset:
         self.n_obs_steps = n_obs_steps
         self.arrays: dict[str, torch.Tensor] = {}
         self.shifted_tokens: torch.Tensor | None = None  # fp16 [N, K, V, N_tok, 2C], with shifted_copies K
+        self.view_arrays: dict[str, torch.Tensor] = {}  # obs key -> [N, K, ...]: its moved-camera copies
+        if view_draw not in ("window", "frame"):
+            raise ValueError(f"view_draw is {view_draw!r}; allowed: window, frame (train.view_draw)")
+        self.view_draw = view_draw
+        copies = demos.view_copies if view_copies else 0
         self.demo_arrays = ["data/action"]  # the demo store arrays read (e.g. for demo_identity)
         remake_demos = f"delete it and rerun `dvc repro demos@{demo_task}`"
         remake_tokens = f"delete it and rerun `dvc repro tokens@{demo_task}`"
@@ -84,14 +92,28 @@ class WindowDataset:
                     self.shifted_tokens = torch.from_numpy(store["tokens_shifted"][:])
                     check_finite(self.shifted_tokens, Path(tokens_path), "tokens_shifted", TokenStoreError,
                                  remake_tokens)
+                if copies:
+                    self.view_arrays[key] = torch.from_numpy(store["tokens_views"][:])  # [N, K, V, N_tok, 2C]
+                    check_finite(self.view_arrays[key], Path(tokens_path), "tokens_views", TokenStoreError,
+                                 remake_tokens)
             elif key == "rgb":
-                names = [f"data/rgb/{c}" for c in cameras or demos.cameras]
+                views = cameras or demos.cameras
+                names = [f"data/rgb/{c}" for c in views]
                 self.arrays[key] = torch.from_numpy(np.stack([demos[name][:] for name in names], axis=1))
                 self.demo_arrays += names
+                if copies:
+                    names = [f"{VIEW_COPIES}/rgb/{c}" for c in views]
+                    self.view_arrays[key] = torch.from_numpy(np.stack([demos[name][:] for name in names], axis=2))
+                    self.demo_arrays += names
             elif key in DEMO_ARRAYS:
                 self.arrays[key] = torch.from_numpy(demos[DEMO_ARRAYS[key]][:])
                 check_finite(self.arrays[key], demos.path, DEMO_ARRAYS[key], DemoStoreError, remake_demos)
                 self.demo_arrays.append(DEMO_ARRAYS[key])
+                if copies and key == "point_cloud":
+                    name = f"{VIEW_COPIES}/point_cloud"
+                    self.view_arrays[key] = torch.from_numpy(demos[name][:])  # [N, K, P, 3 or 6]
+                    check_finite(self.view_arrays[key], demos.path, name, DemoStoreError, remake_demos)
+                    self.demo_arrays.append(name)
             else:
                 raise ValueError(f"unknown observation key {key!r}; known: tokens, rgb, {sorted(DEMO_ARRAYS)}")
         self.action = torch.from_numpy(demos["data/action"][:])
@@ -103,8 +125,9 @@ class WindowDataset:
         return len(self.windows)
 
     def batch(self, indices: torch.Tensor, augment: bool = False) -> dict:
-        """augment (training): each sample's frame tokens from a random one of their 1 + K copies (the global
-        torch RNG, which training seeds and checkpoints); without shifted copies, augment changes nothing."""
+        """augment (training): each sample's frame tokens from a random one of their 1 + K copies, and its views
+        from a random one of its 1 + K camera poses (the global torch RNG, which training seeds and checkpoints);
+        without copies, augment changes nothing."""
         frames = self.windows[indices]  # [B, H]
         obs_frames = frames[:, : self.n_obs_steps]
         obs = {}
@@ -114,6 +137,14 @@ class WindowDataset:
             copy = torch.randint(0, 1 + self.shifted_tokens.shape[1], obs_frames.shape)  # 0: the unshifted views
             shifted = copy > 0
             obs["tokens"][shifted] = self.shifted_tokens[obs_frames[shifted], copy[shifted] - 1]
+        if augment and self.view_arrays:
+            copies = next(iter(self.view_arrays.values())).shape[1]
+            # one pose per sample (every key and frame of its window), or one per sample and frame; 0: nominal
+            draw = (len(frames), 1) if self.view_draw == "window" else tuple(obs_frames.shape)
+            pose = torch.randint(0, 1 + copies, draw).expand(obs_frames.shape)
+            moved = pose > 0
+            for key, array in self.view_arrays.items():
+                obs[key][moved] = array[obs_frames[moved], pose[moved] - 1].to(obs[key].dtype)
         return {"obs": obs, "action": self.action[frames]}
 
     def normalizer_arrays(self) -> dict[str, torch.Tensor]:

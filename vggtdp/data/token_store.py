@@ -4,12 +4,14 @@ Layout of `data/tokens/<task>.zarr`:
     tokens               float16 [N, V, N_tok, 2C]  N_tok = camera token + N_p patch tokens (+ registers)
     tokens_shifted       float16 [N, K, V, N_tok, 2C]  only with augment.shifted_copies K > 0: the tokens of
                                                     K copies of each frame's views, each shifted (shift_frames)
+    tokens_views         float16 [N, K, V, N_tok, 2C]  only for a demo store with view copies K
+                                                    (demos.view_augment): the tokens of each moved-camera copy
     meta/episode_ends    int64   [E]                copied from the demo store, to check alignment
 Root attributes: format, complete, task, cameras (the V views, in order), fingerprint (everything
 that changes the tokens: architecture, weights identity, resolution, layer, token selection, view
 mode, dtype), fingerprint_hash, weights ("sha256:..." or "random-seed-N"), demo_identity (the task, episodes
 and array bytes of the demo store it was made from, checked against the demos training reads), the
-shifted copies' settings (shifted_copies, shift_px; the unshifted tokens do not depend on them), and the
+shifted copies' settings (shifted_copies, shift_px; the unshifted tokens do not depend on them), view_copies, and the
 sha256 of every chunk file (chunk_sha256, checked by open_token_store).
 
 Only encoder settings are in the fingerprint, and only they and `augment` are in the stage's params, so
@@ -27,7 +29,7 @@ import torch
 import zarr
 from tqdm import tqdm
 
-from vggtdp.data.demo_store import DemoStore, demo_identity
+from vggtdp.data.demo_store import VIEW_COPIES, DemoStore, demo_identity
 from vggtdp.data.zarr_io import (AtomicZarrGroup, count_chunk_files, expected_chunks, hash_problem,
                                   open_readable_group)
 from vggtdp.outputs import settings_hash
@@ -70,17 +72,18 @@ def precompute_tokens(encoder, demos: DemoStore, cameras: list[str], out: str | 
                       chunk_steps: int = 16, shifted_copies: int = 0, shift_px: int = 6, shift_seed: int = 0,
                       progress: bool = True) -> TokenSummary:
     """Run the frozen encoder once per demo frame over its V views and write the tokens; with shifted_copies K,
-    also K more times over shifted views (seeded by shift_seed), the augmentation training draws from."""
+    also K more times over shifted views (seeded by shift_seed), the augmentation training draws from; and once
+    per moved-camera copy the demo store holds (demos.view_augment)."""
     missing = [c for c in cameras if c not in demos.cameras]
     if missing:
         raise TokenStoreError(f"{demos.path} has no camera {missing} (it has {demos.cameras}); "
                               "regenerate the demos with these cameras in env.cameras")
-    n = demos.n_steps
+    n, view_copies = demos.n_steps, demos.view_copies
     token_shape = (len(cameras), encoder.num_tokens, encoder.token_dim)
     attrs = {"format": FORMAT, "format_version": FORMAT_VERSION, "task": demos.attrs["task"], "cameras": cameras,
              "fingerprint": encoder.fingerprint(), "fingerprint_hash": encoder.fingerprint_hash(),
              "weights": encoder.weights, "demo_identity": demo_identity(demos),
-             "shifted_copies": shifted_copies,
+             "shifted_copies": shifted_copies, **({"view_copies": view_copies} if view_copies else {}),
              **({"shift_px": shift_px, "shift_seed": shift_seed} if shifted_copies else {})}
     rng = np.random.default_rng(shift_seed)
     start = time.perf_counter()
@@ -89,9 +92,12 @@ def precompute_tokens(encoder, demos: DemoStore, cameras: list[str], out: str | 
         tokens = store.create_timeseries("tokens", token_shape, "float16", chunk_steps)
         shifted = (store.create_timeseries("tokens_shifted", (shifted_copies, *token_shape), "float16", chunk_steps)
                    if shifted_copies else None)
+        views = (store.create_timeseries("tokens_views", (view_copies, *token_shape), "float16", chunk_steps)
+                 if view_copies else None)
         rgb = [demos[f"data/rgb/{cam}"] for cam in cameras]
-        with tqdm(total=n * (1 + shifted_copies), desc=f"tokens {attrs['task']}", unit="frame",
-                  disable=not progress) as bar:
+        moved = [demos[f"{VIEW_COPIES}/rgb/{cam}"] for cam in cameras] if view_copies else []
+        per_frame = 1 + shifted_copies + view_copies
+        with tqdm(total=n * per_frame, desc=f"tokens {attrs['task']}", unit="frame", disable=not progress) as bar:
             for begin in range(0, n, batch_size):
                 end = min(begin + batch_size, n)
                 frames = np.stack([array[begin:end] for array in rgb], axis=1)  # [b, V, H, W, 3]
@@ -103,12 +109,17 @@ def precompute_tokens(encoder, demos: DemoStore, cameras: list[str], out: str | 
                                                          torch.float16).cpu().numpy()
                               for _ in range(shifted_copies)]
                     shifted.append(np.stack(copies, axis=1), axis=0)
+                if views is not None:
+                    copies_rgb = np.stack([array[begin:end] for array in moved], axis=2)  # [b, K, V, H, W, 3]
+                    views.append(np.stack([encoder.encode_for_storage(torch.from_numpy(copies_rgb[:, k]),
+                                                                      torch.float16).cpu().numpy()
+                                           for k in range(view_copies)], axis=1), axis=0)
                 encode_time += time.perf_counter() - t0
-                bar.update((end - begin) * (1 + shifted_copies))
-                bar.set_postfix(fps=f"{end * (1 + shifted_copies) / max(encode_time, 1e-9):.1f}")
+                bar.update((end - begin) * per_frame)
+                bar.set_postfix(fps=f"{end * per_frame / max(encode_time, 1e-9):.1f}")
         store.create_small("meta/episode_ends", demos.episode_ends)
         path = store.commit()
-    return TokenSummary(frames=n, frames_per_s=n * (1 + shifted_copies) / max(encode_time, 1e-9),
+    return TokenSummary(frames=n, frames_per_s=n * per_frame / max(encode_time, 1e-9),
                         wall_s=time.perf_counter() - start, store_bytes=_directory_bytes(path), weights=encoder.weights,
                         fingerprint_hash=attrs["fingerprint_hash"])
 
@@ -130,8 +141,13 @@ def open_token_store(path: str | Path, *, demos: DemoStore | None = None, finger
     if shifted_copies is not None and attrs.get("shifted_copies", 0) != shifted_copies:
         raise TokenStoreError(f"{path} holds {attrs.get('shifted_copies', 0)} shifted copies of the tokens, but "
                               f"augment.shifted_copies is {shifted_copies}; {rerun}")
+    if demos is not None and attrs.get("view_copies", 0) != demos.view_copies:
+        raise TokenStoreError(f"{path} holds the tokens of {attrs.get('view_copies', 0)} view copies per frame, but "
+                              f"{demos.path} has {demos.view_copies} (demos.view_augment.copies); {rerun}")
     tokens = root["tokens"]
-    for name in ("tokens", "tokens_shifted") if attrs.get("shifted_copies", 0) else ("tokens",):
+    names = ["tokens"] + ["tokens_shifted"] * bool(attrs.get("shifted_copies", 0)) \
+        + ["tokens_views"] * bool(attrs.get("view_copies", 0))
+    for name in names:
         if name not in root or count_chunk_files(path, name) != expected_chunks(root[name]):
             raise TokenStoreError(f"{path}: {name} has missing chunk files; {rerun}")
     problem = hash_problem(path, attrs)
@@ -140,7 +156,9 @@ def open_token_store(path: str | Path, *, demos: DemoStore | None = None, finger
     if demos is not None:
         _check_made_from(path, attrs, demos)
         ends = root["meta/episode_ends"][:]
-        if tokens.shape[0] != demos.n_steps or not np.array_equal(ends, demos.episode_ends):
+        views = root["tokens_views"].shape[:2] if demos.view_copies else (demos.n_steps, 0)
+        if tokens.shape[0] != demos.n_steps or not np.array_equal(ends, demos.episode_ends) \
+                or views != (demos.n_steps, demos.view_copies):
             raise TokenStoreError(f"{path} ({tokens.shape[0]} frames) is not aligned with {demos.path} "
                                   f"({demos.n_steps} frames); run `dvc repro tokens@{demos.attrs.get('task')}`")
     return root

@@ -39,6 +39,18 @@ def rotation_about(axis: np.ndarray, degrees: float) -> np.ndarray:
     return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
 
 
+ViewPose = tuple[np.ndarray, np.ndarray]  # (offset in metres, world axes; roll/pitch/yaw in degrees)
+_VIEW_POSE_STREAM = 0x7669657773  # keeps the pose draws apart from every other use of an episode's seed
+
+
+def draw_view_poses(seed: int, cameras: list[str], copies: int, degrees: float, position: float) -> dict[str, list[ViewPose]]:
+    """camera -> `copies` poses around it: each axis's offset uniform in +-position, each of roll, pitch and yaw
+    uniform in +-degrees; a function of `seed` alone (the episode's), so a rerun renders the same copies."""
+    rng = np.random.default_rng([_VIEW_POSE_STREAM, seed])
+    return {cam: [(rng.uniform(-position, position, size=3), rng.uniform(-degrees, degrees, size=3))
+                  for _ in range(copies)] for cam in cameras}
+
+
 class CameraRig:
     """Renders a fixed set of named cameras of one MuJoCo model. One GL context per rig (and process)."""
 

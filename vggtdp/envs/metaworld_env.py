@@ -13,7 +13,7 @@ from metaworld.policies import ENV_POLICY_MAP
 
 from vggtdp.checks import check
 from vggtdp.config import EnvConfig, PointCloudConfig
-from vggtdp.envs.cameras import CameraRig
+from vggtdp.envs.cameras import CameraRig, ViewPose
 from vggtdp.envs.pointcloud import fused_point_cloud
 
 ARM_JOINTS = tuple(f"right_j{i}" for i in range(7))
@@ -34,6 +34,17 @@ class Observation:
     depth: dict[str, np.ndarray]  # camera -> [H, W] float32 metres
     extrinsics: dict[str, np.ndarray]  # camera -> [4, 4] camera-to-world (OpenCV)
     point_cloud: np.ndarray | None  # [N, 3 or 6] float32
+    view_copies: "ViewCopies | None" = None  # the frame from the moved cameras (set_view_poses), when set
+
+
+@dataclass
+class ViewCopies:
+    """One frame rendered from K moved poses of every camera (viewpoint augmentation)."""
+
+    rgb: dict[str, np.ndarray]  # camera -> [K, H, W, 3] uint8
+    depth: dict[str, np.ndarray]  # camera -> [K, H, W] float32 metres
+    extrinsics: dict[str, np.ndarray]  # camera -> [K, 4, 4], the moved camera's true pose
+    point_cloud: np.ndarray | None  # [K, N, 3 or 6], each fused from its copy's depth and true extrinsics
 
 
 class MetaWorldEnv:
@@ -64,6 +75,8 @@ class MetaWorldEnv:
         self.depth = depth or point_cloud is not None  # point clouds are made from depth
         self._expert = ENV_POLICY_MAP[task]()
         self._pc_rng = np.random.default_rng(0)
+        self._copy_pc_rng = np.random.default_rng(0)
+        self.view_poses: dict[str, list[ViewPose]] = {}  # camera -> the poses its copies are rendered from
         self._state: np.ndarray | None = None
 
     @property
@@ -79,6 +92,17 @@ class MetaWorldEnv:
         self.rig.set_orientation_noise({c: degrees for c in cameras}, seed, held=held,
                                        nominal_extrinsics=nominal_extrinsics)
 
+    def set_view_poses(self, poses: dict[str, list[ViewPose]]) -> None:
+        """From now on every rendered observation also carries its frame from these moved cameras (each camera's
+        list the same length, vggtdp.envs.cameras.draw_view_poses); {} turns it off."""
+        unknown = sorted(set(poses) - set(self.cameras))
+        if unknown:
+            raise ValueError(f"view poses for cameras {unknown} this env does not render ({self.cameras})")
+        counts = {len(p) for p in poses.values()}
+        if poses and (set(poses) != set(self.cameras) or len(counts) != 1):
+            raise ValueError(f"view poses must give every camera {self.cameras} the same number of copies")
+        self.view_poses = dict(poses)
+
     def reset(self, seed: int, *, render: bool = True) -> Observation:
         env = self._env
         env.seed(seed)
@@ -89,6 +113,7 @@ class MetaWorldEnv:
         # draws the goal where the previous episode (or the model file) had it.
         mujoco.mj_forward(self.model, self.data)
         self._pc_rng = np.random.default_rng(seed)
+        self._copy_pc_rng = np.random.default_rng([seed, 1])  # the nominal cloud's draws stay as without copies
         return self._observe(state, render)
 
     def step(self, action: np.ndarray, *, render: bool = True) -> tuple[Observation, float, bool, dict]:
@@ -110,17 +135,29 @@ class MetaWorldEnv:
             depth = {k: f.depth for k, f in frames.items()}
             extrinsics = {k: f.extrinsics for k, f in frames.items()}
             if self.point_cloud_cfg is not None:
-                cloud = self._point_cloud(frames)
+                cloud = self._point_cloud(frames, self._pc_rng)
+        copies = self._view_copies() if render and self.rig is not None and self.view_poses else None
         return Observation(state.astype(np.float32), proprio, state[3:4].astype(np.float32),
-                           rgb, depth, extrinsics, cloud)
+                           rgb, depth, extrinsics, cloud, copies)
 
-    def _point_cloud(self, frames) -> np.ndarray:
+    def _view_copies(self) -> ViewCopies:
+        count = len(next(iter(self.view_poses.values())))
+        moved = [{cam: self.rig.render_moved(self.data, cam, offset=poses[k][0], rpy=poses[k][1])
+                  for cam, poses in self.view_poses.items()} for k in range(count)]
+        clouds = (np.stack([self._point_cloud(frames, self._copy_pc_rng) for frames in moved])
+                  if self.point_cloud_cfg is not None else None)
+        return ViewCopies(rgb={c: np.stack([f[c].rgb for f in moved]) for c in self.cameras},
+                          depth={c: np.stack([f[c].depth for f in moved]) for c in self.cameras},
+                          extrinsics={c: np.stack([f[c].extrinsics for f in moved]) for c in self.cameras},
+                          point_cloud=clouds)
+
+    def _point_cloud(self, frames, rng: np.random.Generator) -> np.ndarray:
         cfg = self.point_cloud_cfg
         views = [(frames[c].depth, frames[c].rgb, self.rig.intrinsics(c), frames[c].extrinsics)
                  for c in cfg.cameras]
         return fused_point_cloud(views, num_points=cfg.num_points, workspace_min=np.array(cfg.workspace_min),
                                  workspace_max=np.array(cfg.workspace_max), use_rgb=cfg.use_rgb,
-                                 presample=cfg.presample, rng=self._pc_rng)
+                                 presample=cfg.presample, rng=rng)
 
     def close(self) -> None:
         if self.rig is not None:

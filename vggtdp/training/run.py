@@ -50,7 +50,8 @@ def open_training_data(params: Params, method: str, task: str, demos_path: Path,
     data = WindowDataset(demos, spec.obs_keys, horizon=params.policy.horizon, n_obs_steps=params.policy.n_obs_steps,
                          n_action_steps=params.policy.n_action_steps,
                          tokens_path=tokens_path if spec.reads_tokens else None, cameras=spec.cameras(params),
-                         shifted_copies=params.augment.shifted_copies if spec.reads_tokens else 0, task=task)
+                         shifted_copies=params.augment.shifted_copies if spec.reads_tokens else 0, task=task,
+                         view_copies=True, view_draw=params.train.view_draw)
     token_hash = getattr(data, "token_attrs", {}).get("fingerprint_hash")
     if token_hash is not None and token_hash != (configured := encoder_from_config(params.encoder).fingerprint_hash()):
         raise TokenStoreMismatch(f"{tokens_path} holds tokens of encoder {token_hash}, but {params_file}'s encoder is "
@@ -58,6 +59,8 @@ def open_training_data(params: Params, method: str, task: str, demos_path: Path,
     identity = {"task": task, "method": method, "demos": demo_identity(demos, data.demo_arrays), "tokens": token_hash}
     if data.shifted_tokens is not None:  # only then, so the runs without copies keep their checkpoints' hash
         identity["shifted"] = {k: data.token_attrs[k] for k in ("shifted_copies", "shift_px", "shift_seed")}
+    if data.view_arrays:  # the copies' bytes are in the demos' identity; how they are drawn is here
+        identity["view_draw"] = params.train.view_draw
     return data, identity
 
 

@@ -1,5 +1,6 @@
 # Lever 'pool_attention' of results/precision/levers.yaml, written by scripts/precision.py: params.yaml, the file's base and {'methods': {'vggt_dp': {'pool': 'attention'}}}; budgets from results/ten-task/budget/budget.json.
 # Completed on 2026-12-24 with viewpoint.offsets: [] and viewpoint.calibrated: true (the stage before the keys existed)
+# Completed on 2026-12-24 with demos.view_augment.copies: 0 and train.view_draw: window (no viewpoint copies, as before the keys existed)
 tasks:
   reach-v3:
     train_steps: 1000
@@ -38,6 +39,10 @@ demos:
   seed: 0
   chunk_steps: 100
   workers: 2
+  view_augment:
+    copies: 0
+    degrees: 10.0
+    position: 0.05
 encoder:
   arch: cpu-small
   checkpoint: models/pretrained/cpu-small-geometry.safetensors
@@ -140,6 +145,7 @@ train:
   device: auto
   precision: fp32
   log_every: 10
+  view_draw: window
 eval:
   n_episodes: 20
   max_steps: 200

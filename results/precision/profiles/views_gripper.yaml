@@ -3,6 +3,7 @@
 # Completed on 2026-12-24 with eval.fresh_seeds: false (every snapshot on the same seeds, as before the key existed)
 # Completed on 2026-12-24 with methods.vggt_dp.pool_coordinates: false (the projector before the key existed)
 # Completed on 2026-12-24 with viewpoint.offsets: [] and viewpoint.calibrated: true (the stage before the keys existed)
+# Completed on 2026-12-24 with demos.view_augment.copies: 0 and train.view_draw: window (no viewpoint copies, as before the keys existed)
 tasks:
   reach-v3:
     train_steps: 1000
@@ -42,6 +43,10 @@ demos:
   seed: 0
   chunk_steps: 100
   workers: 2
+  view_augment:
+    copies: 0
+    degrees: 10.0
+    position: 0.05
 encoder:
   arch: cpu-small
   checkpoint: models/pretrained/cpu-small-geometry.safetensors
@@ -136,6 +141,7 @@ train:
   device: auto
   precision: fp32
   log_every: 10
+  view_draw: window
 eval:
   n_episodes: 20
   max_steps: 200
