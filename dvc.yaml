@@ -184,10 +184,13 @@ stages:
       - vggtdp/config.py
       - vggtdp/data/__init__.py
       - vggtdp/data/demo_store.py
+      - vggtdp/data/labels.py
       - vggtdp/data/sequence.py
       - vggtdp/data/token_store.py
       - vggtdp/data/zarr_io.py
       - vggtdp/encoders
+      - vggtdp/envs/__init__.py
+      - vggtdp/envs/pointcloud.py
       - vggtdp/headlines.py
       - vggtdp/methods/__init__.py
       - vggtdp/outputs.py
@@ -232,10 +235,13 @@ stages:
       - vggtdp/config.py
       - vggtdp/data/__init__.py
       - vggtdp/data/demo_store.py
+      - vggtdp/data/labels.py
       - vggtdp/data/sequence.py
       - vggtdp/data/token_store.py
       - vggtdp/data/zarr_io.py
       - vggtdp/encoders
+      - vggtdp/envs/__init__.py
+      - vggtdp/envs/pointcloud.py
       - vggtdp/headlines.py
       - vggtdp/methods/__init__.py
       - vggtdp/outputs.py
@@ -285,6 +291,7 @@ stages:
       - vggtdp/config.py
       - vggtdp/data/__init__.py
       - vggtdp/data/demo_store.py
+      - vggtdp/data/labels.py
       - vggtdp/data/sequence.py
       - vggtdp/data/token_store.py
       - vggtdp/data/zarr_io.py
@@ -353,6 +360,7 @@ stages:
       - vggtdp/config.py
       - vggtdp/data/__init__.py
       - vggtdp/data/demo_store.py
+      - vggtdp/data/labels.py
       - vggtdp/data/sequence.py
       - vggtdp/data/token_store.py
       - vggtdp/data/zarr_io.py
@@ -421,6 +429,7 @@ stages:
       - vggtdp/config.py
       - vggtdp/data/__init__.py
       - vggtdp/data/demo_store.py
+      - vggtdp/data/labels.py
       - vggtdp/data/sequence.py
       - vggtdp/data/token_store.py
       - vggtdp/data/zarr_io.py

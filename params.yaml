@@ -92,6 +92,10 @@ methods:                     # a method = an observation encoder and its setting
                              # (1: off, the paper; 2: 16 patches a view, a cheaper step: results/precision)
     position_embed: false    # a learned embedding per view and token slot, so the projector knows where a centred
     pool_coordinates: false   # attention pooling also pools each token's patch centre (needs pool: attention)
+    keypoints: 0             # goal keypoints from pixels: a conv stem's soft-argmax points per view join the
+                             # condition (0: off, the paper; docs/pipeline.md)
+    keypoint_loss_weight: 1.0  # training only: pulls each view's first keypoint onto the goal's pixel
+    keypoint_channels: 16    # the stem's width
                              # token sits in its view (false: the paper's projector; results/precision)
   # The baselines, on the same train/eval/report stages. They train their encoders end to end, which a
   # 2-core CPU cannot afford at the paper's size (DP's three full-width ResNet-18s: about 11 s per batch

@@ -22,6 +22,7 @@ profiles:
   position_embed_seeds_23: results/precision/profiles/position_embed_seeds_23.yaml
   pool_attention: results/precision/profiles/pool_attention.yaml
   pool_coordinates: results/precision/profiles/pool_coordinates.yaml
+  keypoints: results/precision/profiles/keypoints.yaml
 cells:
 - profile: paper
   tasks:
@@ -172,6 +173,13 @@ cells:
   methods:
   - vggt_dp
 - profile: pool_coordinates
+  tasks:
+  - reach-v3
+  - stick-pull-v3
+  - pick-out-of-hole-v3
+  methods:
+  - vggt_dp
+- profile: keypoints
   tasks:
   - reach-v3
   - stick-pull-v3

@@ -70,3 +70,7 @@ levers:
   # kept patches' centres appended to its pooled value (coordinate-aware pooling)
   pool_attention: {methods: {vggt_dp: {pool: attention}}}
   pool_coordinates: {methods: {vggt_dp: {pool: attention, pool_coordinates: true}}}
+  # item 1, goal keypoints from pixels: a convolutional stem over each view's rgb (a 56 x 56 map at 112 px) whose
+  # 8 soft-argmax points join the condition beside the pooled tokens; in training the first is pulled onto the
+  # goal's pixel (projected through the camera; hidden frames masked); the policy acts on pixels and proprioception
+  keypoints: {methods: {vggt_dp: {keypoints: 8}}}

@@ -1,5 +1,6 @@
 # results/viewpoint/augment-params.yaml with the rig out of calibration (viewpoint.calibrated: false): the policy
 # sees the nominal camera poses. Evaluates the `augment` profile's DP3.
+# Completed on 2026-12-24 with methods.vggt_dp.keypoints: 0 (no keypoint stem, as before the key existed)
 tasks:
   disassemble-v3:
     train_steps: 1000
@@ -87,6 +88,9 @@ methods:
     patch_pool: 1
     position_embed: false
     pool_coordinates: false
+    keypoints: 0
+    keypoint_loss_weight: 1.0
+    keypoint_channels: 16
   dp:
     cameras:
     - corner2

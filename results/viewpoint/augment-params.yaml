@@ -2,6 +2,7 @@
 # from 4 moved poses of each camera (roll, pitch and yaw each uniform in +-15 degrees, each world axis in +-5 cm,
 # one pose per camera, copy and episode), every method trained on them (one pose per window, train.view_draw).
 # Run: .venv/bin/python scripts/campaign.py run campaigns/viewpoint.yaml --cells augment:vggt_dp:disassemble-v3 --commit
+# Completed on 2026-12-24 with methods.vggt_dp.keypoints: 0 (no keypoint stem, as before the key existed)
 tasks:
   disassemble-v3:
     train_steps: 1000
@@ -89,6 +90,9 @@ methods:
     patch_pool: 1
     position_embed: false
     pool_coordinates: false
+    keypoints: 0
+    keypoint_loss_weight: 1.0
+    keypoint_channels: 16
   dp:
     cameras:
     - corner2

@@ -1,6 +1,7 @@
 # results/viewpoint/params.yaml with the rig out of calibration (viewpoint.calibrated: false): the policy sees the
 # nominal camera poses, so DP3 fuses its point cloud with a stale calibration. Evaluates the `off` profile's DP3.
 # Completed on 2026-12-24 with demos.view_augment.copies: 0 and train.view_draw: window (no viewpoint copies, as before the keys existed)
+# Completed on 2026-12-24 with methods.vggt_dp.keypoints: 0 (no keypoint stem, as before the key existed)
 tasks:
   disassemble-v3:
     train_steps: 1000
@@ -88,6 +89,9 @@ methods:
     patch_pool: 1
     position_embed: false
     pool_coordinates: false
+    keypoints: 0
+    keypoint_loss_weight: 1.0
+    keypoint_channels: 16
   dp:
     cameras:
     - corner2

@@ -4,6 +4,7 @@
 # 40 episodes a point; the camera rig calibrated (the policy sees the moved cameras' true poses).
 # Run: .venv/bin/python scripts/campaign.py run campaigns/viewpoint.yaml --cells no_augment:dp3:disassemble-v3 --commit
 # Completed on 2026-12-24 with demos.view_augment.copies: 0 and train.view_draw: window (no viewpoint copies, as before the keys existed)
+# Completed on 2026-12-24 with methods.vggt_dp.keypoints: 0 (no keypoint stem, as before the key existed)
 tasks:
   disassemble-v3:
     train_steps: 1000
@@ -91,6 +92,9 @@ methods:
     patch_pool: 1
     position_embed: false
     pool_coordinates: false
+    keypoints: 0
+    keypoint_loss_weight: 1.0
+    keypoint_channels: 16
   dp:
     cameras:
     - corner2

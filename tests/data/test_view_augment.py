@@ -178,3 +178,14 @@ def test_without_copies_training_batches_are_those_of_before(stores):
     assert torch.rand(1) == after_old, "no random draw without copies: a policy's training is unchanged"
     for key in keys:
         torch.testing.assert_close(first["obs"][key], second["obs"][key])
+
+
+def test_each_copy_carries_its_own_goal_pixel_labels(stores):
+    _, store = stores
+    data = WindowDataset(store, ("goal_pixels",), horizon=4, n_obs_steps=2, n_action_steps=2, cameras=ENV.cameras,
+                         view_copies=True)
+    nominal, copies = data.arrays["goal_pixels"], data.view_arrays["goal_pixels"]
+    assert copies.shape == (store.n_steps, 2, 2, 3)
+    seen = (nominal[:, None, :, 2] > 0) & (copies[..., 2] > 0)
+    moved = (copies[..., :2] - nominal[:, None, :, :2]).norm(dim=-1)[seen]
+    assert moved.min() > 0 and moved.median() > 0.05  # a moved camera sees the goal elsewhere in its image

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from vggtdp.data.demo_store import VIEW_COPIES, DemoStore, DemoStoreError
+from vggtdp.data.labels import demo_goal_pixels
 from vggtdp.data.token_store import TokenStoreError, open_token_store
 
 # obs key -> where it is read from: a demo store array, or the token store's "tokens"
@@ -105,6 +106,15 @@ class WindowDataset:
                     names = [f"{VIEW_COPIES}/rgb/{c}" for c in views]
                     self.view_arrays[key] = torch.from_numpy(np.stack([demos[name][:] for name in names], axis=2))
                     self.demo_arrays += names
+            elif key == "goal_pixels":  # a training label (vggtdp.data.labels), in the views `cameras`
+                views = cameras or demos.cameras
+                labels, names = demo_goal_pixels(demos, views)
+                self.arrays[key] = torch.from_numpy(labels)  # [N, V, 3]: u, v in [-1, 1], visible
+                self.demo_arrays += [n for n in names if n not in self.demo_arrays]
+                if copies:
+                    moved = [demo_goal_pixels(demos, views, copy=k) for k in range(copies)]
+                    self.view_arrays[key] = torch.from_numpy(np.stack([m[0] for m in moved], axis=1))
+                    self.demo_arrays += [n for n in moved[0][1] if n not in self.demo_arrays]
             elif key in DEMO_ARRAYS:
                 self.arrays[key] = torch.from_numpy(demos[DEMO_ARRAYS[key]][:])
                 check_finite(self.arrays[key], demos.path, DEMO_ARRAYS[key], DemoStoreError, remake_demos)
@@ -115,7 +125,8 @@ class WindowDataset:
                     check_finite(self.view_arrays[key], demos.path, name, DemoStoreError, remake_demos)
                     self.demo_arrays.append(name)
             else:
-                raise ValueError(f"unknown observation key {key!r}; known: tokens, rgb, {sorted(DEMO_ARRAYS)}")
+                raise ValueError(f"unknown observation key {key!r}; known: tokens, rgb, goal_pixels, "
+                                 f"{sorted(DEMO_ARRAYS)}")
         self.action = torch.from_numpy(demos["data/action"][:])
         check_finite(self.action, demos.path, "data/action", DemoStoreError, remake_demos)
         self.windows = torch.from_numpy(window_indices(demos.episode_ends, horizon, n_obs_steps - 1,

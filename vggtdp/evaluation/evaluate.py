@@ -15,7 +15,7 @@ from vggtdp.config import Params
 from vggtdp.data.sequence import WindowDataset
 from vggtdp.data.token_store import TokenStoreError
 from vggtdp.encoders.tokens import FrozenVGGTEncoder, encoder_from_config
-from vggtdp.evaluation.policy_checks import policy_diagnostics
+from vggtdp.evaluation.policy_checks import keypoint_errors, policy_diagnostics
 from vggtdp.evaluation.protocol import aggregate_seeds, rate_summary, seed_score
 from vggtdp.evaluation.rollout import RolloutSummary, make_vector_env, run_episodes
 from vggtdp.policies.diffusion import DiffusionPolicy, load_policy
@@ -105,7 +105,7 @@ class Evaluator:
         policy = self.load(checkpoint)
         if self.encoder is not None:
             require_same_encoder(policy, self.encoder, checkpoint)
-        return run_episodes(policy, self.method.obs_keys, self.vec_env, seeds, encoder=self.encoder, record=record)
+        return run_episodes(policy, self.method.keys(self.params.method(self.method.name)), self.vec_env, seeds, encoder=self.encoder, record=record)
 
     def close(self) -> None:
         self.vec_env.close()
@@ -211,13 +211,18 @@ def run_protocol(params: Params, method: str, task: str, *, models: Path, demos,
                         log_episodes(episode_rows(summary, train_seed=seed, epoch=best_epoch, seeds=kind))
                     log(f"{name} seed {seed} epoch {best_epoch} from its {kind}: "
                         f"success {per_seed[seed][kind]['rate']:.2f} of {len(seeds)}")
+            if getattr(getattr(evaluator.load(best), "obs_encoder", None), "keypoint_stem", None) is not None:
+                # the goal keypoint's pixel error on the probe stage's new first frames, before any rollout
+                per_seed[seed]["keypoint_error"] = keypoint_errors(evaluator.load(best), task, params.env,
+                                                                   spec.cameras(params), params.diagnose.seeds)
+                log(f"{name} seed {seed}: goal keypoint {per_seed[seed]['keypoint_error']['median_px']} px (median)")
             if cfg.diagnostics and isinstance(evaluator.load(best), DiffusionPolicy):  # a lookup has no condition
                 # where the episode's information goes: open loop on its demos, its condition
-                data = WindowDataset(demos, spec.obs_keys, horizon=p.horizon, n_obs_steps=p.n_obs_steps,
+                data = WindowDataset(demos, spec.keys(params.method(method)), horizon=p.horizon, n_obs_steps=p.n_obs_steps,
                                      n_action_steps=p.n_action_steps, tokens_path=tokens_path,
                                      cameras=spec.cameras(params))
                 per_seed[seed]["diagnostics"] = policy_diagnostics(
-                    evaluator.load(best), spec.obs_keys, data, demos.episode_ends, probe_frames,
+                    evaluator.load(best), spec.keys(params.method(method)), data, demos.episode_ends, probe_frames,
                     params.diagnose.n_train, env_cameras=params.env.cameras, cameras=spec.cameras(params),
                     encoder=evaluator.encoder)
     finally:
@@ -227,7 +232,8 @@ def run_protocol(params: Params, method: str, task: str, *, models: Path, demos,
               for kind, seeds in other_seeds.items() if seeds}
     first = per_seed[params.train.seeds[0]]
     return {**aggregate_seeds(per_seed), **pooled, "phases": first["phases"],
-            "diagnostics": first.get("diagnostics"), "per_seed": {str(k): v for k, v in per_seed.items()},
+            "diagnostics": first.get("diagnostics"),
+            **({"keypoint_error": first["keypoint_error"]} if "keypoint_error" in first else {}), "per_seed": {str(k): v for k, v in per_seed.items()},
             "env_steps_per_s": steps / max(wall, 1e-9), "episodes_per_evaluation": cfg.n_episodes,
             "actions_per_call": cfg.n_action_steps or p.n_action_steps,
             "encoder_weights": evaluator.encoder.weights if evaluator.encoder else None,

@@ -77,3 +77,34 @@ def policy_diagnostics(policy, obs_keys: tuple[str, ...], data, episode_ends: np
     condition = condition_vectors(policy, obs)
     return {"open_loop": open_loop(policy, data, episode_ends),
             "condition_probe": ridge_r2({"condition": condition}, episode_targets(frames["state"]), n_train)}
+
+
+@torch.no_grad()
+def keypoint_errors(policy, task: str, env_cfg, cameras: list[str], seeds: list[int]) -> dict:
+    """A goal-keypoint policy's (methods.vggt_dp.keypoints) first keypoint against the goal's pixel on the first
+    frame of new episodes, before any rollout: in each view where the goal is seen, the distance in pixels of the
+    rendered views. {"median_px", "mean_px", "p90_px", "views" (the distances), "frames"}."""
+    import dataclasses
+
+    from vggtdp.data.labels import GOAL, goal_pixel_labels
+    from vggtdp.envs.metaworld_env import MetaWorldEnv
+
+    stem = policy.obs_encoder.keypoint_stem
+    env = MetaWorldEnv(task, dataclasses.replace(env_cfg, cameras=list(cameras)))
+    errors = []
+    try:
+        for seed in seeds:
+            obs = env.reset(seed)
+            rgb = torch.from_numpy(np.stack([obs.rgb[c] for c in cameras])).to(policy.device)
+            points = stem(rgb)[:, 0].float().cpu().numpy()  # [V, 2]: each view's first keypoint
+            for view, cam in enumerate(cameras):
+                label = goal_pixel_labels(obs.state[None, GOAL], env.intrinsics[cam], obs.extrinsics[cam][None],
+                                          obs.depth[cam][None])[0]
+                if label[2]:
+                    errors.append(float(np.hypot(*(points[view] - label[:2]))) * env_cfg.image_size / 2)
+    finally:
+        env.close()
+    if not errors:
+        return {"median_px": None, "mean_px": None, "p90_px": None, "views": 0, "frames": len(seeds)}
+    return {"median_px": float(np.median(errors)), "mean_px": float(np.mean(errors)),
+            "p90_px": float(np.percentile(errors, 90)), "views": len(errors), "frames": len(seeds)}

@@ -33,6 +33,16 @@ class Method:
     obs_keys: tuple[str, ...]
     cameras: Callable[[Any], list[str]]  # (Params) -> the views rendered for it in closed loop
     label: str  # its name in tables and figures
+    # (its config) -> keys it also reads when an option asks for them (e.g. VGGT-DP's keypoints read "rgb"), and
+    # training-only labels the dataset computes (e.g. "goal_pixels"), never given in closed loop
+    extra_obs_keys: Callable[[Any], tuple[str, ...]] = lambda config: ()
+    label_keys: Callable[[Any], tuple[str, ...]] = lambda config: ()
+
+    def keys(self, config: Any, *, training: bool = False) -> tuple[str, ...]:
+        """What the dataset (training: with its labels) or the closed loop gives it under `config`
+        (its methods.<name> section)."""
+        extra = tuple(self.extra_obs_keys(config)) + (tuple(self.label_keys(config)) if training else ())
+        return self.obs_keys + tuple(k for k in extra if k not in self.obs_keys)
 
     @property
     def package(self) -> str:
@@ -80,13 +90,16 @@ class Method:
 _REGISTERED: dict[str, Method] = {}
 
 
-def register(name: str, *, obs_keys: tuple[str, ...], cameras: Callable[[Any], list[str]], label: str | None = None):
+def register(name: str, *, obs_keys: tuple[str, ...], cameras: Callable[[Any], list[str]], label: str | None = None,
+             extra_obs_keys: Callable[[Any], tuple[str, ...]] | None = None,
+             label_keys: Callable[[Any], tuple[str, ...]] | None = None):
     """Class decorator on a method's config dataclass (in its configuration.py): declares the method `name`
-    (`label`: its name in tables, default `name`)."""
+    (`label`: its name in tables, default `name`; `extra_obs_keys`, `label_keys`: see Method)."""
     def declare(config: type) -> type:
         if name in _REGISTERED and _REGISTERED[name].config.__qualname__ != config.__qualname__:
             raise ValueError(f"method {name!r} is declared twice ({_REGISTERED[name].config} and {config})")
-        _REGISTERED[name] = Method(name, config, tuple(obs_keys), cameras, label or name)
+        options = {k: v for k, v in (("extra_obs_keys", extra_obs_keys), ("label_keys", label_keys)) if v}
+        _REGISTERED[name] = Method(name, config, tuple(obs_keys), cameras, label or name, **options)
         return config
     return declare
 

@@ -47,7 +47,7 @@ def open_training_data(params: Params, method: str, task: str, demos_path: Path,
     copies): the demo store must be the task's, and the token store the demo store's and the params' encoder's."""
     spec = methods.get(method)
     demos = open_demo_store(demos_path)
-    data = WindowDataset(demos, spec.obs_keys, horizon=params.policy.horizon, n_obs_steps=params.policy.n_obs_steps,
+    data = WindowDataset(demos, spec.keys(params.method(method), training=True), horizon=params.policy.horizon, n_obs_steps=params.policy.n_obs_steps,
                          n_action_steps=params.policy.n_action_steps,
                          tokens_path=tokens_path if spec.reads_tokens else None, cameras=spec.cameras(params),
                          shifted_copies=params.augment.shifted_copies if spec.reads_tokens else 0, task=task,

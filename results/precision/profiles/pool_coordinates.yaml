@@ -1,6 +1,7 @@
 # Lever 'pool_coordinates' of results/precision/levers.yaml, written by scripts/precision.py: params.yaml, the file's base and {'methods': {'vggt_dp': {'pool': 'attention', 'pool_coordinates': True}}}; budgets from results/ten-task/budget/budget.json.
 # Completed on 2026-12-24 with viewpoint.offsets: [] and viewpoint.calibrated: true (the stage before the keys existed)
 # Completed on 2026-12-24 with demos.view_augment.copies: 0 and train.view_draw: window (no viewpoint copies, as before the keys existed)
+# Completed on 2026-12-24 with methods.vggt_dp.keypoints: 0 (no keypoint stem, as before the key existed)
 tasks:
   reach-v3:
     train_steps: 1000
@@ -90,6 +91,9 @@ methods:
     patch_pool: 1
     position_embed: false
     pool_coordinates: true
+    keypoints: 0
+    keypoint_loss_weight: 1.0
+    keypoint_channels: 16
   dp:
     cameras:
     - corner2

@@ -4,6 +4,7 @@
 # Completed on 2026-12-24 with methods.vggt_dp.pool_coordinates: false (the projector before the key existed)
 # Completed on 2026-12-24 with viewpoint.offsets: [] and viewpoint.calibrated: true (the stage before the keys existed)
 # Completed on 2026-12-24 with demos.view_augment.copies: 0 and train.view_draw: window (no viewpoint copies, as before the keys existed)
+# Completed on 2026-12-24 with methods.vggt_dp.keypoints: 0 (no keypoint stem, as before the key existed)
 tasks:
   reach-v3:
     train_steps: 1000
@@ -93,6 +94,9 @@ methods:
     patch_pool: 1
     position_embed: false
     pool_coordinates: false
+    keypoints: 0
+    keypoint_loss_weight: 1.0
+    keypoint_channels: 16
   dp:
     cameras:
     - corner2

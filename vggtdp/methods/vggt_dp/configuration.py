@@ -7,7 +7,9 @@ from vggtdp.checks import at_least, check
 from vggtdp.methods import register
 
 
-@register("vggt_dp", obs_keys=("tokens", "proprio", "gripper"), cameras=lambda params: params.encoder_cameras)
+@register("vggt_dp", obs_keys=("tokens", "proprio", "gripper"), cameras=lambda params: params.encoder_cameras,
+          extra_obs_keys=lambda config: ("rgb",) if config.keypoints else (),
+          label_keys=lambda config: ("goal_pixels",) if config.keypoints and config.keypoint_loss_weight else ())
 @dataclass
 class VGGTDPConfig:
     """VGGT-DP's projector over frozen tokens, token pruning and proprioception loss."""
@@ -27,6 +29,13 @@ class VGGTDPConfig:
     # attention pooling also pools each token's patch centre (u, v in [-1, 1] of its view, and a patch flag) with
     # its head's weights, appended to the pooled value: where in the view a head looks (needs pool: attention)
     pool_coordinates: bool = False
+    # goal keypoints from pixels: a shallow convolutional stem over each view's rgb (a map at half the image's
+    # resolution) whose `keypoints` spatial soft-argmaxes (u, v) join the condition beside the pooled tokens; in
+    # training a loss weighted keypoint_loss_weight pulls each view's first keypoint onto the goal's pixel (the
+    # goal projected through the camera, frames where it is hidden masked). 0: off (the paper)
+    keypoints: int = 0
+    keypoint_loss_weight: float = 1.0
+    keypoint_channels: int = 16  # the stem's width
 
     def __post_init__(self):
         for name in ("width", "layers", "heads", "condition_dim", "proprio_dim", "patch_pool"):
@@ -36,5 +45,9 @@ class VGGTDPConfig:
         check(0.0 <= self.prune_ratio < 1.0, "methods.vggt_dp.prune_ratio", self.prune_ratio, "must be in [0, 1)")
         check(not self.pool_coordinates or self.pool == "attention", "methods.vggt_dp.pool_coordinates",
               self.pool_coordinates, "needs methods.vggt_dp.pool: attention")
+        at_least("methods.vggt_dp.keypoints", self.keypoints, 0)
+        at_least("methods.vggt_dp.keypoint_channels", self.keypoint_channels, 1)
+        check(self.keypoint_loss_weight >= 0, "methods.vggt_dp.keypoint_loss_weight", self.keypoint_loss_weight,
+              "must be >= 0")
         check(self.proprio_loss_weight >= 0, "methods.vggt_dp.proprio_loss_weight", self.proprio_loss_weight,
               "must be >= 0")

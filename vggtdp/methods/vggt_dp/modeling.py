@@ -44,6 +44,42 @@ def _take(table: Tensor, rows: Tensor, slots: Tensor) -> Tensor:
     return table.reshape(-1, dim).index_select(0, flat).view(*slots.shape, dim)
 
 
+def soft_argmax(maps: Tensor) -> Tensor:
+    """[M, K, h, w] scores -> [M, K, 2]: each map's softmax-weighted mean (u, v) of its cells' centres, in [-1, 1]
+    across the map (vggtdp.data.labels.normalized_pixels' frame for any map covering the image)."""
+    m, k, h, w = maps.shape
+    weights = maps.float().flatten(2).softmax(-1).view(m, k, h, w)
+    xs = (torch.arange(w, device=maps.device, dtype=torch.float32) + 0.5) / w * 2 - 1
+    ys = (torch.arange(h, device=maps.device, dtype=torch.float32) + 0.5) / h * 2 - 1
+    return torch.stack([(weights.sum(2) * xs).sum(-1), (weights.sum(3) * ys).sum(-1)], dim=-1)
+
+
+class KeypointStem(nn.Module):
+    """A view's pixels -> `keypoints` image points: [M, H, W, 3] uint8 -> [M, keypoints, 2] (u, v in [-1, 1]).
+    Three convolutions (the first at stride 2: a map at half the image's resolution, the last dilated for a
+    wider view of each pixel's surroundings) and a 1 x 1 one to a score map per keypoint, soft-argmaxed."""
+
+    def __init__(self, keypoints: int, channels: int):
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Conv2d(3, channels, 5, stride=2, padding=2), nn.ReLU(),
+            nn.Conv2d(channels, channels, 3, padding=1), nn.ReLU(),
+            nn.Conv2d(channels, channels, 3, padding=2, dilation=2), nn.ReLU(),
+            nn.Conv2d(channels, keypoints, 1))
+
+    def forward(self, rgb: Tensor) -> Tensor:
+        images = rgb.permute(0, 3, 1, 2).to(self.net[0].weight.dtype) / 255.0
+        return soft_argmax(self.net(images))
+
+
+def keypoint_loss(keypoints: Tensor, goal_pixels: Tensor) -> Tensor:
+    """Mean squared distance (in the [-1, 1] frame) from each view's first keypoint to the goal's pixel over the
+    views where the goal is seen: keypoints [..., K, 2], goal_pixels [..., 3] (u, v, visible); 0 when none is."""
+    seen = goal_pixels[..., 2] > 0
+    error = ((keypoints[..., 0, :] - goal_pixels[..., :2].to(keypoints.dtype)) ** 2).sum(-1)
+    return (error * seen).sum() / seen.sum().clamp(min=1)
+
+
 class _TransformerLayer(nn.TransformerEncoderLayer):
     """nn.TransformerEncoderLayer with its self-attention written out, so that under bf16 autocast the
     projections and both attention products run on the CPU's bf16 units while the softmax stays in
@@ -89,15 +125,19 @@ class VGGTDPEncoder(ObservationEncoder):
                        "or set methods.vggt_dp.token_norm: none")
 
     def __init__(self, config: VGGTDPConfig, *, token_dim: int, n_views: int, n_obs_steps: int, n_patch_tokens: int,
-                 proprio_input_dim: int = 11):
+                 proprio_input_dim: int = 11, image_size: int | None = None):
         super().__init__()
         side = math.isqrt(n_patch_tokens)  # the one rule that needs the tokens' shape; the config checked the rest
         if config.patch_pool > 1 and (side * side != n_patch_tokens or side % config.patch_pool):
             raise ValueError(f"methods.vggt_dp.patch_pool {config.patch_pool} must divide the side of the "
                              f"{n_patch_tokens} patch tokens' square grid")
+        if config.keypoints and image_size is None:
+            raise ValueError("methods.vggt_dp.keypoints needs the views' image_size (the dataset's rgb)")
+        shapes = {"image_size": image_size} if config.keypoints else {}  # the paper's policies keep their hparams
         self.hparams = self._config_hparams(config, token_dim=token_dim, n_views=n_views, n_obs_steps=n_obs_steps,
-                                            n_patch_tokens=n_patch_tokens, proprio_input_dim=proprio_input_dim)
-        self.aux_loss_weights = {"proprio": config.proprio_loss_weight}
+                                            n_patch_tokens=n_patch_tokens, proprio_input_dim=proprio_input_dim,
+                                            **shapes)
+        self.aux_loss_weights = {"proprio": config.proprio_loss_weight, "keypoint": config.keypoint_loss_weight}
         width, heads, layers = config.width, config.heads, config.layers
         condition_dim, proprio_dim, prune_ratio = config.condition_dim, config.proprio_dim, config.prune_ratio
         patch_pool, token_norm, pool, position_embed = (config.patch_pool, config.token_norm, config.pool,
@@ -106,7 +146,9 @@ class VGGTDPEncoder(ObservationEncoder):
         self.n_patch_tokens, self.prune_ratio = n_patch_tokens, prune_ratio
         self.prune_at_inference = config.prune_at_inference
         self.proprio_input_dim = proprio_input_dim
-        self.output_dim = n_obs_steps * (condition_dim + proprio_dim)
+        self.keypoints = config.keypoints
+        self.keypoint_stem = KeypointStem(config.keypoints, config.keypoint_channels) if config.keypoints else None
+        self.output_dim = n_obs_steps * (condition_dim + proprio_dim + n_views * config.keypoints * 2)
         self.patch_pool = patch_pool
         n_pooled = n_patch_tokens // patch_pool ** 2  # the patches pruning draws from
         # N_in = (1 - r) N_p + 1 (paper); rounded with Python's round (half to even), at least 1 patch.
@@ -144,8 +186,9 @@ class VGGTDPEncoder(ObservationEncoder):
     @classmethod
     def from_config(cls, config, n_obs_steps, data):
         tokens = data.arrays["tokens"]  # [N, V, 1 + N_p, 2C]
+        shapes = {"image_size": data.arrays["rgb"].shape[2]} if config.keypoints else {}  # rgb [N, V, H, W, 3]
         return cls(config, token_dim=tokens.shape[-1], n_views=tokens.shape[1], n_obs_steps=n_obs_steps,
-                   n_patch_tokens=tokens.shape[2] - 1)
+                   n_patch_tokens=tokens.shape[2] - 1, **shapes)
 
     @property
     def fit_keys(self) -> tuple[str, ...]:
@@ -281,10 +324,26 @@ class VGGTDPEncoder(ObservationEncoder):
         where = torch.einsum("bnh,bnc->bhc", weights.float(), coordinates.float()).flatten(1).to(pooled.dtype)
         return torch.cat([pooled, where], dim=-1)
 
+    def image_keypoints(self, rgb: Tensor) -> Tensor:
+        """obs["rgb"] [B, To, V, H, W, 3] uint8 -> the stem's keypoints [B, To, V, K, 2]."""
+        expected = (self.n_obs_steps, self.n_views)
+        if rgb.ndim != 6 or tuple(rgb.shape[1:3]) != expected:
+            raise ValueError(f"obs['rgb'] must be [B, {expected[0]}, {expected[1]}, H, W, 3] (B, To, V, ...) for "
+                             f"methods.vggt_dp.keypoints, got {tuple(rgb.shape)}")
+        return self.keypoint_stem(rgb.flatten(0, 2)).view(*rgb.shape[:3], self.keypoints, 2)
+
     def encode(self, obs, with_aux=True):
         visual = self.visual_condition(window(obs, "tokens", self.n_obs_steps))
         state = state_vector(obs, self.normalized_keys, self.n_obs_steps, self.proprio_input_dim)
-        cond = torch.cat([visual, self.proprio_mlp(state)], dim=-1).flatten(1)
+        parts = [visual, self.proprio_mlp(state)]
+        aux = {}
+        if self.keypoint_stem is not None:
+            points = self.image_keypoints(window(obs, "rgb", self.n_obs_steps))
+            parts.insert(1, points.flatten(2).to(visual.dtype))
+            if with_aux and "goal_pixels" in obs:  # a training label: closed loop never has it
+                aux["keypoint"] = keypoint_loss(points, window(obs, "goal_pixels", self.n_obs_steps))
+        cond = torch.cat(parts, dim=-1).flatten(1)
         # The state is only a target here: detached, so this loss trains the projector and D alone.
-        aux = {"proprio": F.mse_loss(self.proprio_decoder(visual), state.detach())} if with_aux else {}
+        if with_aux:
+            aux["proprio"] = F.mse_loss(self.proprio_decoder(visual), state.detach())
         return cond, aux
