@@ -8,11 +8,13 @@ profiles:
   no_augment-nominal: results/viewpoint/nominal-params.yaml
   augment: results/viewpoint/augment-params.yaml
   augment-nominal: results/viewpoint/augment-nominal-params.yaml
+  augment-frame: results/viewpoint/augment-frame-params.yaml
 cells:
   - {profile: no_augment, viewpoint: true}
   - {profile: no_augment-nominal, methods: [dp3], models_from: no_augment, viewpoint: true}
   - {profile: augment, viewpoint: true}
   - {profile: augment-nominal, methods: [dp3], models_from: augment, viewpoint: true}
+  - {profile: augment-frame, methods: [vggt_dp], viewpoint: true}   # a pose per frame, not per window
 results: results/viewpoint/cells/{profile}/{method}/{task}.json
 tables:
   - cmd: python scripts/viewpoint_table.py results/viewpoint

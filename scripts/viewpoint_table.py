@@ -5,7 +5,7 @@
 
 A profile is named `no_augment` or `augment` (reported as augmentation off and on), with `-nominal` for the rig
 out of calibration (the policy seeing the nominal camera poses, which matters to DP3's point cloud: its method is
-reported as `<method>_nominal`). Writes summary.json (`tasks.<task>.<method>.<off|on>.<noise|offset>.<degrees>`: successes,
+reported as `<method>_nominal`), or `-frame` for training poses drawn per frame (`<method>_frame`). Writes summary.json (`tasks.<task>.<method>.<off|on>.<noise|offset>.<degrees>`: successes,
 episodes, with 95 % Wilson intervals), viewpoint.md and viewpoint.png (the curves, the paper's 39/5/0/0 beside).
 """
 
@@ -43,9 +43,14 @@ def summarise(folder: Path) -> dict:
                                       "noise": {str(d): s for d, s in PAPER["viewpoint"]["curve"]}}}
 
 
+VARIANTS = {"nominal": "nominal poses", "frame": "a pose per frame"}  # a profile's suffix, as tables name it
+
+
 def _label(name: str) -> str:
-    method, _, variant = name.partition("_nominal")
-    return method_label(method) + (" (nominal poses)" if name.endswith("_nominal") else "")
+    for suffix, words in VARIANTS.items():
+        if name.endswith(f"_{suffix}"):
+            return f"{method_label(name[:-len(suffix) - 1])} ({words})"
+    return method_label(name)
 
 
 def markdown(summary: dict) -> str:
