@@ -142,3 +142,28 @@ def test_without_keypoints_vggt_dp_is_the_papers_encoder():
     for key, value in paper.state_dict().items():
         assert torch.equal(off.state_dict()[key], value), key
     assert methods.get("vggt_dp").keys(off.config_class()) == ("tokens", "proprio", "gripper")
+
+
+def test_the_eval_stage_reports_the_goal_keypoints_pixel_error_before_any_rollout(reach, tmp_path, monkeypatch):
+    from tests.evaluation.test_protocol_seeds import RecordingEvaluator
+    from vggtdp.evaluation import evaluate
+
+    store, tokens = reach
+    params = _params({**SMALL, "env": {"cameras": CAMERAS, "image_size": SIZE},
+                      "methods": {"vggt_dp": {**SMALL["methods"]["vggt_dp"], "keypoints": 2, "keypoint_channels": 8}},
+                      "pipeline": {"token_methods": ["vggt_dp"], "demo_methods": []},
+                      "train": {**SMALL["train"], "epochs": 1},
+                      "eval": {"n_episodes": 2, "snapshots": 1, "top_k": 1, "demo_episodes": 0, "check_episodes": 2,
+                               "video_episodes": 0, "diagnostics": False},
+                      "diagnose": {"n_episodes": 8}})
+    spec, p = methods.get("vggt_dp"), params.policy
+    data = WindowDataset(store, spec.keys(params.method("vggt_dp"), training=True), horizon=p.horizon,
+                         n_obs_steps=p.n_obs_steps, n_action_steps=p.n_action_steps, tokens_path=tokens, cameras=CAMERAS)
+    train_policy(build_policy("vggt_dp", params, data), data, params.train, tmp_path / "seed_0",
+                 data_identity={"task": "reach-v3"}, snapshot_epochs=[1], progress=False)
+    monkeypatch.setattr(evaluate, "Evaluator", RecordingEvaluator)
+    result = evaluate.run_protocol(params, "vggt_dp", "reach-v3", models=tmp_path, demos=store, tokens_path=tokens,
+                                   probe_frames=None, videos=None, log=lambda *_: None)
+    error = result["keypoint_error"]
+    assert error["frames"] == 8 and error["views"] >= 8 and error["median_px"] >= 0
+    assert result["per_seed"]["0"]["keypoint_error"] == error
