@@ -33,7 +33,8 @@ from vggtdp.tracking import TableNotFound, load_rows  # noqa: E402
 FOLDER = Path("results/precision")
 # MetaWorld's success radius, cm between object and goal (reach: hand and goal), of the tasks whose success
 # is that radius alone (stick-pull's also needs the stick inserted)
-SUCCESS_RADIUS_CM = {"pick-out-of-hole-v3": 7.0, "reach-v3": 5.0}
+sys.path.insert(0, str(ROOT / "scripts"))
+from goal_bands import SUCCESS_RADIUS_CM  # noqa: E402  (each task's radius, from its env's evaluate_state)
 
 
 def goals(task: str, seeds: list[int]) -> dict[int, list[float]]:
