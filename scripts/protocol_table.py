@@ -55,7 +55,9 @@ def cell_summary(record: dict, rng: np.random.Generator) -> dict:
     boot_held = rng.binomial(held["episodes"], rate, size=DRAWS) / held["episodes"]
     noise_only = top_k_mean(rng.binomial(n, rate, size=(DRAWS, *counts.shape)), n).mean(-1)
     inflation = 100 * (float(np.mean(scores)) - rate)
-    return {"paper_protocol_mean": round(float(np.mean(scores)), 4), "paper_protocol_std": round(float(np.std(scores)), 4),
+    # the std over training seeds, as the paper's ±; one seed has none (null, not a 0 that reads as no spread)
+    spread = round(float(np.std(scores)), 4) if len(scores) > 1 else None
+    return {"paper_protocol_mean": round(float(np.mean(scores)), 4), "paper_protocol_std": spread,
             "snapshots": int(counts.shape[1]), "episodes_per_snapshot": n, "training_seeds": len(per_seed),
             "heldout_successes": held["successes"], "heldout_episodes": held["episodes"],
             "heldout_ci95": [round(v, 4) for v in wilson_interval(held["successes"], held["episodes"])],
@@ -107,8 +109,9 @@ def markdown(summary: dict) -> str:
         for m in sorted(cells, key=lambda m: METHOD_ORDER.index(m) if m in METHOD_ORDER else 99):
             c = cells[m]
             lines.append(
-                f"| {task} | {method_label(m)} | {100 * c['paper_protocol_mean']:.1f} ± {100 * c['paper_protocol_std']:.1f} "
-                f"(top {summary['top_k']} of {c['snapshots']} x {c['episodes_per_snapshot']}) | "
+                f"| {task} | {method_label(m)} | {100 * c['paper_protocol_mean']:.1f} "
+                + (f"± {100 * c['paper_protocol_std']:.1f} " if c["paper_protocol_std"] is not None else "")
+                + f"(top {summary['top_k']} of {c['snapshots']} x {c['episodes_per_snapshot']}) | "
                 f"{c['heldout_successes']}/{c['heldout_episodes']} [{100 * c['heldout_ci95'][0]:.0f}-"
                 f"{100 * c['heldout_ci95'][1]:.0f}] | {c['inflation']:+.1f} [{c['inflation_ci95'][0]:+.1f}, "
                 f"{c['inflation_ci95'][1]:+.1f}] | {100 * c['simulated_from_snapshots']:.1f} / "
