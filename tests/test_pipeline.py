@@ -247,6 +247,8 @@ def test_dvc_repro_runs_the_pipeline_and_reruns_only_what_changed(project):
     (copy / "params.yaml").write_text(yaml.safe_dump(params))
     status = _run(["dvc", "status"], copy, env)
     assert re.search(r"^train@dp-reach-v3:", status, re.M) and not re.search(r"^(demos|tokens)@", status, re.M)
+    params["train"]["view_draw"] = "window"
+    (copy / "params.yaml").write_text(yaml.safe_dump(params))
 
 
 @pytest.mark.slow

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from vggtdp.data.demo_store import VIEW_COPIES
 from vggtdp.envs.pointcloud import project
 
 GOAL = slice(36, 39)  # MetaWorld v3's observation ends with the goal's world position
@@ -36,8 +37,6 @@ def goal_pixel_labels(goal: np.ndarray, intrinsics: np.ndarray, extrinsics: np.n
 def demo_goal_pixels(demos, cameras: list[str], copy: int | None = None) -> tuple[np.ndarray, list[str]]:
     """The goal-pixel labels of every frame of a demo store in each of `cameras` -> ([N, V, 3], the arrays read);
     `copy` k: in the k-th moved-camera copy of each frame (demos.view_augment), through its own extrinsics and depth."""
-    from vggtdp.data.demo_store import VIEW_COPIES
-
     goal = demos["data/state"][:][:, GOAL]
     views, names = [], ["data/state"]
     for cam in cameras:

@@ -11,9 +11,13 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import torch
 
+from vggtdp.data.labels import GOAL, goal_pixel_labels
+from vggtdp.envs.metaworld_env import MetaWorldEnv
 from vggtdp.evaluation.probes import encode_frames, episode_targets, ridge_r2
 
 
@@ -84,11 +88,6 @@ def keypoint_errors(policy, task: str, env_cfg, cameras: list[str], seeds: list[
     """A goal-keypoint policy's (methods.vggt_dp.keypoints) first keypoint against the goal's pixel on the first
     frame of new episodes, before any rollout: in each view where the goal is seen, the distance in pixels of the
     rendered views. {"median_px", "mean_px", "p90_px", "views" (the distances), "frames"}."""
-    import dataclasses
-
-    from vggtdp.data.labels import GOAL, goal_pixel_labels
-    from vggtdp.envs.metaworld_env import MetaWorldEnv
-
     stem = policy.obs_encoder.keypoint_stem
     env = MetaWorldEnv(task, dataclasses.replace(env_cfg, cameras=list(cameras)))
     errors = []
