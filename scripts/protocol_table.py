@@ -20,6 +20,7 @@ Writes summary.json, protocol.md and inflation.png beside cells/. Reads nothing 
 from __future__ import annotations
 
 import json
+import zlib
 import sys
 from pathlib import Path
 
@@ -73,10 +74,11 @@ def ranking(cells: dict, key) -> list[str]:
 
 
 def summarise(folder: Path, seed: int = 0) -> dict:
-    rng = np.random.default_rng(seed)
     tasks: dict[str, dict] = {}
     for path in sorted((folder / "cells").glob("*/*.json")):
         method, task = path.parent.name, path.stem
+        # each cell's own stream: its intervals stay put as other cells land
+        rng = np.random.default_rng([seed, zlib.crc32(f"{method}/{task}".encode())])
         tasks.setdefault(task, {})[method] = cell_summary(json.loads(path.read_text()), rng)
     boots = [c.pop("_boot") for cells in tasks.values() for c in cells.values()]
     flat = [c for cells in tasks.values() for c in cells.values()]
