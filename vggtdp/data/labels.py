@@ -37,7 +37,7 @@ def goal_pixel_labels(goal: np.ndarray, intrinsics: np.ndarray, extrinsics: np.n
 def demo_goal_pixels(demos, cameras: list[str], copy: int | None = None) -> tuple[np.ndarray, list[str]]:
     """The goal-pixel labels of every frame of a demo store in each of `cameras` -> ([N, V, 3], the arrays read);
     `copy` k: in the k-th moved-camera copy of each frame (demos.view_augment), through its own extrinsics and depth."""
-    goal = demos["data/state"][:][:, GOAL]
+    goal = demos["data/state"][:, GOAL]
     views, names = [], ["data/state"]
     for cam in cameras:
         intrinsics = np.asarray(demos.attrs["cameras"][cam]["intrinsics"])

@@ -211,18 +211,19 @@ def run_protocol(params: Params, method: str, task: str, *, models: Path, demos,
                         log_episodes(episode_rows(summary, train_seed=seed, epoch=best_epoch, seeds=kind))
                     log(f"{name} seed {seed} epoch {best_epoch} from its {kind}: "
                         f"success {per_seed[seed][kind]['rate']:.2f} of {len(seeds)}")
-            if getattr(getattr(evaluator.load(best), "obs_encoder", None), "keypoint_stem", None) is not None:
+            shipped = evaluator.load(best)  # read once for the checks below
+            if getattr(getattr(shipped, "obs_encoder", None), "keypoint_stem", None) is not None:
                 # the goal keypoint's pixel error on the probe stage's new first frames, before any rollout
-                per_seed[seed]["keypoint_error"] = keypoint_errors(evaluator.load(best), task, params.env,
+                per_seed[seed]["keypoint_error"] = keypoint_errors(shipped, task, params.env,
                                                                    spec.cameras(params), params.diagnose.seeds)
                 log(f"{name} seed {seed}: goal keypoint {per_seed[seed]['keypoint_error']['median_px']} px (median)")
-            if cfg.diagnostics and isinstance(evaluator.load(best), DiffusionPolicy):  # a lookup has no condition
+            if cfg.diagnostics and isinstance(shipped, DiffusionPolicy):  # a lookup has no condition
                 # where the episode's information goes: open loop on its demos, its condition
                 data = WindowDataset(demos, spec.keys(params.method(method)), horizon=p.horizon, n_obs_steps=p.n_obs_steps,
                                      n_action_steps=p.n_action_steps, tokens_path=tokens_path,
                                      cameras=spec.cameras(params))
                 per_seed[seed]["diagnostics"] = policy_diagnostics(
-                    evaluator.load(best), spec.keys(params.method(method)), data, demos.episode_ends, probe_frames,
+                    shipped, spec.keys(params.method(method)), data, demos.episode_ends, probe_frames,
                     params.diagnose.n_train, env_cameras=params.env.cameras, cameras=spec.cameras(params),
                     encoder=evaluator.encoder)
     finally:
