@@ -169,6 +169,53 @@ stages:
         - metrics/probe/${key}.json:
             cache: false
 
+  goal_frames:               # frames for VGGT-DP's goal estimator (goal_frames.episodes 0: an empty set)
+    foreach: ${tasks}
+    do:
+      cmd: >-
+        scripts/stage.sh python stages/goal_frames.py --task ${key} --frames data/goal_frames/${key}.npz
+        --details details/goal_frames/${key}.json --metrics metrics/goal_frames/${key}.json
+      deps:
+        - stages/goal_frames.py
+        - vggtdp/__init__.py
+        - vggtdp/checks.py
+        - vggtdp/config.py
+        - vggtdp/data/__init__.py
+        - vggtdp/data/demo_store.py
+        - vggtdp/data/goal_frames.py
+        - vggtdp/data/labels.py
+        - vggtdp/data/zarr_io.py
+        - vggtdp/encoders
+        - vggtdp/envs/__init__.py
+        - vggtdp/envs/cameras.py
+        - vggtdp/envs/metaworld_env.py
+        - vggtdp/envs/pointcloud.py
+        - vggtdp/evaluation/__init__.py
+        - vggtdp/evaluation/first_frames.py
+        - vggtdp/evaluation/probes.py
+        - vggtdp/methods/__init__.py
+        - vggtdp/outputs.py
+        - vggtdp/params_convert.py
+        - vggtdp/params_rules.py
+        - vggtdp/pipeline.py
+        - vggtdp/pretraining/__init__.py
+        - vggtdp/pretraining/probe.py
+        - vggtdp/runtime.py
+        - vggtdp/stage_cli.py
+        - vggtdp/tracking.py
+        - models/pretrained/cpu-small-geometry.safetensors   # the default encoder.checkpoint
+      params:
+        - goal_frames
+        - env
+        - encoder
+      outs:
+        - data/goal_frames/${key}.npz
+        - details/goal_frames/${key}.json:
+            cache: false
+      metrics:
+        - metrics/goal_frames/${key}.json:
+            cache: false
+
   train:                     # methods that read the demo store only (pipeline.demo_methods)
     matrix:
       method: ${pipeline.demo_methods}
@@ -184,6 +231,7 @@ stages:
       - vggtdp/config.py
       - vggtdp/data/__init__.py
       - vggtdp/data/demo_store.py
+      - vggtdp/data/goal_frames.py
       - vggtdp/data/labels.py
       - vggtdp/data/sequence.py
       - vggtdp/data/token_store.py
@@ -226,7 +274,8 @@ stages:
       task: ${tasks}
     cmd: >-
       scripts/stage.sh python stages/train.py --method ${item.method} --task ${item.task}
-      --demos data/demos/${item.task}.zarr --tokens data/tokens/${item.task}.zarr --models models/${item.method}/${item.task}
+      --demos data/demos/${item.task}.zarr --tokens data/tokens/${item.task}.zarr --goal-frames data/goal_frames/${item.task}.npz
+      --models models/${item.method}/${item.task}
       --details details/train/${item.method}/${item.task}.json --metrics metrics/train/${item.method}/${item.task}.json
     deps:
       - stages/train.py
@@ -235,6 +284,7 @@ stages:
       - vggtdp/config.py
       - vggtdp/data/__init__.py
       - vggtdp/data/demo_store.py
+      - vggtdp/data/goal_frames.py
       - vggtdp/data/labels.py
       - vggtdp/data/sequence.py
       - vggtdp/data/token_store.py
@@ -256,6 +306,7 @@ stages:
       - vggtdp/methods/${item.method}
       - data/demos/${item.task}.zarr
       - data/tokens/${item.task}.zarr
+      - data/goal_frames/${item.task}.npz                  # read only by methods.vggt_dp.goal_estimator: frames
       - models/pretrained/cpu-small-geometry.safetensors   # the default encoder.checkpoint (its tokens are checked)
     params:
       - policy

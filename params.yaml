@@ -96,6 +96,7 @@ methods:                     # a method = an observation encoder and its setting
                              # condition (0: off, the paper; docs/pipeline.md)
     keypoint_loss_weight: 1.0  # training only: pulls each view's first keypoint onto the goal's pixel
     keypoint_channels: 16    # the stem's width
+    goal_estimator: none     # or frames (the goal_frames stage's), demos (the control)
                              # token sits in its view (false: the paper's projector; results/precision)
   # The baselines, on the same train/eval/report stages. They train their encoders end to end, which a
   # 2-core CPU cannot afford at the paper's size (DP's three full-width ResNet-18s: about 11 s per batch
@@ -185,6 +186,12 @@ diagnose:                    # where the episode's information is lost (docs/dia
   seed: 300000
   projector_steps: 200       # training steps of the projector-shaped probe (0: skip it)
   threads: 2
+
+goal_frames:                 # frames for VGGT-DP's goal estimator (methods.vggt_dp.goal_estimator: frames): new
+  episodes: 0                # episodes (seeds seed ...) reset and moved at random, their frames encoded and labelled
+  frames_per_episode: 4      # with the goal's position; 0 episodes: an empty set (the paper's ten demos only)
+  random_steps: 10           # random actions between two kept frames
+  seed: 3000000
 
 bench:                       # encoder latency with/without FTR; the paper's grid: batch_sizes [1, 2, 4, ..., 128]
   n_obs_steps: [1, 2, 3, 4, 5, 6]

@@ -23,6 +23,8 @@ profiles:
   pool_attention: results/precision/profiles/pool_attention.yaml
   pool_coordinates: results/precision/profiles/pool_coordinates.yaml
   keypoints: results/precision/profiles/keypoints.yaml
+  goal_frames: results/precision/profiles/goal_frames.yaml
+  goal_demos: results/precision/profiles/goal_demos.yaml
 cells:
 - profile: paper
   tasks:
@@ -180,6 +182,20 @@ cells:
   methods:
   - vggt_dp
 - profile: keypoints
+  tasks:
+  - reach-v3
+  - stick-pull-v3
+  - pick-out-of-hole-v3
+  methods:
+  - vggt_dp
+- profile: goal_frames
+  tasks:
+  - reach-v3
+  - stick-pull-v3
+  - pick-out-of-hole-v3
+  methods:
+  - vggt_dp
+- profile: goal_demos
   tasks:
   - reach-v3
   - stick-pull-v3

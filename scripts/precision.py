@@ -58,11 +58,12 @@ def eval_only(spec: dict, lever: str) -> bool:
 
 def affected(spec: dict, lever: str, methods: list[str]) -> list[str]:
     """The methods `lever` can change (the others' cells would repeat the default's): `methods.<m>` keys
-    change m, `encoder` and `augment` keys the methods that read VGGT tokens, any other key every method."""
+    change m, `encoder`, `augment` and `goal_frames` keys the methods that read VGGT tokens, any other key every
+    method."""
     from vggtdp import methods as registry
 
     over = spec["levers"][lever]
-    token_keys = {"encoder", "augment"}
+    token_keys = {"encoder", "augment", "goal_frames"}
     if not over or not set(over) <= {"methods", *token_keys}:  # the default, or a lever of shared keys
         return list(methods)
     return [m for m in methods if m in over.get("methods", {}) or (token_keys & set(over) and registry.get(m).reads_tokens)]

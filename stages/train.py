@@ -5,6 +5,7 @@ Multi-process data parallel: `torchrun --nproc_per_node N stages/train.py --meth
 """
 
 import sys
+from pathlib import Path
 
 from vggtdp import headlines, methods
 from vggtdp.stage_cli import parse, run, stage_parser, token_store
@@ -14,6 +15,8 @@ from vggtdp.training.run import FINAL_POLICY, SNAPSHOTS, train_method
 
 def main() -> int:
     parser = stage_parser(__doc__, method=True, task=True, record="the training runs' summary", policy_inputs=True)
+    parser.add_argument("--goal-frames", type=Path, help="the task's goal frames (read by a method that fits on "
+                                                         "them: methods.vggt_dp.goal_estimator: frames)")
     args, params = parse(parser)
     name = methods.get(args.method).stage("train", args.task)
 
@@ -37,7 +40,7 @@ def main() -> int:
         headlines.write(summary, headlines.train(summary), details=args.details, metrics=args.metrics)
 
     train_method(params, args.method, args.task, demos=args.demos, tokens=token_store(parser, args), models=args.models,
-                 params_file=args.params, start_run=start_run, log_metrics=lambda metrics, step: mlflow.log_metrics(metrics, step=step),
+                 params_file=args.params, goal_frames=args.goal_frames, start_run=start_run, log_metrics=lambda metrics, step: mlflow.log_metrics(metrics, step=step),
                  log_seed=log_seed, on_done=on_done)
     return 0
 

@@ -13,6 +13,7 @@ import pytest
 import torch
 import yaml
 
+from vggtdp.config import load_params
 from vggtdp.data.demo_store import open_demo_store
 from vggtdp.data.token_store import open_token_store
 from vggtdp.encoders.vggt import file_sha256
@@ -31,7 +32,8 @@ TINY = {
               "view_augment": {"copies": 1, "degrees": 10.0, "position": 0.05}},  # every method trains on the copies
     "encoder": {"image_size": 56, "batch_size": 16},
     "policy": {"horizon": 8, "n_obs_steps": 2, "n_action_steps": 4, "down_dims": [16, 32], "diffusion_step_embed_dim": 16},
-    "methods": {"vggt_dp": {"width": 32, "layers": 1, "heads": 2, "condition_dim": 16, "proprio_dim": 16},
+    "methods": {"vggt_dp": {"width": 32, "layers": 1, "heads": 2, "condition_dim": 16, "proprio_dim": 16,
+                            "goal_estimator": "frames"},  # fitted on the goal_frames stage's frames
                 "dp": {"widths": [8, 16], "feature_dim": 16, "num_keypoints": 8},
                 "dp3": {"out_dim": 16, "state_feature_dim": 16}, "state": {"feature_dim": 16}},
     "pipeline": {"token_methods": ["vggt_dp"], "demo_methods": ["dp", "dp3", "state"]},  # DP3 too, unlike the default
@@ -46,6 +48,7 @@ TINY = {
     "eval": {"n_episodes": 2, "max_steps": 10, "every_epochs": 1, "n_envs": 2, "demo_episodes": 1, "check_episodes": 2,
              "video_episodes": 2},
     "diagnose": {"n_episodes": 8, "projector_steps": 2, "threads": 1},
+    "goal_frames": {"episodes": 2, "frames_per_episode": 2, "random_steps": 3},
 }
 
 
@@ -110,7 +113,7 @@ def _ran(out: str) -> set[str]:
 def test_dvc_repro_runs_the_pipeline_and_reruns_only_what_changed(project):
     copy, env = project
     out = _run(["dvc", "repro"], copy, env)
-    stages = {f"{stage}@{t}" for t in TASKS for stage in ("demos", "tokens", "probe")}
+    stages = {f"{stage}@{t}" for t in TASKS for stage in ("demos", "tokens", "probe", "goal_frames")}
     stages |= {f"{stage}@{m}-{t}" for t in TASKS for stage in ("train", "eval") for m in METHODS if m != "vggt_dp"}
     stages |= {f"{stage}_on_tokens@vggt_dp-{t}" for t in TASKS for stage in ("train", "eval")}
     stages |= {"pretrain", "bench", "viewpoint", "report"}
@@ -130,6 +133,15 @@ def test_dvc_repro_runs_the_pipeline_and_reruns_only_what_changed(project):
             assert evaluation["episodes"] == 2 and 0 <= evaluation["ci95"][0] <= evaluation["ci95"][1] <= 1
             assert evaluation["demo_seeds"]["episodes"] == 1 and evaluation["check_seeds"]["episodes"] == 2
             assert set(evaluation["diagnostics"]) == {"open_loop", "condition_probe"}
+        # VGGT-DP's goal estimator: fitted on frames of episodes no demo, evaluation or diagnosis used
+        goal_frames = json.loads((copy / "details" / "goal_frames" / f"{task}.json").read_text())
+        assert goal_frames["frames"] == 4 and len(goal_frames["seeds"]) == 2
+        tiny = load_params(copy / "params.yaml")
+        evaluated = set(store["meta/episode_seeds"][:].tolist()) | set(tiny.eval.protocol_seeds) | set(
+            range(tiny.eval.check_seed, tiny.eval.check_seed + tiny.eval.check_episodes)) | set(tiny.diagnose.seeds)
+        assert not set(goal_frames["seeds"]) & evaluated
+        goal_error = json.loads((copy / "details" / "eval" / "vggt_dp" / f"{task}.json").read_text())["goal_estimate_error"]
+        assert goal_error["frames"] == 8 and goal_error["median_cm"] >= 0
         probe = json.loads((copy / "details" / "probe" / f"{task}.json").read_text())
         assert set(probe["ridge"]) == {"tokens", "random_tokens", "pixels"}
         assert set(probe["projector"]) == {"tokens_none", "tokens_center"}
@@ -248,6 +260,15 @@ def test_dvc_repro_runs_the_pipeline_and_reruns_only_what_changed(project):
     status = _run(["dvc", "status"], copy, env)
     assert re.search(r"^train@dp-reach-v3:", status, re.M) and not re.search(r"^(demos|tokens)@", status, re.M)
     params["train"]["view_draw"] = "window"
+    (copy / "params.yaml").write_text(yaml.safe_dump(params))
+
+    # the goal frames are the goal estimator's: the token methods' training reads them, nothing else does
+    params["goal_frames"]["random_steps"] = 4
+    (copy / "params.yaml").write_text(yaml.safe_dump(params))
+    status = _run(["dvc", "status"], copy, env)
+    assert all(re.search(rf"^goal_frames@{t}:", status, re.M) for t in TASKS), status
+    assert not re.search(r"^(pretrain|bench|demos@|tokens@|probe@|train@)", status, re.M), status
+    params["goal_frames"]["random_steps"] = 3
     (copy / "params.yaml").write_text(yaml.safe_dump(params))
 
 

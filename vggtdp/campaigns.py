@@ -11,7 +11,7 @@ A campaign is declared in one file, campaigns/<name>.yaml:
       - {cmd: python scripts/ten_task_table.py results/ten-task, outs: [results/ten-task/results.md, ...]}
 
 `write` turns it into campaigns/<name>/dvc.yaml: the main pipeline's own stage definitions (dvc.yaml's
-demos, tokens, probe, train and eval families, their commands, code deps and param keys) instantiated for
+demos, tokens, goal_frames, probe, train and eval families, their commands, code deps and param keys) instantiated for
 each cell with `--params <profile>`, their data under campaigns/<name>/run/<profile>/ and their params read
 from the profile, then a `cell` stage per cell that writes its record and the table stages. So `dvc status`
 there names the cells a code or params change made stale, `dvc repro` runs the campaign on one machine and
@@ -209,7 +209,7 @@ def stages(campaign: Campaign) -> dict[str, dict]:
             for kind, suffix in (("data/demos", ".zarr"), ("data/tokens", ".zarr"))} | {
             f"models/{cell.method}/{cell.task}": f"{source_work}/models/{cell.method}/{cell.task}"}
         task_values = {"key": cell.task, "item.task": cell.task}
-        needs = ["demos"] + (["tokens"] if methods.get(cell.method).reads_tokens else []) + (
+        needs = ["demos"] + (["tokens", "goal_frames"] if methods.get(cell.method).reads_tokens else []) + (
             ["probe"] if p.eval.diagnostics else [])
         source = campaign.profiles[cell.trains]
         for kind in needs:

@@ -35,7 +35,8 @@ ATTEMPTS = ".ray-attempts"  # per stage, one line per start: node, pid (under th
 def resources(name: str, params: Params) -> dict:
     """What the stage asks Ray for: its threads or processes (num_cpus), a GPU where its device is CUDA."""
     family = name.split(".")[0]
-    cpus = {"demos": params.demos.workers, "tokens": params.encoder.threads, "probe": params.diagnose.threads,
+    cpus = {"demos": params.demos.workers, "tokens": params.encoder.threads, "goal_frames": params.encoder.threads,
+            "probe": params.diagnose.threads,
             "train": params.train.threads, "eval": max(params.eval.n_envs, params.eval.threads)}.get(family, 1)
     device = {"tokens": params.encoder.device, "train": params.train.device, "eval": params.eval.device}.get(family, "cpu")
     return {"num_cpus": cpus, "num_gpus": 1 if device.startswith("cuda") else 0}

@@ -504,6 +504,8 @@ class EvalConfig:
         for name in ("demo_episodes", "check_episodes", "video_episodes", "seed", "check_seed"):
             _at_least(f"eval.{name}", getattr(self, name), 0)
         _check_device("eval.device", self.device)
+        _check(self.max_steps <= METAWORLD_MAX_PATH_LENGTH, "eval.max_steps", self.max_steps,
+               f"must be <= {METAWORLD_MAX_PATH_LENGTH} (MetaWorld's episode limit)")
         if self.fresh_seeds:
             _check(self.snapshots is not None, "eval.fresh_seeds", self.fresh_seeds,
                    "needs eval.snapshots (a count of snapshots, so that their seeds are known before training)")
@@ -518,11 +520,6 @@ class EvalConfig:
     def protocol_seeds(self) -> range:
         """Every seed the protocol's snapshots are rolled out on."""
         return range(self.seed, self.seed + self.n_episodes * (self.snapshots if self.fresh_seeds else 1))
-        _check(not set(range(self.seed, self.seed + self.n_episodes))
-               & set(range(self.check_seed, self.check_seed + self.check_episodes)),
-               "eval.check_seed", self.check_seed, "check seeds must differ from the evaluation seeds")
-        _check(self.max_steps <= METAWORLD_MAX_PATH_LENGTH, "eval.max_steps", self.max_steps,
-               f"must be <= {METAWORLD_MAX_PATH_LENGTH} (MetaWorld's episode limit)")
 
 
 @dataclass
@@ -551,6 +548,33 @@ class DiagnoseConfig:
     @property
     def n_train(self) -> int:
         return int(round(self.train_fraction * self.n_episodes))
+
+
+@dataclass
+class GoalFramesConfig:
+    """Frames for a goal estimator (methods.vggt_dp.goal_estimator: frames), the `goal_frames@<task>` stage: each of
+    `episodes` new episodes (seeds seed ..., apart from the demo, evaluation and diagnose seeds) is reset and its arm
+    moved by random actions, `frames_per_episode` frames `random_steps` steps apart, each encoded by the frozen
+    encoder and labelled with the goal's position. Many goals, none of them a demo's: this departs from the paper's
+    ten demos. 0 episodes: the stage writes an empty set (the paper's pipeline)."""
+
+    episodes: int = 0
+    frames_per_episode: int = 4
+    random_steps: int = 10
+    seed: int = 3_000_000
+
+    def __post_init__(self):
+        _at_least("goal_frames.episodes", self.episodes, 0)
+        for name in ("frames_per_episode", "random_steps"):
+            _at_least(f"goal_frames.{name}", getattr(self, name), 1)
+        _at_least("goal_frames.seed", self.seed, 0)
+        _check(self.frames_per_episode * self.random_steps <= METAWORLD_MAX_PATH_LENGTH, "goal_frames.random_steps",
+               self.random_steps, f"times goal_frames.frames_per_episode ({self.frames_per_episode}) must be <= "
+                                  f"{METAWORLD_MAX_PATH_LENGTH} (MetaWorld's episode limit)")
+
+    @property
+    def seeds(self) -> list[int]:
+        return list(range(self.seed, self.seed + self.episodes))
 
 
 @dataclass
@@ -604,6 +628,7 @@ class Params:
     eval: EvalConfig = field(default_factory=EvalConfig)
     viewpoint: ViewpointConfig = field(default_factory=ViewpointConfig)
     diagnose: DiagnoseConfig = field(default_factory=DiagnoseConfig)
+    goal_frames: GoalFramesConfig = field(default_factory=GoalFramesConfig)
     bench: BenchConfig = field(default_factory=BenchConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
     pretrain: PretrainConfig = field(default_factory=PretrainConfig)

@@ -43,6 +43,10 @@ def check_params(params) -> None:
            f"must be one of the pipeline's tasks {sorted(params.tasks)}")
     _check(params.viewpoint.method in params.run_methods, "viewpoint.method", params.viewpoint.method,
            f"must be one of the methods that run {params.run_methods} (pipeline)")
+    for name in params.run_methods:
+        _check(not methods.get(name).reads_goal_frames(params.methods[name]) or params.goal_frames.episodes >= 2,
+               "goal_frames.episodes", params.goal_frames.episodes,
+               f"must be >= 2 for methods.{name}.goal_estimator: frames (its estimator fits on them)")
     for name, config in params.methods.items():  # a method's own rules against other sections
         if hasattr(config, "check_with"):
             config.check_with(params)
@@ -74,3 +78,12 @@ def check_params(params) -> None:
                                    ("diagnose.seed", params.diagnose.seed, params.diagnose.n_episodes)):
             _check(not set(demo_seeds) & set(range(first, first + count)), name, first,
                    f"these seeds must differ from {task}'s demo seeds {demo_seeds.start}..{demo_seeds.stop - 1}")
+        # a goal estimator fitted on evaluation or demo episodes would have seen what it is scored on
+        goal_seeds = set(params.goal_frames.seeds)
+        for what, seeds in ((f"{task}'s demo seeds", demo_seeds), ("the protocol's seeds (eval.seed)", protocol),
+                            ("the check seeds (eval.check_seed)",
+                             range(params.eval.check_seed, params.eval.check_seed + params.eval.check_episodes)),
+                            ("the diagnose seeds (diagnose.seed)", params.diagnose.seeds)):
+            if goal_seeds & set(seeds):
+                _check(False, "goal_frames.seed", params.goal_frames.seed,
+                       f"goal frame seeds must differ from {what} {min(seeds)}..{max(seeds)}")

@@ -74,3 +74,9 @@ levers:
   # 8 soft-argmax points join the condition beside the pooled tokens; in training the first is pulled onto the
   # goal's pixel (projected through the camera; hidden frames masked); the policy acts on pixels and proprioception
   keypoints: {methods: {vggt_dp: {keypoints: 8}}}
+  # item 2, a goal estimator from many labelled frames: a ridge from each frame's tokens to the goal's position,
+  # fitted on 2,000 frames of 500 new episodes (the goal_frames stage: resets and random arm motions on seeds
+  # 3000000.., apart from the demo and evaluation seeds) and fixed; its estimate joins the condition. This leaves
+  # the paper's ten-demo data. Its control: the same ridge fitted on the ten demos' frames alone
+  goal_frames: {methods: {vggt_dp: {goal_estimator: frames}}, goal_frames: {episodes: 500}}
+  goal_demos: {methods: {vggt_dp: {goal_estimator: demos}}}

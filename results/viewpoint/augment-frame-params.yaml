@@ -1,5 +1,6 @@
 # results/viewpoint/augment-params.yaml with each training frame's camera pose drawn on its own (train.view_draw:
 # frame, a shaking camera) instead of one per window: which draw the cure wants. VGGT-DP only.
+# Completed on 2026-12-24 with goal_frames.episodes: 0 and methods.vggt_dp.goal_estimator: none (no goal estimator, as before the keys existed)
 tasks:
   disassemble-v3:
     train_steps: 1000
@@ -90,6 +91,7 @@ methods:
     keypoints: 0
     keypoint_loss_weight: 1.0
     keypoint_channels: 16
+    goal_estimator: none
   dp:
     cameras:
     - corner2
@@ -175,6 +177,12 @@ diagnose:
   seed: 300000
   projector_steps: 200
   threads: 2
+goal_frames:                 # none: VGGT-DP's goal estimator is off (methods.vggt_dp.goal_estimator: none)
+  episodes: 0
+  frames_per_episode: 4
+  random_steps: 10
+  seed: 3000000
+
 bench:
   n_obs_steps:
   - 1

@@ -3,6 +3,7 @@
 # one pose per camera, copy and episode), every method trained on them (one pose per window, train.view_draw).
 # Run: .venv/bin/python scripts/campaign.py run campaigns/viewpoint.yaml --cells augment:vggt_dp:disassemble-v3 --commit
 # Completed on 2026-12-24 with methods.vggt_dp.keypoints: 0 (no keypoint stem, as before the key existed)
+# Completed on 2026-12-24 with goal_frames.episodes: 0 and methods.vggt_dp.goal_estimator: none (no goal estimator, as before the keys existed)
 tasks:
   disassemble-v3:
     train_steps: 1000
@@ -93,6 +94,7 @@ methods:
     keypoints: 0
     keypoint_loss_weight: 1.0
     keypoint_channels: 16
+    goal_estimator: none
   dp:
     cameras:
     - corner2
@@ -178,6 +180,12 @@ diagnose:
   seed: 300000
   projector_steps: 200
   threads: 2
+goal_frames:                 # none: VGGT-DP's goal estimator is off (methods.vggt_dp.goal_estimator: none)
+  episodes: 0
+  frames_per_episode: 4
+  random_steps: 10
+  seed: 3000000
+
 bench:
   n_obs_steps:
   - 1

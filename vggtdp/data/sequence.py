@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from vggtdp.data.demo_store import VIEW_COPIES, DemoStore, DemoStoreError
-from vggtdp.data.labels import demo_goal_pixels
+from vggtdp.data.labels import GOAL, demo_goal_pixels
 from vggtdp.data.token_store import TokenStoreError, open_token_store
 
 # obs key -> where it is read from: a demo store array, or the token store's "tokens"
@@ -73,6 +73,7 @@ class WindowDataset:
         self.arrays: dict[str, torch.Tensor] = {}
         self.shifted_tokens: torch.Tensor | None = None  # fp16 [N, K, V, N_tok, 2C], with shifted_copies K
         self.view_arrays: dict[str, torch.Tensor] = {}  # obs key -> [N, K, ...]: its moved-camera copies
+        self.fit_arrays: dict[str, torch.Tensor] = {}  # fitted on beside the windows' arrays (e.g. goal frames)
         if view_draw not in ("window", "frame"):
             raise ValueError(f"view_draw is {view_draw!r}; allowed: window, frame (train.view_draw)")
         self.view_draw = view_draw
@@ -115,6 +116,9 @@ class WindowDataset:
                     moved = [demo_goal_pixels(demos, views, copy=k) for k in range(copies)]
                     self.view_arrays[key] = torch.from_numpy(np.stack([m[0] for m in moved], axis=1))
                     self.demo_arrays += [n for n in moved[0][1] if n not in self.demo_arrays]
+            elif key == "goal":  # a training label: the goal's position [N, 3], from the state
+                self.arrays[key] = torch.from_numpy(demos["data/state"][:, GOAL])
+                self.demo_arrays += [n for n in ["data/state"] if n not in self.demo_arrays]
             elif key in DEMO_ARRAYS:
                 self.arrays[key] = torch.from_numpy(demos[DEMO_ARRAYS[key]][:])
                 check_finite(self.arrays[key], demos.path, DEMO_ARRAYS[key], DemoStoreError, remake_demos)
@@ -125,7 +129,7 @@ class WindowDataset:
                     check_finite(self.view_arrays[key], demos.path, name, DemoStoreError, remake_demos)
                     self.demo_arrays.append(name)
             else:
-                raise ValueError(f"unknown observation key {key!r}; known: tokens, rgb, goal_pixels, "
+                raise ValueError(f"unknown observation key {key!r}; known: tokens, rgb, goal_pixels, goal, "
                                  f"{sorted(DEMO_ARRAYS)}")
         self.action = torch.from_numpy(demos["data/action"][:])
         check_finite(self.action, demos.path, "data/action", DemoStoreError, remake_demos)
@@ -160,9 +164,9 @@ class WindowDataset:
 
     def normalizer_arrays(self) -> dict[str, torch.Tensor]:
         """What the policy's normalizer (and its encoder's statistics) are fitted on: actions, low-dimensional
-        observations and tokens."""
+        observations and tokens, and `fit_arrays`."""
         out = {"action": self.action}
-        for key in ("proprio", "gripper", "state", "tokens"):
+        for key in ("proprio", "gripper", "state", "tokens", "goal"):
             if key in self.arrays:
                 out[key] = self.arrays[key]
-        return out
+        return out | self.fit_arrays

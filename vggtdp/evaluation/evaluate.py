@@ -15,7 +15,7 @@ from vggtdp.config import Params
 from vggtdp.data.sequence import WindowDataset
 from vggtdp.data.token_store import TokenStoreError
 from vggtdp.encoders.tokens import FrozenVGGTEncoder, encoder_from_config
-from vggtdp.evaluation.policy_checks import keypoint_errors, policy_diagnostics
+from vggtdp.evaluation.policy_checks import goal_estimate_errors, keypoint_errors, policy_diagnostics
 from vggtdp.evaluation.protocol import aggregate_seeds, rate_summary, seed_score
 from vggtdp.evaluation.rollout import RolloutSummary, make_vector_env, run_episodes
 from vggtdp.policies.diffusion import DiffusionPolicy, load_policy
@@ -217,6 +217,12 @@ def run_protocol(params: Params, method: str, task: str, *, models: Path, demos,
                 per_seed[seed]["keypoint_error"] = keypoint_errors(shipped, task, params.env,
                                                                    spec.cameras(params), params.diagnose.seeds)
                 log(f"{name} seed {seed}: goal keypoint {per_seed[seed]['keypoint_error']['median_px']} px (median)")
+            if getattr(getattr(shipped, "obs_encoder", None), "goal", None) is not None:
+                # the goal estimator's error on the probe stage's new first frames, before any rollout
+                per_seed[seed]["goal_estimate_error"] = goal_estimate_errors(
+                    shipped, evaluator.encoder, task, params.env, spec.cameras(params), params.diagnose.seeds)
+                log(f"{name} seed {seed}: goal estimate {per_seed[seed]['goal_estimate_error']['median_cm']:.1f} cm "
+                    f"(median) on {len(params.diagnose.seeds)} new first frames")
             if cfg.diagnostics and isinstance(shipped, DiffusionPolicy):  # a lookup has no condition
                 # where the episode's information goes: open loop on its demos, its condition
                 data = WindowDataset(demos, spec.keys(params.method(method)), horizon=p.horizon, n_obs_steps=p.n_obs_steps,
@@ -234,7 +240,8 @@ def run_protocol(params: Params, method: str, task: str, *, models: Path, demos,
     first = per_seed[params.train.seeds[0]]
     return {**aggregate_seeds(per_seed), **pooled, "phases": first["phases"],
             "diagnostics": first.get("diagnostics"),
-            **({"keypoint_error": first["keypoint_error"]} if "keypoint_error" in first else {}), "per_seed": {str(k): v for k, v in per_seed.items()},
+            **{k: first[k] for k in ("keypoint_error", "goal_estimate_error") if k in first},
+            "per_seed": {str(k): v for k, v in per_seed.items()},
             "env_steps_per_s": steps / max(wall, 1e-9), "episodes_per_evaluation": cfg.n_episodes,
             "actions_per_call": cfg.n_action_steps or p.n_action_steps,
             "encoder_weights": evaluator.encoder.weights if evaluator.encoder else None,

@@ -38,6 +38,31 @@ def first_frames(task: str, env_cfg: EnvConfig, seeds: list[int], point_cloud: P
     return {k: np.stack(v) for k, v in rows.items()}
 
 
+def moving_frames(task: str, env_cfg: EnvConfig, seeds: list[int], cameras: list[str], frames_per_episode: int,
+                  random_steps: int, progress: bool = True) -> dict[str, np.ndarray]:
+    """Frames of new episodes with the arm moved at random (the goal frames of `goal_frames@<task>`): each seed's
+    episode is reset, then `frames_per_episode` frames are kept, `random_steps` uniform random actions apart (drawn
+    from the seed, so a rerun repeats them) -> {"rgb": [N, V, H, W, 3] (`cameras`), "state" [N, 39],
+    "episode" [N] (the index into `seeds`)}."""
+    env = MetaWorldEnv(task, env_cfg, depth=False)
+    rows: dict[str, list] = {"rgb": [], "state": [], "episode": []}
+    try:
+        for index, seed in enumerate(tqdm(seeds, desc=f"goal frames {task}", unit="episode", disable=not progress)):
+            rng = np.random.default_rng(seed)
+            obs = env.reset(seed)
+            for frame in range(frames_per_episode):
+                if frame:
+                    for step in range(random_steps):
+                        obs, *_ = env.step(rng.uniform(-1.0, 1.0, 4).astype(np.float32),
+                                           render=step == random_steps - 1)
+                rows["rgb"].append(np.stack([obs.rgb[c] for c in cameras]))
+                rows["state"].append(obs.state)
+                rows["episode"].append(index)
+    finally:
+        env.close()
+    return {k: np.stack(v) for k, v in rows.items()}
+
+
 def marker_pixels(env, site: str = "goal", threshold: int = 8) -> dict[str, int]:
     """Pixels per camera that the `site` marker (MetaWorld draws the goal as a small sphere) covers in the
     env's current frame: the pixels whose colour changes by more than `threshold` (of 255) when the

@@ -107,3 +107,26 @@ def keypoint_errors(policy, task: str, env_cfg, cameras: list[str], seeds: list[
         return {"median_px": None, "mean_px": None, "p90_px": None, "views": 0, "frames": len(seeds)}
     return {"median_px": float(np.median(errors)), "mean_px": float(np.mean(errors)),
             "p90_px": float(np.percentile(errors, 90)), "views": len(errors), "frames": len(seeds)}
+
+
+@torch.no_grad()
+def goal_estimate_errors(policy, encoder, task: str, env_cfg, cameras: list[str], seeds: list[int]) -> dict:
+    """A goal-estimator policy's (methods.vggt_dp.goal_estimator) estimate of the goal against the true goal on the
+    first frame of new episodes, before any rollout, encoded by the closed loop's `encoder`: {"median_cm", "mean_cm",
+    "p90_cm", "frames", "validation_cm" (the estimator's own 5-fold figure on what it was fitted on)}."""
+    goal = policy.obs_encoder.goal
+    env = MetaWorldEnv(task, dataclasses.replace(env_cfg, cameras=list(cameras)), depth=False)
+    rgb, truth = [], []
+    try:
+        for seed in seeds:
+            obs = env.reset(seed)
+            rgb.append(np.stack([obs.rgb[c] for c in cameras]))
+            truth.append(obs.state[GOAL])
+    finally:
+        env.close()
+    tokens = torch.from_numpy(encode_frames(encoder, np.stack(rgb))).to(goal.weight.device)
+    estimate = goal.metres(goal(tokens)).cpu().numpy()
+    errors = np.linalg.norm(estimate - np.stack(truth), axis=1) * 100
+    return {"median_cm": float(np.median(errors)), "mean_cm": float(errors.mean()),
+            "p90_cm": float(np.percentile(errors, 90)), "frames": len(seeds),
+            "validation_cm": float(goal.validation_error_m) * 100}

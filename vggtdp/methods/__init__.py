@@ -37,6 +37,8 @@ class Method:
     # training-only labels the dataset computes (e.g. "goal_pixels"), never given in closed loop
     extra_obs_keys: Callable[[Any], tuple[str, ...]] = lambda config: ()
     label_keys: Callable[[Any], tuple[str, ...]] = lambda config: ()
+    # (its config) -> whether training also fits on the task's goal frames (the goal_frames stage)
+    reads_goal_frames: Callable[[Any], bool] = lambda config: False
 
     def keys(self, config: Any, *, training: bool = False) -> tuple[str, ...]:
         """What the dataset (training: with its labels) or the closed loop gives it under `config`
@@ -92,13 +94,15 @@ _REGISTERED: dict[str, Method] = {}
 
 def register(name: str, *, obs_keys: tuple[str, ...], cameras: Callable[[Any], list[str]], label: str | None = None,
              extra_obs_keys: Callable[[Any], tuple[str, ...]] | None = None,
-             label_keys: Callable[[Any], tuple[str, ...]] | None = None):
+             label_keys: Callable[[Any], tuple[str, ...]] | None = None,
+             reads_goal_frames: Callable[[Any], bool] | None = None):
     """Class decorator on a method's config dataclass (in its configuration.py): declares the method `name`
-    (`label`: its name in tables, default `name`; `extra_obs_keys`, `label_keys`: see Method)."""
+    (`label`: its name in tables, default `name`; `extra_obs_keys`, `label_keys`, `reads_goal_frames`: see Method)."""
     def declare(config: type) -> type:
         if name in _REGISTERED and _REGISTERED[name].config.__qualname__ != config.__qualname__:
             raise ValueError(f"method {name!r} is declared twice ({_REGISTERED[name].config} and {config})")
-        options = {k: v for k, v in (("extra_obs_keys", extra_obs_keys), ("label_keys", label_keys)) if v}
+        options = {k: v for k, v in (("extra_obs_keys", extra_obs_keys), ("label_keys", label_keys),
+                                     ("reads_goal_frames", reads_goal_frames)) if v}
         _REGISTERED[name] = Method(name, config, tuple(obs_keys), cameras, label or name, **options)
         return config
     return declare

@@ -8,6 +8,7 @@ the identity of its data, so a resumed run refuses data that changed under it.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import os
 from dataclasses import asdict
 from pathlib import Path
@@ -19,6 +20,7 @@ import torch.distributed as dist
 from vggtdp import methods
 from vggtdp.config import Params
 from vggtdp.data.demo_store import demo_identity, open_demo_store
+from vggtdp.data.goal_frames import load_goal_frames
 from vggtdp.data.sequence import WindowDataset
 from vggtdp.encoders.tokens import encoder_from_config
 from vggtdp.policies.factory import build_policy
@@ -42,9 +44,10 @@ def _init_distributed(params: Params) -> int:
 
 
 def open_training_data(params: Params, method: str, task: str, demos_path: Path, tokens_path: Path | None,
-                       params_file: str = "params.yaml") -> tuple[WindowDataset, dict]:
+                       params_file: str = "params.yaml", goal_frames: Path | None = None) -> tuple[WindowDataset, dict]:
     """The method's training windows and the identity of what they come from (task, method, demos, tokens,
-    copies): the demo store must be the task's, and the token store the demo store's and the params' encoder's."""
+    copies, goal frames): the demo store must be the task's, and the token store and goal frames the demo store's
+    and the params' encoder's."""
     spec = methods.get(method)
     demos = open_demo_store(demos_path)
     data = WindowDataset(demos, spec.keys(params.method(method), training=True), horizon=params.policy.horizon, n_obs_steps=params.policy.n_obs_steps,
@@ -61,11 +64,19 @@ def open_training_data(params: Params, method: str, task: str, demos_path: Path,
         identity["shifted"] = {k: data.token_attrs[k] for k in ("shifted_copies", "shift_px", "shift_seed")}
     if data.view_arrays:  # the copies' bytes are in the demos' identity; how they are drawn is here
         identity["view_draw"] = params.train.view_draw
+    if spec.reads_goal_frames(params.method(method)):
+        if goal_frames is None:
+            raise ValueError(f"methods.{method} fits on the task's goal frames: pass --goal-frames "
+                             f"data/goal_frames/{task}.npz (`dvc repro goal_frames@{task}`)")
+        frames = load_goal_frames(goal_frames, task=task, fingerprint_hash=token_hash)
+        data.fit_arrays |= {"goal_frame_tokens": torch.from_numpy(frames["tokens"]),
+                            "goal_frame_goals": torch.from_numpy(frames["goal"])}
+        identity["goal_frames"] = hashlib.sha256(frames["tokens"].tobytes() + frames["goal"].tobytes()).hexdigest()[:16]
     return data, identity
 
 
 def train_method(params: Params, method: str, task: str, *, demos: Path, tokens: Path | None, models: Path,
-                 params_file: str = "params.yaml",
+                 params_file: str = "params.yaml", goal_frames: Path | None = None,
                  start_run: Callable[[dict, dict], Any] | None = None,
                  log_metrics: Callable[[dict, int], None] | None = None,
                  log_seed: Callable[[int, dict, Path], None] | None = None,
@@ -79,7 +90,7 @@ def train_method(params: Params, method: str, task: str, *, demos: Path, tokens:
     policy files and write the stage's record."""
     world, writer = _init_distributed(params), is_writer()
     spec = methods.get(method)
-    data, identity = open_training_data(params, method, task, demos, tokens, params_file)
+    data, identity = open_training_data(params, method, task, demos, tokens, params_file, goal_frames)
     cfg, snapshot_epochs = params.schedule_for(task, len(data))
     logged = {"method": method, "task": task, "policy": asdict(params.policy), "train": asdict(cfg),
               "method_config": asdict(params.method(method)), "world_size": world, "windows": len(data),

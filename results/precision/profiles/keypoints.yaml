@@ -1,4 +1,5 @@
 # Lever 'keypoints' of results/precision/levers.yaml, written by scripts/precision.py: params.yaml, the file's base and {'methods': {'vggt_dp': {'keypoints': 8}}}; budgets from results/ten-task/budget/budget.json.
+# Completed on 2026-12-24 with goal_frames.episodes: 0 and methods.vggt_dp.goal_estimator: none (no goal estimator, as before the keys existed)
 tasks:
   reach-v3:
     train_steps: 1000
@@ -91,6 +92,7 @@ methods:
     keypoints: 8
     keypoint_loss_weight: 1.0
     keypoint_channels: 16
+    goal_estimator: none
   dp:
     cameras:
     - corner2
@@ -182,6 +184,12 @@ diagnose:
   seed: 300000
   projector_steps: 200
   threads: 2
+goal_frames:                 # none: VGGT-DP's goal estimator is off (methods.vggt_dp.goal_estimator: none)
+  episodes: 0
+  frames_per_episode: 4
+  random_steps: 10
+  seed: 3000000
+
 bench:
   n_obs_steps:
   - 1

@@ -5,6 +5,7 @@
 # Completed on 2026-12-24 with viewpoint.offsets: [] and viewpoint.calibrated: true (the stage before the keys existed)
 # Completed on 2026-12-24 with demos.view_augment.copies: 0 and train.view_draw: window (no viewpoint copies, as before the keys existed)
 # Completed on 2026-12-24 with methods.vggt_dp.keypoints: 0 (no keypoint stem, as before the key existed)
+# Completed on 2026-12-24 with goal_frames.episodes: 0 and methods.vggt_dp.goal_estimator: none (no goal estimator, as before the keys existed)
 tasks:
   reach-v3:
     train_steps: 1000
@@ -97,6 +98,7 @@ methods:
     keypoints: 0
     keypoint_loss_weight: 1.0
     keypoint_channels: 16
+    goal_estimator: none
   dp:
     cameras:
     - corner2
@@ -180,6 +182,12 @@ diagnose:
   seed: 300000
   projector_steps: 200
   threads: 2
+goal_frames:                 # none: VGGT-DP's goal estimator is off (methods.vggt_dp.goal_estimator: none)
+  episodes: 0
+  frames_per_episode: 4
+  random_steps: 10
+  seed: 3000000
+
 bench:
   n_obs_steps:
   - 1

@@ -9,7 +9,9 @@ from vggtdp.methods import register
 
 @register("vggt_dp", obs_keys=("tokens", "proprio", "gripper"), cameras=lambda params: params.encoder_cameras,
           extra_obs_keys=lambda config: ("rgb",) if config.keypoints else (),
-          label_keys=lambda config: ("goal_pixels",) if config.keypoints and config.keypoint_loss_weight else ())
+          label_keys=lambda config: (("goal_pixels",) if config.keypoints and config.keypoint_loss_weight else ())
+          + (("goal",) if config.goal_estimator == "demos" else ()),
+          reads_goal_frames=lambda config: config.goal_estimator == "frames")
 @dataclass
 class VGGTDPConfig:
     """VGGT-DP's projector over frozen tokens, token pruning and proprioception loss."""
@@ -36,6 +38,11 @@ class VGGTDPConfig:
     keypoints: int = 0
     keypoint_loss_weight: float = 1.0
     keypoint_channels: int = 16  # the stem's width
+    # a goal estimator: a ridge from each frame's tokens (per view the camera token and the patches pooled 2 x 2) to
+    # the goal's position, fitted before training and frozen; its estimate joins the condition, detached. frames: on
+    # the goal_frames stage's frames of many new episodes (beyond the paper's ten demos); demos: on the demo frames
+    # alone (the control: ten goals); none: off (the paper)
+    goal_estimator: Literal["none", "frames", "demos"] = "none"
 
     def __post_init__(self):
         for name in ("width", "layers", "heads", "condition_dim", "proprio_dim", "patch_pool"):
@@ -45,6 +52,8 @@ class VGGTDPConfig:
         check(0.0 <= self.prune_ratio < 1.0, "methods.vggt_dp.prune_ratio", self.prune_ratio, "must be in [0, 1)")
         check(not self.pool_coordinates or self.pool == "attention", "methods.vggt_dp.pool_coordinates",
               self.pool_coordinates, "needs methods.vggt_dp.pool: attention")
+        check(self.goal_estimator in ("none", "frames", "demos"), "methods.vggt_dp.goal_estimator",
+              self.goal_estimator, "must be none, frames or demos")
         at_least("methods.vggt_dp.keypoints", self.keypoints, 0)
         at_least("methods.vggt_dp.keypoint_channels", self.keypoint_channels, 1)
         check(self.keypoint_loss_weight >= 0, "methods.vggt_dp.keypoint_loss_weight", self.keypoint_loss_weight,

@@ -80,6 +80,71 @@ def keypoint_loss(keypoints: Tensor, goal_pixels: Tensor) -> Tensor:
     return (error * seen).sum() / seen.sum().clamp(min=1)
 
 
+GOAL_GRID = 2  # the goal estimator pools each view's patches to 2 x 2 (the episode probes' best token grid)
+RIDGE_LAMBDAS = tuple(10.0 ** k for k in range(-4, 6))  # per feature, the estimator's choices (5-fold validated)
+
+
+def goal_features(tokens: Tensor) -> Tensor:
+    """tokens [..., V, 1 + N_p, D] -> [..., V * (1 + GOAL_GRID^2) * D] float32: per view its camera token and its
+    patch grid average-pooled to GOAL_GRID x GOAL_GRID."""
+    lead, (views, slots, dim) = tokens.shape[:-3], tokens.shape[-3:]
+    side = math.isqrt(slots - 1)
+    flat = tokens.reshape(-1, views, slots, dim).float()
+    patches = flat[:, :, 1:].reshape(-1, side, side, dim).permute(0, 3, 1, 2)
+    pooled = F.adaptive_avg_pool2d(patches, GOAL_GRID).flatten(2).transpose(1, 2).reshape(len(flat), views, -1, dim)
+    return torch.cat([flat[:, :, :1], pooled], dim=2).reshape(*lead, -1)
+
+
+class GoalEstimator(nn.Module):
+    """A ridge from goal_features to the goal's position (metres), fitted once (`fit`) and then fixed: its output is
+    the estimate standardised by the fitted goals' spread, a condition input no gradient reaches."""
+
+    def __init__(self, n_features: int):
+        super().__init__()
+        for name, shape in (("feature_mean", (n_features,)), ("feature_scale", (n_features,)),
+                            ("weight", (n_features, 3)), ("goal_mean", (3,)), ("goal_scale", (3,))):
+            self.register_buffer(name, torch.zeros(shape) if name != "feature_scale" else torch.ones(shape))
+        self.register_buffer("validation_error_m", torch.full((), float("nan")))  # 5-fold RMS, a record
+
+    @torch.no_grad()
+    def fit(self, tokens: Tensor, goals: Tensor, folds: int = 5, batch: int = 256) -> None:
+        """tokens [N, V, 1 + N_p, D], goals [N, 3]. The ridge's lambda is chosen by `folds`-fold validation over
+        contiguous blocks of frames (an episode's frames share a goal: blocks keep most of one in one fold)."""
+        X = torch.cat([goal_features(tokens[i:i + batch]) for i in range(0, len(tokens), batch)]).double()
+        Y = goals.double()
+        mean, scale = X.mean(0), X.std(0) + 1e-6
+        X = (X - mean) / scale
+        goal_mean, goal_scale = Y.mean(0), Y.std(0).clamp_min(1e-3)  # a fixed coordinate: 0 after scaling
+        Y = (Y - goal_mean) / goal_scale
+        fold = torch.arange(len(X)) * folds // len(X)
+
+        def solve(rows: Tensor, lam: float) -> Tensor:  # dual form: fewer frames than features
+            Xr = X[rows]
+            gram = Xr @ Xr.T + lam * X.shape[1] / 1000.0 * torch.eye(len(Xr), dtype=X.dtype)
+            return Xr.T @ torch.linalg.solve(gram, Y[rows])
+
+        def error(lam: float) -> float:
+            return float(sum((((X[fold == f] @ solve(fold != f, lam)) - Y[fold == f]) * goal_scale).pow(2).sum()
+                             for f in range(folds)) / len(X))
+
+        errors = {lam: error(lam) for lam in RIDGE_LAMBDAS}
+        best = min(errors, key=errors.get)
+        self.weight.copy_(solve(torch.ones(len(X), dtype=torch.bool), best).float())
+        self.feature_mean.copy_(mean.float())
+        self.feature_scale.copy_(scale.float())
+        self.goal_mean.copy_(goal_mean.float())
+        self.goal_scale.copy_(goal_scale.float())
+        self.validation_error_m.fill_(math.sqrt(errors[best] / 3))
+
+    def forward(self, tokens: Tensor) -> Tensor:
+        """tokens [..., V, 1 + N_p, D] -> the standardised estimate [..., 3]."""
+        with torch.autocast(tokens.device.type, enabled=False):
+            return ((goal_features(tokens) - self.feature_mean) / self.feature_scale) @ self.weight
+
+    def metres(self, estimate: Tensor) -> Tensor:
+        return estimate * self.goal_scale + self.goal_mean
+
+
 class _TransformerLayer(nn.TransformerEncoderLayer):
     """nn.TransformerEncoderLayer with its self-attention written out, so that under bf16 autocast the
     projections and both attention products run on the CPU's bf16 units while the softmax stays in
@@ -121,8 +186,9 @@ class VGGTDPEncoder(ObservationEncoder):
     config_class = VGGTDPConfig
 
     normalized_keys = ("proprio", "gripper")
-    fit_keys_reason = ("token_norm 'center' fits each token slot's mean on the training tokens [N, V, T, D]; "
-                       "or set methods.vggt_dp.token_norm: none")
+    fit_keys_reason = ("token_norm 'center' fits each token slot's mean on the training tokens [N, V, T, D] (or set "
+                       "methods.vggt_dp.token_norm: none); goal_estimator frames fits on the goal frames "
+                       "(--goal-frames), demos on the tokens and the goal label")
 
     def __init__(self, config: VGGTDPConfig, *, token_dim: int, n_views: int, n_obs_steps: int, n_patch_tokens: int,
                  proprio_input_dim: int = 11, image_size: int | None = None):
@@ -148,7 +214,11 @@ class VGGTDPEncoder(ObservationEncoder):
         self.proprio_input_dim = proprio_input_dim
         self.keypoints = config.keypoints
         self.keypoint_stem = KeypointStem(config.keypoints, config.keypoint_channels) if config.keypoints else None
-        self.output_dim = n_obs_steps * (condition_dim + proprio_dim + n_views * config.keypoints * 2)
+        self.goal_estimator = config.goal_estimator
+        self.goal = (GoalEstimator(n_views * (1 + GOAL_GRID ** 2) * token_dim) if config.goal_estimator != "none"
+                     else None)
+        self.output_dim = n_obs_steps * (condition_dim + proprio_dim + n_views * config.keypoints * 2
+                                         + (3 if self.goal is not None else 0))
         self.patch_pool = patch_pool
         n_pooled = n_patch_tokens // patch_pool ** 2  # the patches pruning draws from
         # N_in = (1 - r) N_p + 1 (paper); rounded with Python's round (half to even), at least 1 patch.
@@ -190,12 +260,23 @@ class VGGTDPEncoder(ObservationEncoder):
         return cls(config, token_dim=tokens.shape[-1], n_views=tokens.shape[1], n_obs_steps=n_obs_steps,
                    n_patch_tokens=tokens.shape[2] - 1, **shapes)
 
+    GOAL_INPUTS = {"frames": ("goal_frame_tokens", "goal_frame_goals"), "demos": ("tokens", "goal")}
+
     @property
     def fit_keys(self) -> tuple[str, ...]:
-        return ("tokens",) if self.token_norm == "center" else ()
+        keys = ("tokens",) if self.token_norm == "center" else ()
+        return keys + tuple(k for k in self.GOAL_INPUTS.get(self.goal_estimator, ()) if k not in keys)
 
     @torch.no_grad()
     def fit(self, arrays):
+        """The goal estimator (goal_estimator frames or demos), then the token centring."""
+        if self.goal is not None:
+            tokens, labels = (arrays[k] for k in self.GOAL_INPUTS[self.goal_estimator])
+            self.goal.fit(tokens, labels)
+        self.fit_token_mean(arrays)
+
+    @torch.no_grad()
+    def fit_token_mean(self, arrays):
         """token_norm "center": each token slot's (view, position) mean over the training frames, and one
         global scale. The episodes differ in a few tokens by ~1 % of the tokens' magnitude, under a large
         static part shared by every frame; subtracting it lets those differences reach the transformer."""
@@ -333,9 +414,12 @@ class VGGTDPEncoder(ObservationEncoder):
         return self.keypoint_stem(rgb.flatten(0, 2)).view(*rgb.shape[:3], self.keypoints, 2)
 
     def encode(self, obs, with_aux=True):
-        visual = self.visual_condition(window(obs, "tokens", self.n_obs_steps))
+        tokens = window(obs, "tokens", self.n_obs_steps)
+        visual = self.visual_condition(tokens)
         state = state_vector(obs, self.normalized_keys, self.n_obs_steps, self.proprio_input_dim)
         parts = [visual, self.proprio_mlp(state)]
+        if self.goal is not None:  # fixed after fitting: nothing the policy's loss can move
+            parts.insert(1, self.goal(tokens).detach().to(visual.dtype))
         aux = {}
         if self.keypoint_stem is not None:
             points = self.image_keypoints(window(obs, "rgb", self.n_obs_steps))
