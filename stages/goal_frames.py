@@ -39,10 +39,8 @@ def main() -> int:
             frames = moving_frames(args.task, params.env, cfg.seeds, cameras, cfg.frames_per_episode,
                                    cfg.random_steps)
             tokens = encode_frames(encoder, frames["rgb"], batch_size=e.batch_size)
-        else:
-            side = params.env.image_size
-            frames = {"rgb": np.zeros((0, len(cameras), side, side, 3), np.uint8), "state": np.zeros((0, 39)),
-                      "episode": np.zeros(0, np.int64)}
+        else:  # the paper's pipeline: an empty set
+            frames = {"state": np.zeros((0, 39)), "episode": np.zeros(0, np.int64)}
             tokens = np.zeros((0, len(cameras), 0, 0), np.float16)
         write_goal_frames(args.frames, tokens=tokens, states=frames["state"], episode=frames["episode"],
                           seeds=cfg.seeds, task=args.task, fingerprint_hash=encoder.fingerprint_hash())

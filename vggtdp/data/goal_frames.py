@@ -24,8 +24,8 @@ def write_goal_frames(path: str | Path, *, tokens: np.ndarray, states: np.ndarra
     path.parent.mkdir(parents=True, exist_ok=True)
     scratch = temporary_path(path, "npz")
     with open(scratch, "wb") as f:
-        np.savez(f, tokens=tokens.astype(np.float16), goal=states[:, GOAL].astype(np.float32) if len(states) else
-                 np.zeros((0, 3), np.float32), episode=episode.astype(np.int64), seeds=np.asarray(seeds, np.int64),
+        np.savez(f, tokens=tokens.astype(np.float16), goal=states[:, GOAL].astype(np.float32),
+                 episode=episode.astype(np.int64), seeds=np.asarray(seeds, np.int64),
                  task=np.asarray(task), fingerprint_hash=np.asarray(fingerprint_hash))
     scratch.replace(path)
     return path

@@ -71,7 +71,9 @@ def open_training_data(params: Params, method: str, task: str, demos_path: Path,
         frames = load_goal_frames(goal_frames, task=task, fingerprint_hash=token_hash)
         data.fit_arrays |= {"goal_frame_tokens": torch.from_numpy(frames["tokens"]),
                             "goal_frame_goals": torch.from_numpy(frames["goal"])}
-        identity["goal_frames"] = hashlib.sha256(frames["tokens"].tobytes() + frames["goal"].tobytes()).hexdigest()[:16]
+        digest = hashlib.sha256(frames["tokens"])  # the arrays' buffers, not a joined copy of them
+        digest.update(frames["goal"])
+        identity["goal_frames"] = digest.hexdigest()[:16]
     return data, identity
 
 
