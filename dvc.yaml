@@ -149,6 +149,7 @@ stages:
         - vggtdp/pipeline.py
         - vggtdp/policies/__init__.py
         - vggtdp/policies/encoders.py
+        - vggtdp/policies/normalizer.py
         - vggtdp/pretraining/__init__.py
         - vggtdp/pretraining/probe.py
         - vggtdp/runtime.py

@@ -96,6 +96,7 @@ methods:                     # a method = an observation encoder and its setting
                              # condition (0: off, the paper; docs/pipeline.md)
     keypoint_loss_weight: 1.0  # training only: pulls each view's first keypoint onto the goal's pixel
     keypoint_channels: 16    # the stem's width
+    keypoint_frame: image    # or hand: each keypoint minus the hand's pixel (proprioception through the fixed calibration)
     goal_estimator: none     # or frames (the goal_frames stage's), demos (the control)
                              # token sits in its view (false: the paper's projector; results/precision)
   # The baselines, on the same train/eval/report stages. They train their encoders end to end, which a

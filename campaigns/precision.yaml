@@ -23,6 +23,7 @@ profiles:
   pool_attention: results/precision/profiles/pool_attention.yaml
   pool_coordinates: results/precision/profiles/pool_coordinates.yaml
   keypoints: results/precision/profiles/keypoints.yaml
+  keypoints_hand: results/precision/profiles/keypoints_hand.yaml
   goal_frames: results/precision/profiles/goal_frames.yaml
   goal_demos: results/precision/profiles/goal_demos.yaml
 cells:
@@ -182,6 +183,13 @@ cells:
   methods:
   - vggt_dp
 - profile: keypoints
+  tasks:
+  - reach-v3
+  - stick-pull-v3
+  - pick-out-of-hole-v3
+  methods:
+  - vggt_dp
+- profile: keypoints_hand
   tasks:
   - reach-v3
   - stick-pull-v3

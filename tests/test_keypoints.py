@@ -12,7 +12,8 @@ from vggtdp import methods
 from vggtdp.config import DemosConfig, EnvConfig, PointCloudConfig
 from vggtdp.data.demo_store import open_demo_store
 from vggtdp.data.demos import generate_demos
-from vggtdp.data.labels import OCCLUSION_M, goal_pixel_labels, normalized_pixels
+from vggtdp.checks import ConfigError
+from vggtdp.data.labels import OCCLUSION_M, camera_calibration, goal_pixel_labels, normalized_pixels
 from vggtdp.data.sequence import WindowDataset
 from vggtdp.data.token_store import precompute_tokens
 from vggtdp.encoders.tokens import build_frozen_encoder
@@ -20,7 +21,8 @@ from vggtdp.envs.pointcloud import project
 from vggtdp.evaluation.policy_checks import keypoint_errors
 from vggtdp.methods.vggt_dp.modeling import KeypointStem, VGGTDPEncoder, keypoint_loss, soft_argmax
 from vggtdp.policies.factory import build_policy
-from vggtdp.training.trainer import train_policy
+from vggtdp.policies.diffusion import load_policy
+from vggtdp.training.trainer import FINAL_POLICY, train_policy
 
 CAMERAS = ["corner2", "corner3"]
 SIZE = 56
@@ -103,10 +105,12 @@ def test_the_keypoint_loss_alone_pulls_a_stems_first_keypoint_onto_the_goal(reac
     assert error() < before / 2, (float(before), float(error()))
 
 
-def test_vggt_dp_with_keypoints_trains_on_its_labels_and_acts_without_them(reach, tmp_path):
+@pytest.mark.parametrize("frame", ["image", "hand"])
+def test_vggt_dp_with_keypoints_trains_on_its_labels_and_acts_without_them(reach, tmp_path, frame):
     store, tokens = reach
     params = _params({**SMALL, "env": {"cameras": CAMERAS, "image_size": SIZE},
-                      "methods": {"vggt_dp": {**SMALL["methods"]["vggt_dp"], "keypoints": 3, "keypoint_channels": 8}},
+                      "methods": {"vggt_dp": {**SMALL["methods"]["vggt_dp"], "keypoints": 3, "keypoint_channels": 8,
+                                              "keypoint_frame": frame}},
                       "pipeline": {"token_methods": ["vggt_dp"], "demo_methods": []},
                       "train": {**SMALL["train"], "epochs": 2}})
     spec = methods.get("vggt_dp")
@@ -122,13 +126,71 @@ def test_vggt_dp_with_keypoints_trains_on_its_labels_and_acts_without_them(reach
     assert any(not torch.equal(before[k], v) for k, v in encoder.keypoint_stem.state_dict().items())
     batch = data.batch(torch.arange(4))["obs"]
     closed_loop = {k: v for k, v in batch.items() if k in spec.keys(params.method("vggt_dp"))}
-    assert "goal_pixels" not in closed_loop
+    assert "goal_pixels" not in closed_loop and "camera_calibration" not in closed_loop
     policy.eval()
     actions = policy.predict_action(closed_loop)["action"]
     assert actions.shape[0] == 4 and torch.isfinite(actions).all()
+    loaded = load_policy(tmp_path / FINAL_POLICY).obs_encoder  # what evaluation acts with (the EMA weights)
+    for name, fitted in encoder.named_buffers():  # what fit set (the calibration, the proprio's range) comes back
+        assert torch.equal(dict(loaded.named_buffers())[name], fitted), name
     # what the eval stage reports before any rollout: the first keypoint's distance to the goal on new first frames
     error = keypoint_errors(policy, "reach-v3", params.env, CAMERAS, [300000, 300001])
     assert error["frames"] == 2 and 2 <= error["views"] <= 4 and 0 <= error["median_px"] <= SIZE * np.sqrt(2)
+
+
+def test_hand_relative_keypoints_subtract_the_hands_pixel_projected_from_proprioception(reach):
+    store, tokens = reach
+    params = _params({**SMALL, "env": {"cameras": CAMERAS, "image_size": SIZE},
+                      "methods": {"vggt_dp": {**SMALL["methods"]["vggt_dp"], "keypoints": 2, "keypoint_channels": 8,
+                                              "keypoint_frame": "hand"}},
+                      "pipeline": {"token_methods": ["vggt_dp"], "demo_methods": []}})
+    spec, p = methods.get("vggt_dp"), params.policy
+    config = params.method("vggt_dp")
+    assert "camera_calibration" in spec.keys(config, training=True) and "camera_calibration" not in spec.keys(config)
+    data = WindowDataset(store, spec.keys(config, training=True), horizon=p.horizon, n_obs_steps=p.n_obs_steps,
+                         n_action_steps=p.n_action_steps, tokens_path=tokens, cameras=CAMERAS)
+    assert "data/extrinsics/corner2" in data.demo_arrays  # the calibration is part of the data's identity
+    policy = build_policy("vggt_dp", params, data)
+    policy.fit_normalizer(data.normalizer_arrays())  # what training does first
+    policy.eval()
+    encoder = policy.obs_encoder
+    obs = policy._prepare_obs(data.batch(torch.arange(3))["obs"])  # normalised, as the encoder gets it
+    frames = data.windows[torch.arange(3), :p.n_obs_steps]  # [B, To] demo steps
+    hand = store["data/proprio"][:][frames.numpy()][..., 7:10]  # the end effector's world position
+    expected = np.stack([normalized_pixels(project(hand.reshape(-1, 3).astype(np.float64),
+                                                   np.asarray(store.attrs["cameras"][cam]["intrinsics"]),
+                                                   store[f"data/extrinsics/{cam}"][0])[0], SIZE).reshape(*hand.shape[:-1], 2)
+                         for cam in CAMERAS], axis=-2)  # [B, To, V, 2]
+    np.testing.assert_allclose(encoder.hand_pixels(obs).numpy(), expected, atol=1e-4)
+    with torch.no_grad():
+        condition, _ = encoder.encode(obs, with_aux=False)
+        points = encoder.image_keypoints(obs["rgb"])
+    per_frame = condition.view(3, p.n_obs_steps, -1)
+    start = config.condition_dim  # each frame's condition: [C_t, the keypoints' features, the state's feature]
+    relative = per_frame[..., start:start + len(CAMERAS) * 2 * 2].view(3, p.n_obs_steps, len(CAMERAS), 2, 2)
+    torch.testing.assert_close(relative, points - torch.from_numpy(expected).float()[..., None, :], atol=1e-4, rtol=0)
+    # saved and loaded with the policy: the calibration and the proprioception's range are buffers
+    state = encoder.state_dict()
+    assert {"camera_intrinsics", "camera_extrinsics", "hand_normalizer.scale"} <= set(state)
+
+
+def test_hand_relative_keypoints_refuse_a_camera_that_moves_and_need_keypoints(tmp_path):
+    with pytest.raises(ConfigError, match="keypoint_frame"):
+        methods.get("vggt_dp").config(keypoint_frame="hand")
+    with pytest.raises(ConfigError, match="keypoint_frame"):
+        methods.get("vggt_dp").config(keypoints=2, keypoint_frame="gripper")
+
+    class MovingCamera:  # a store whose only camera rides on the hand
+        path = tmp_path / "demos.zarr"
+        attrs = {"cameras": {"gripperPOV": {"intrinsics": np.eye(3).tolist()}}}
+
+        def __getitem__(self, name):
+            pose = np.tile(np.eye(4), (3, 1, 1))
+            pose[1:, 0, 3] = [0.1, 0.2]
+            return pose
+
+    with pytest.raises(ValueError, match="camera gripperPOV moves"):
+        camera_calibration(MovingCamera(), ["gripperPOV"])
 
 
 def test_without_keypoints_vggt_dp_is_the_papers_encoder():

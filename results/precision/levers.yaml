@@ -74,6 +74,9 @@ levers:
   # 8 soft-argmax points join the condition beside the pooled tokens; in training the first is pulled onto the
   # goal's pixel (projected through the camera; hidden frames masked); the policy acts on pixels and proprioception
   keypoints: {methods: {vggt_dp: {keypoints: 8}}}
+  # its variant: each keypoint relative to the hand's pixel (the proprioception's end effector projected through
+  # the demos' fixed camera calibration), so the condition says where the goal is from the hand
+  keypoints_hand: {methods: {vggt_dp: {keypoints: 8, keypoint_frame: hand}}}
   # item 2, a goal estimator from many labelled frames: a ridge from each frame's tokens to the goal's position,
   # fitted on 2,000 frames of 500 new episodes (the goal_frames stage: resets and random arm motions on seeds
   # 3000000.., apart from the demo and evaluation seeds) and fixed; its estimate joins the condition. This leaves

@@ -1,6 +1,7 @@
 # results/viewpoint/augment-params.yaml with each training frame's camera pose drawn on its own (train.view_draw:
 # frame, a shaking camera) instead of one per window: which draw the cure wants. VGGT-DP only.
 # Completed on 2026-12-24 with goal_frames.episodes: 0 and methods.vggt_dp.goal_estimator: none (no goal estimator, as before the keys existed)
+# Completed on 2026-12-24 with methods.vggt_dp.keypoint_frame: image (keypoints in the image's frame, as before the key existed)
 tasks:
   disassemble-v3:
     train_steps: 1000
@@ -91,6 +92,7 @@ methods:
     keypoints: 0
     keypoint_loss_weight: 1.0
     keypoint_channels: 16
+    keypoint_frame: image
     goal_estimator: none
   dp:
     cameras:

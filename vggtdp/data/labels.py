@@ -50,3 +50,24 @@ def demo_goal_pixels(demos, cameras: list[str], copy: int | None = None) -> tupl
                                            demos[depth][:, copy].astype(np.float32)))
         names += [pose, depth]
     return np.stack(views, axis=1), names
+
+
+CALIBRATION = ("camera_intrinsics", "camera_extrinsics")  # the fixed calibration's arrays, as fit arrays
+
+
+def camera_calibration(demos, cameras: list[str]) -> tuple[dict[str, np.ndarray], list[str]]:
+    """The views' fixed calibration, as a robot would have measured it once -> ({"camera_intrinsics": [V, 3, 3],
+    "camera_extrinsics": [V, 4, 4] camera-to-world}, the arrays read). A camera whose pose moves during the demos (one
+    on the hand) has no fixed calibration: refused by name."""
+    poses = []
+    for cam in cameras:
+        pose = demos[f"data/extrinsics/{cam}"][:]
+        if not np.allclose(pose, pose[0], atol=1e-6):
+            raise ValueError(f"camera {cam} moves during the demos of {demos.path} (its extrinsics change), so it has "
+                             f"no fixed calibration for methods.vggt_dp.keypoint_frame hand: use fixed cameras "
+                             f"(env.cameras) or keypoint_frame image")
+        poses.append(pose[0])
+    intrinsics = [np.asarray(demos.attrs["cameras"][cam]["intrinsics"]) for cam in cameras]
+    arrays = {"camera_intrinsics": np.stack(intrinsics).astype(np.float32),
+              "camera_extrinsics": np.stack(poses).astype(np.float32)}
+    return arrays, [f"data/extrinsics/{cam}" for cam in cameras]

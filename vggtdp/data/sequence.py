@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from vggtdp.data.demo_store import VIEW_COPIES, DemoStore, DemoStoreError
-from vggtdp.data.labels import GOAL, demo_goal_pixels
+from vggtdp.data.labels import GOAL, camera_calibration, demo_goal_pixels
 from vggtdp.data.token_store import TokenStoreError, open_token_store
 
 # obs key -> where it is read from: a demo store array, or the token store's "tokens"
@@ -116,6 +116,10 @@ class WindowDataset:
                     moved = [demo_goal_pixels(demos, views, copy=k) for k in range(copies)]
                     self.view_arrays[key] = torch.from_numpy(np.stack([m[0] for m in moved], axis=1))
                     self.demo_arrays += [n for n in moved[0][1] if n not in self.demo_arrays]
+            elif key == "camera_calibration":  # fitted on, not windowed: the views' fixed calibration
+                calibration, names = camera_calibration(demos, cameras or demos.cameras)
+                self.fit_arrays |= {k: torch.from_numpy(v) for k, v in calibration.items()}
+                self.demo_arrays += [n for n in names if n not in self.demo_arrays]
             elif key == "goal":  # a training label: the goal's position [N, 3], from the state
                 self.arrays[key] = torch.from_numpy(demos["data/state"][:, GOAL])
                 self.demo_arrays += [n for n in ["data/state"] if n not in self.demo_arrays]
@@ -129,7 +133,7 @@ class WindowDataset:
                     check_finite(self.view_arrays[key], demos.path, name, DemoStoreError, remake_demos)
                     self.demo_arrays.append(name)
             else:
-                raise ValueError(f"unknown observation key {key!r}; known: tokens, rgb, goal_pixels, goal, "
+                raise ValueError(f"unknown observation key {key!r}; known: tokens, rgb, goal_pixels, goal, camera_calibration, "
                                  f"{sorted(DEMO_ARRAYS)}")
         self.action = torch.from_numpy(demos["data/action"][:])
         check_finite(self.action, demos.path, "data/action", DemoStoreError, remake_demos)

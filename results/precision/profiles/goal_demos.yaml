@@ -1,4 +1,5 @@
 # Lever 'goal_demos' of results/precision/levers.yaml, written by scripts/precision.py: params.yaml, the file's base and {'methods': {'vggt_dp': {'goal_estimator': 'demos'}}}; budgets from results/ten-task/budget/budget.json.
+# Completed on 2026-12-24 with methods.vggt_dp.keypoint_frame: image (keypoints in the image's frame, as before the key existed)
 tasks:
   reach-v3:
     train_steps: 1000
@@ -91,6 +92,7 @@ methods:
     keypoints: 0
     keypoint_loss_weight: 1.0
     keypoint_channels: 16
+    keypoint_frame: image
     goal_estimator: demos
   dp:
     cameras:

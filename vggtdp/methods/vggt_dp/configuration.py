@@ -10,7 +10,8 @@ from vggtdp.methods import register
 @register("vggt_dp", obs_keys=("tokens", "proprio", "gripper"), cameras=lambda params: params.encoder_cameras,
           extra_obs_keys=lambda config: ("rgb",) if config.keypoints else (),
           label_keys=lambda config: (("goal_pixels",) if config.keypoints and config.keypoint_loss_weight else ())
-          + (("goal",) if config.goal_estimator == "demos" else ()),
+          + (("goal",) if config.goal_estimator == "demos" else ())
+          + (("camera_calibration",) if config.keypoint_frame == "hand" else ()),
           reads_goal_frames=lambda config: config.goal_estimator == "frames")
 @dataclass
 class VGGTDPConfig:
@@ -38,6 +39,9 @@ class VGGTDPConfig:
     keypoints: int = 0
     keypoint_loss_weight: float = 1.0
     keypoint_channels: int = 16  # the stem's width
+    # where the keypoints join the condition: image (u, v as found) or hand (each minus the hand's pixel: the
+    # proprioception's end-effector position projected through the demos' fixed camera calibration)
+    keypoint_frame: Literal["image", "hand"] = "image"
     # a goal estimator: a ridge from each frame's tokens (per view the camera token and the patches pooled 2 x 2) to
     # the goal's position, fitted before training and frozen; its estimate joins the condition, detached. frames: on
     # the goal_frames stage's frames of many new episodes (beyond the paper's ten demos); demos: on the demo frames
@@ -56,6 +60,10 @@ class VGGTDPConfig:
               self.goal_estimator, "must be none, frames or demos")
         at_least("methods.vggt_dp.keypoints", self.keypoints, 0)
         at_least("methods.vggt_dp.keypoint_channels", self.keypoint_channels, 1)
+        check(self.keypoint_frame in ("image", "hand"), "methods.vggt_dp.keypoint_frame", self.keypoint_frame,
+              "must be image or hand")
+        check(self.keypoint_frame == "image" or self.keypoints > 0, "methods.vggt_dp.keypoint_frame",
+              self.keypoint_frame, "needs methods.vggt_dp.keypoints > 0")
         check(self.keypoint_loss_weight >= 0, "methods.vggt_dp.keypoint_loss_weight", self.keypoint_loss_weight,
               "must be >= 0")
         check(self.proprio_loss_weight >= 0, "methods.vggt_dp.proprio_loss_weight", self.proprio_loss_weight,

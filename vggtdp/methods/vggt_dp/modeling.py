@@ -11,6 +11,7 @@ from torch import Tensor, nn
 
 from vggtdp.methods.vggt_dp.configuration import VGGTDPConfig
 from vggtdp.policies.encoders import ObservationEncoder, mlp, state_vector, window
+from vggtdp.policies.normalizer import MinMaxNormalizer
 
 
 def pool_patches(tokens: Tensor, factor: int) -> Tensor:
@@ -78,6 +79,20 @@ def keypoint_loss(keypoints: Tensor, goal_pixels: Tensor) -> Tensor:
     seen = goal_pixels[..., 2] > 0
     error = ((keypoints[..., 0, :] - goal_pixels[..., :2].to(keypoints.dtype)) ** 2).sum(-1)
     return (error * seen).sum() / seen.sum().clamp(min=1)
+
+
+HAND = slice(7, 10)  # the end effector's world position in the paper's proprioception [q_t (7), x_t (3)]
+
+
+def project_to_pixels(points: Tensor, intrinsics: Tensor, extrinsics: Tensor, size: int) -> Tensor:
+    """World points [..., 3] -> each view's pixel [..., V, 2] in the [-1, 1] frame of an image `size` wide
+    (vggtdp.data.labels.normalized_pixels'), through intrinsics [V, 3, 3] and camera-to-world extrinsics [V, 4, 4]:
+    vggtdp.envs.pointcloud.project in torch. A point behind a camera is held at 1 mm in front of it."""
+    world_to_camera = torch.linalg.inv(extrinsics.double()).to(points.dtype)
+    camera = torch.einsum("vij,...j->...vi", world_to_camera[:, :3, :3], points) + world_to_camera[:, :3, 3]
+    focal = torch.diagonal(intrinsics, dim1=-2, dim2=-1)[:, :2].to(points.dtype)
+    uv = camera[..., :2] / camera[..., 2:3].clamp_min(1e-3) * focal + intrinsics[:, :2, 2].to(points.dtype)
+    return (uv + 0.5) / size * 2 - 1
 
 
 GOAL_GRID = 2  # the goal estimator pools each view's patches to 2 x 2 (the episode probes' best token grid)
@@ -188,7 +203,8 @@ class VGGTDPEncoder(ObservationEncoder):
     normalized_keys = ("proprio", "gripper")
     fit_keys_reason = ("token_norm 'center' fits each token slot's mean on the training tokens [N, V, T, D] (or set "
                        "methods.vggt_dp.token_norm: none); goal_estimator frames fits on the goal frames "
-                       "(--goal-frames), demos on the tokens and the goal label")
+                       "(--goal-frames), demos on the tokens and the goal label; keypoint_frame hand fits the proprio's range and reads "
+                       "the cameras' calibration (camera_intrinsics, camera_extrinsics)")
 
     def __init__(self, config: VGGTDPConfig, *, token_dim: int, n_views: int, n_obs_steps: int, n_patch_tokens: int,
                  proprio_input_dim: int = 11, image_size: int | None = None):
@@ -214,6 +230,11 @@ class VGGTDPEncoder(ObservationEncoder):
         self.proprio_input_dim = proprio_input_dim
         self.keypoints = config.keypoints
         self.keypoint_stem = KeypointStem(config.keypoints, config.keypoint_channels) if config.keypoints else None
+        self.keypoint_frame, self.image_size = config.keypoint_frame, image_size
+        if config.keypoint_frame == "hand":  # the fixed calibration and the proprioception's range, fitted (`fit`)
+            self.register_buffer("camera_intrinsics", torch.zeros(n_views, 3, 3))
+            self.register_buffer("camera_extrinsics", torch.eye(4).repeat(n_views, 1, 1))
+            self.hand_normalizer = MinMaxNormalizer()  # the policy's min-max of x_t, to undo it
         self.goal_estimator = config.goal_estimator
         self.goal = (GoalEstimator(n_views * (1 + GOAL_GRID ** 2) * token_dim) if config.goal_estimator != "none"
                      else None)
@@ -265,11 +286,17 @@ class VGGTDPEncoder(ObservationEncoder):
     @property
     def fit_keys(self) -> tuple[str, ...]:
         keys = ("tokens",) if self.token_norm == "center" else ()
+        keys += ("proprio", "camera_intrinsics", "camera_extrinsics") if self.keypoint_frame == "hand" else ()
         return keys + tuple(k for k in self.GOAL_INPUTS.get(self.goal_estimator, ()) if k not in keys)
 
     @torch.no_grad()
     def fit(self, arrays):
-        """The goal estimator (goal_estimator frames or demos), then the token centring."""
+        """The goal estimator (goal_estimator frames or demos), the hand's calibration (keypoint_frame hand), then
+        the token centring."""
+        if self.keypoint_frame == "hand":
+            self.camera_intrinsics.copy_(torch.as_tensor(arrays["camera_intrinsics"]))
+            self.camera_extrinsics.copy_(torch.as_tensor(arrays["camera_extrinsics"]))
+            self.hand_normalizer.fit(torch.as_tensor(arrays["proprio"])[..., HAND])
         if self.goal is not None:
             tokens, labels = (arrays[k] for k in self.GOAL_INPUTS[self.goal_estimator])
             self.goal.fit(tokens, labels)
@@ -413,6 +440,12 @@ class VGGTDPEncoder(ObservationEncoder):
                              f"methods.vggt_dp.keypoints, got {tuple(rgb.shape)}")
         return self.keypoint_stem(rgb.flatten(0, 2)).view(*rgb.shape[:3], self.keypoints, 2)
 
+    def hand_pixels(self, obs) -> Tensor:
+        """The end effector's pixel in each view [B, To, V, 2] ([-1, 1] frame), from the normalised proprioception
+        through the fitted calibration: where the hand is in the picture, known without looking."""
+        hand = self.hand_normalizer.unnormalize(window(obs, "proprio", self.n_obs_steps)[..., HAND].float())
+        return project_to_pixels(hand, self.camera_intrinsics, self.camera_extrinsics, self.image_size)
+
     def encode(self, obs, with_aux=True):
         tokens = window(obs, "tokens", self.n_obs_steps)
         visual = self.visual_condition(tokens)
@@ -423,7 +456,8 @@ class VGGTDPEncoder(ObservationEncoder):
         aux = {}
         if self.keypoint_stem is not None:
             points = self.image_keypoints(window(obs, "rgb", self.n_obs_steps))
-            parts.insert(1, points.flatten(2).to(visual.dtype))
+            feature = points if self.keypoint_frame == "image" else points - self.hand_pixels(obs)[..., None, :]
+            parts.insert(1, feature.flatten(2).to(visual.dtype))
             if with_aux and "goal_pixels" in obs:  # a training label: closed loop never has it
                 aux["keypoint"] = keypoint_loss(points, window(obs, "goal_pixels", self.n_obs_steps))
         cond = torch.cat(parts, dim=-1).flatten(1)
