@@ -98,6 +98,7 @@ methods:                     # a method = an observation encoder and its setting
     keypoint_channels: 16    # the stem's width
     keypoint_frame: image    # or hand: each keypoint minus the hand's pixel (proprioception through the fixed calibration)
     goal_estimator: none     # or frames (the goal_frames stage's), demos (the control)
+    token_condition: true    # C_t in the condition; false: views only through the goal estimate / keypoints
                              # token sits in its view (false: the paper's projector; results/precision)
   # The baselines, on the same train/eval/report stages. They train their encoders end to end, which a
   # 2-core CPU cannot afford at the paper's size (DP's three full-width ResNet-18s: about 11 s per batch

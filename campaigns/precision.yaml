@@ -26,6 +26,7 @@ profiles:
   keypoints_hand: results/precision/profiles/keypoints_hand.yaml
   goal_frames: results/precision/profiles/goal_frames.yaml
   goal_demos: results/precision/profiles/goal_demos.yaml
+  goal_frames_only: results/precision/profiles/goal_frames_only.yaml
 cells:
 - profile: paper
   tasks:
@@ -204,6 +205,13 @@ cells:
   methods:
   - vggt_dp
 - profile: goal_demos
+  tasks:
+  - reach-v3
+  - stick-pull-v3
+  - pick-out-of-hole-v3
+  methods:
+  - vggt_dp
+- profile: goal_frames_only
   tasks:
   - reach-v3
   - stick-pull-v3

@@ -99,10 +99,10 @@ def test_goal_frames_are_refused_for_another_task_another_encoder_or_when_empty(
         load_goal_frames(path, task="reach-v3", fingerprint_hash="abc")
 
 
-def _policy(reach, estimator):  # noqa: F811
+def _policy(reach, estimator, **options):  # noqa: F811
     store, tokens = reach
     params = _params({**SMALL, "env": {"cameras": CAMERAS, "image_size": SIZE},
-                      "methods": {"vggt_dp": {**SMALL["methods"]["vggt_dp"], "goal_estimator": estimator}},
+                      "methods": {"vggt_dp": {**SMALL["methods"]["vggt_dp"], "goal_estimator": estimator, **options}},
                       "goal_frames": {"episodes": 2}, "pipeline": {"token_methods": ["vggt_dp"], "demo_methods": []},
                       "train": {**SMALL["train"], "epochs": 2}})
     spec, p = methods.get("vggt_dp"), params.policy
@@ -155,6 +155,27 @@ def test_the_demos_estimator_fits_on_the_demos_own_goals(reach):  # noqa: F811
     torch.testing.assert_close(goal.goal_mean, demo_goals.float().mean(0))
     estimate = goal.metres(goal(data.arrays["tokens"]))
     assert (estimate - demo_goals).norm(dim=1).median() < demo_goals.std(0).norm()
+
+
+def test_without_the_token_condition_the_policy_sees_the_views_only_through_the_goal_estimate(reach, tmp_path):  # noqa: F811
+    with pytest.raises(ConfigError, match="token_condition"):  # nothing would see a view
+        methods.get("vggt_dp").config(token_condition=False)
+    params, spec, data = _policy(reach, "demos", token_condition=False)
+    policy = build_policy("vggt_dp", params, data)
+    encoder = policy.obs_encoder
+    assert not hasattr(encoder, "transformer") and not hasattr(encoder, "proprio_decoder")
+    assert encoder.output_dim == params.policy.n_obs_steps * (3 + 16)  # the estimate and the state feature
+    result = train_policy(policy, data, params.train, tmp_path, data_identity={}, progress=False)
+    assert result.final_losses["proprio"] == 0  # no C_t: nothing to reconstruct the proprioception from
+    policy.eval()
+    obs = policy._prepare_obs({k: v for k, v in data.batch(torch.arange(3))["obs"].items()
+                               if k in spec.keys(params.method("vggt_dp"))})
+    with torch.no_grad():
+        condition = encoder.encode(obs, with_aux=False)[0].view(3, params.policy.n_obs_steps, -1)
+        estimate = encoder.goal(obs["tokens"])
+    torch.testing.assert_close(condition[..., :3], estimate)
+    torch.testing.assert_close(condition[..., 3:], encoder.proprio_mlp(
+        torch.cat([obs["proprio"], obs["gripper"]], dim=-1)))
 
 
 def test_without_a_goal_estimator_vggt_dp_is_the_papers_encoder():

@@ -83,3 +83,6 @@ levers:
   # the paper's ten-demo data. Its control: the same ridge fitted on the ten demos' frames alone
   goal_frames: {methods: {vggt_dp: {goal_estimator: frames}}, goal_frames: {episodes: 500}}
   goal_demos: {methods: {vggt_dp: {goal_estimator: demos}}}
+  # does the policy use a goal it is given? goal_frames without C_t: the views reach the condition only as the
+  # estimate (3 numbers a frame) beside the state feature, so the policy cannot recall a demo from the tokens
+  goal_frames_only: {methods: {vggt_dp: {goal_estimator: frames, token_condition: false}}, goal_frames: {episodes: 500}}

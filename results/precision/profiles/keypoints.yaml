@@ -1,6 +1,7 @@
 # Lever 'keypoints' of results/precision/levers.yaml, written by scripts/precision.py: params.yaml, the file's base and {'methods': {'vggt_dp': {'keypoints': 8}}}; budgets from results/ten-task/budget/budget.json.
 # Completed on 2026-12-24 with goal_frames.episodes: 0 and methods.vggt_dp.goal_estimator: none (no goal estimator, as before the keys existed)
 # Completed on 2026-12-24 with methods.vggt_dp.keypoint_frame: image (keypoints in the image's frame, as before the key existed)
+# Completed on 2026-12-24 with methods.vggt_dp.token_condition: true (C_t in the condition, as before the key existed)
 tasks:
   reach-v3:
     train_steps: 1000
@@ -95,6 +96,7 @@ methods:
     keypoint_channels: 16
     keypoint_frame: image
     goal_estimator: none
+    token_condition: true
   dp:
     cameras:
     - corner2

@@ -7,6 +7,7 @@
 # Completed on 2026-12-24 with methods.vggt_dp.keypoints: 0 (no keypoint stem, as before the key existed)
 # Completed on 2026-12-24 with goal_frames.episodes: 0 and methods.vggt_dp.goal_estimator: none (no goal estimator, as before the keys existed)
 # Completed on 2026-12-24 with methods.vggt_dp.keypoint_frame: image (keypoints in the image's frame, as before the key existed)
+# Completed on 2026-12-24 with methods.vggt_dp.token_condition: true (C_t in the condition, as before the key existed)
 tasks:
   reach-v3:
     train_steps: 1000
@@ -101,6 +102,7 @@ methods:
     keypoint_channels: 16
     keypoint_frame: image
     goal_estimator: none
+    token_condition: true
   dp:
     cameras:
     - corner2

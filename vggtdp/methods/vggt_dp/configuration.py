@@ -47,6 +47,9 @@ class VGGTDPConfig:
     # the goal_frames stage's frames of many new episodes (beyond the paper's ten demos); demos: on the demo frames
     # alone (the control: ten goals); none: off (the paper)
     goal_estimator: Literal["none", "frames", "demos"] = "none"
+    # the projector's C_t in the condition (true: the paper). false: the policy sees the views only through the goal
+    # estimate and the keypoints (needs one of them): does it use a goal it is given, when it cannot recall a demo?
+    token_condition: bool = True
 
     def __post_init__(self):
         for name in ("width", "layers", "heads", "condition_dim", "proprio_dim", "patch_pool"):
@@ -58,6 +61,9 @@ class VGGTDPConfig:
               self.pool_coordinates, "needs methods.vggt_dp.pool: attention")
         check(self.goal_estimator in ("none", "frames", "demos"), "methods.vggt_dp.goal_estimator",
               self.goal_estimator, "must be none, frames or demos")
+        check(self.token_condition or self.goal_estimator != "none" or self.keypoints > 0,
+              "methods.vggt_dp.token_condition", self.token_condition,
+              "false needs methods.vggt_dp.goal_estimator or keypoints (else the policy sees no view)")
         at_least("methods.vggt_dp.keypoints", self.keypoints, 0)
         at_least("methods.vggt_dp.keypoint_channels", self.keypoint_channels, 1)
         check(self.keypoint_frame in ("image", "hand"), "methods.vggt_dp.keypoint_frame", self.keypoint_frame,

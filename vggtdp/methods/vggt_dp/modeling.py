@@ -238,8 +238,8 @@ class VGGTDPEncoder(ObservationEncoder):
         self.goal_estimator = config.goal_estimator
         self.goal = (GoalEstimator(n_views * (1 + GOAL_GRID ** 2) * token_dim) if config.goal_estimator != "none"
                      else None)
-        self.output_dim = n_obs_steps * (condition_dim + proprio_dim + n_views * config.keypoints * 2
-                                         + (3 if self.goal is not None else 0))
+        self.output_dim = n_obs_steps * (condition_dim * config.token_condition + proprio_dim
+                                         + n_views * config.keypoints * 2 + (3 if self.goal is not None else 0))
         self.patch_pool = patch_pool
         n_pooled = n_patch_tokens // patch_pool ** 2  # the patches pruning draws from
         # N_in = (1 - r) N_p + 1 (paper); rounded with Python's round (half to even), at least 1 patch.
@@ -249,30 +249,34 @@ class VGGTDPEncoder(ObservationEncoder):
         if token_norm == "center":  # fitted on the training tokens (fit), saved with the policy
             self.register_buffer("token_mean", torch.zeros(n_views, n_patch_tokens + 1, token_dim))
             self.register_buffer("token_scale", torch.ones(()))
-        self.input_proj = nn.Linear(token_dim, width) if width != token_dim else nn.Identity()
-        # The transformer has no other way to know a token's view, or which token is the camera token.
-        self.view_embed = nn.Parameter(torch.randn(n_views, width) * 0.02)
-        self.type_embed = nn.Parameter(torch.randn(2, width) * 0.02)  # 0: camera token, 1: patch
-        # Centring subtracts each slot's static part, which is where the aggregator's tokens carry their
-        # position; without this the transformer sees each view's tokens as a set and the mean pools away where
-        # in the view a change (the goal marker) sits. One embedding per view and slot (camera token, patches).
-        self.slot_embed = nn.Parameter(torch.randn(n_views, n_pooled + 1, width) * 0.02) if position_embed else None
-        layer = _TransformerLayer(width, heads, dim_feedforward=4 * width, dropout=0.0,
-                                  activation="gelu", batch_first=True, norm_first=True)
-        # Pre-norm layers leave the residual stream unnormalised: the final LayerNorm closes it.
-        self.transformer = nn.TransformerEncoder(layer, layers, norm=nn.LayerNorm(width),
-                                                 enable_nested_tensor=False)
-        self.pool = pool
-        if pool == "attention":  # one learned query per head scores every token; its softmax weights pool them
-            self.pool_key = nn.Linear(width, width)
-            self.pool_query = nn.Parameter(torch.randn(heads, width // heads) * 0.02)
-        self.pool_coordinates = config.pool_coordinates
-        if self.pool_coordinates:  # each kept slot's patch centre in its view's grid, and a patch flag (0: camera)
-            self.register_buffer("slot_coordinates", slot_coordinates(n_pooled), persistent=False)
-        pooled_dim = width + (heads * self.slot_coordinates.shape[-1] if self.pool_coordinates else 0)
-        self.condition_mlp = mlp(pooled_dim, width, condition_dim)
+        self.token_condition = config.token_condition
+        if self.token_condition:  # the projector, tokens -> C_t (off: only the goal estimate and keypoints see views)
+            self.input_proj = nn.Linear(token_dim, width) if width != token_dim else nn.Identity()
+            # The transformer has no other way to know a token's view, or which token is the camera token.
+            self.view_embed = nn.Parameter(torch.randn(n_views, width) * 0.02)
+            self.type_embed = nn.Parameter(torch.randn(2, width) * 0.02)  # 0: camera token, 1: patch
+            # Centring subtracts each slot's static part, which is where the aggregator's tokens carry their
+            # position; without this the transformer sees each view's tokens as a set and the mean pools away where
+            # in the view a change (the goal marker) sits. One embedding per view and slot (camera token, patches).
+            self.slot_embed = (nn.Parameter(torch.randn(n_views, n_pooled + 1, width) * 0.02) if position_embed
+                               else None)
+            layer = _TransformerLayer(width, heads, dim_feedforward=4 * width, dropout=0.0,
+                                      activation="gelu", batch_first=True, norm_first=True)
+            # Pre-norm layers leave the residual stream unnormalised: the final LayerNorm closes it.
+            self.transformer = nn.TransformerEncoder(layer, layers, norm=nn.LayerNorm(width),
+                                                     enable_nested_tensor=False)
+            self.pool = pool
+            if pool == "attention":  # one learned query per head scores every token; its softmax weights pool them
+                self.pool_key = nn.Linear(width, width)
+                self.pool_query = nn.Parameter(torch.randn(heads, width // heads) * 0.02)
+            self.pool_coordinates = config.pool_coordinates
+            if self.pool_coordinates:  # each kept slot's patch centre in its view's grid, and a patch flag (0: camera)
+                self.register_buffer("slot_coordinates", slot_coordinates(n_pooled), persistent=False)
+            pooled_dim = width + (heads * self.slot_coordinates.shape[-1] if self.pool_coordinates else 0)
+            self.condition_mlp = mlp(pooled_dim, width, condition_dim)
         self.proprio_mlp = mlp(proprio_input_dim, proprio_dim, proprio_dim)
-        self.proprio_decoder = mlp(condition_dim, proprio_dim, proprio_input_dim)
+        if self.token_condition:
+            self.proprio_decoder = mlp(condition_dim, proprio_dim, proprio_input_dim)
 
     @classmethod
     def from_config(cls, config, n_obs_steps, data):
@@ -447,21 +451,23 @@ class VGGTDPEncoder(ObservationEncoder):
         return project_to_pixels(hand, self.camera_intrinsics, self.camera_extrinsics, self.image_size)
 
     def encode(self, obs, with_aux=True):
+        """Per frame the condition [C_t, keypoint features, goal estimate, state feature] (the parts configured),
+        flattened over the frames, and the auxiliary losses."""
         tokens = window(obs, "tokens", self.n_obs_steps)
-        visual = self.visual_condition(tokens)
         state = state_vector(obs, self.normalized_keys, self.n_obs_steps, self.proprio_input_dim)
-        parts = [visual, self.proprio_mlp(state)]
-        if self.goal is not None:  # fixed after fitting: nothing the policy's loss can move
-            parts.insert(1, self.goal(tokens).detach().to(visual.dtype))
-        aux = {}
+        state_feature = self.proprio_mlp(state)
+        visual = self.visual_condition(tokens) if self.token_condition else None
+        parts, aux = [] if visual is None else [visual], {}
         if self.keypoint_stem is not None:
             points = self.image_keypoints(window(obs, "rgb", self.n_obs_steps))
             feature = points if self.keypoint_frame == "image" else points - self.hand_pixels(obs)[..., None, :]
-            parts.insert(1, feature.flatten(2).to(visual.dtype))
+            parts.append(feature.flatten(2).to(state_feature.dtype))
             if with_aux and "goal_pixels" in obs:  # a training label: closed loop never has it
                 aux["keypoint"] = keypoint_loss(points, window(obs, "goal_pixels", self.n_obs_steps))
-        cond = torch.cat(parts, dim=-1).flatten(1)
+        if self.goal is not None:  # fixed after fitting: nothing the policy's loss can move
+            parts.append(self.goal(tokens).detach().to(state_feature.dtype))
+        cond = torch.cat(parts + [state_feature], dim=-1).flatten(1)
         # The state is only a target here: detached, so this loss trains the projector and D alone.
-        if with_aux:
+        if with_aux and visual is not None:
             aux["proprio"] = F.mse_loss(self.proprio_decoder(visual), state.detach())
         return cond, aux
