@@ -9,7 +9,8 @@ is the mean (and std) of the top 5 of those K evaluations; the unbiased one is t
 (its best) on held-out check seeds nothing was chosen on. Per cell and pooled:
 
 - `inflation`: the paper-protocol mean minus the held-out rate, in points, with a 95 % parametric-bootstrap
-  interval (every snapshot's and the held-out successes redrawn from binomials at their measured rates);
+  interval (every snapshot's and the held-out successes redrawn from binomials at their measured rates; the draws'
+  spread, centred on the measured figure: see `centred_interval`);
 - the paper-protocol figure simulated from the cell's own per-snapshot binomials (`simulated_from_snapshots`),
   and from a policy whose every snapshot had the held-out rate (`simulated_noise_only`: selection on noise);
 - the methods ranked per task under each protocol.
@@ -42,6 +43,15 @@ def top_k_mean(successes: np.ndarray, episodes: int, k: int = TOP_K) -> np.ndarr
     return np.sort(successes, axis=-1)[..., -k:].mean(axis=-1) / episodes
 
 
+def centred_interval(estimate: float, draws: np.ndarray) -> list[float]:
+    """A 95 % interval for `estimate` with the bootstrap draws' spread, centred on it. Redrawing every snapshot at
+    its measured rate selects on noise a second time (measured rates spread wider than true ones), so the draws'
+    top 5 sit above the figure they were drawn from (simulated_from_snapshots against paper_protocol_mean) and
+    their raw percentiles would put the estimate near the interval's lower end."""
+    low, high = np.percentile(draws - draws.mean(), [2.5, 97.5])
+    return [round(float(estimate + low), 1), round(float(estimate + high), 1)]
+
+
 def cell_summary(record: dict, rng: np.random.Generator) -> dict:
     if not record.get("fresh_seeds"):
         raise ValueError(f"cell at {record['commit']} was not evaluated with eval.fresh_seeds: not the paper's protocol")
@@ -63,7 +73,7 @@ def cell_summary(record: dict, rng: np.random.Generator) -> dict:
             "heldout_successes": held["successes"], "heldout_episodes": held["episodes"],
             "heldout_ci95": [round(v, 4) for v in wilson_interval(held["successes"], held["episodes"])],
             "inflation": round(inflation, 1),
-            "inflation_ci95": [round(float(v), 1) for v in np.percentile(100 * (boot_paper - boot_held), [2.5, 97.5])],
+            "inflation_ci95": centred_interval(inflation, 100 * (boot_paper - boot_held)),
             "simulated_from_snapshots": round(float(boot_paper.mean()), 4),
             "simulated_noise_only": round(float(noise_only.mean()), 4),
             "commit": record["commit"], "machine": record.get("machine"), "_boot": 100 * (boot_paper - boot_held)}
@@ -85,7 +95,8 @@ def summarise(folder: Path, seed: int = 0) -> dict:
     pooled = {}
     if flat:
         pooled = {"cells": len(flat), "inflation": round(float(np.mean([c["inflation"] for c in flat])), 1),
-                  "inflation_ci95": [round(float(v), 1) for v in np.percentile(np.mean(boots, axis=0), [2.5, 97.5])],
+                  "inflation_ci95": centred_interval(float(np.mean([c["inflation"] for c in flat])),
+                                                     np.mean(boots, axis=0)),
                   "by_method": {m: round(float(np.mean([cells[m]["inflation"] for cells in tasks.values() if m in cells])), 1)
                                 for m in METHOD_ORDER if any(m in cells for cells in tasks.values())}}
     rankings = {task: {"paper_protocol": ranking(cells, lambda c: c["paper_protocol_mean"]),

@@ -50,6 +50,17 @@ def test_selecting_the_top_5_of_15_noisy_evaluations_inflates_a_policy_of_one_tr
     assert cell["inflation"] == 0.0 and cell["simulated_noise_only"] > 0.35
 
 
+def test_the_inflation_interval_is_centred_on_the_measured_inflation_though_redraws_select_again():
+    script = _script()
+    # every snapshot scored the held-out rate: no inflation was measured
+    cell = script.cell_summary(_cell([6] * 15, heldout=30), np.random.default_rng(0))
+    # redrawn at their measured rates, the snapshots' top 5 lands about 10 points higher (selection on noise) ...
+    assert cell["simulated_from_snapshots"] > cell["paper_protocol_mean"] + 0.05
+    # ... but the interval keeps the measured 0 in its middle, with the redraws' spread
+    low, high = cell["inflation_ci95"]
+    assert cell["inflation"] == 0.0 and abs((low + high) / 2) < 2 and high - low > 10
+
+
 def test_a_cell_not_evaluated_on_fresh_seeds_is_refused(tmp_path):
     _write(tmp_path, "dp", "reach-v3", _cell([5] * 15, heldout=20, fresh=False))
     with pytest.raises(ValueError, match="fresh_seeds"):
