@@ -52,9 +52,6 @@ def demo_goal_pixels(demos, cameras: list[str], copy: int | None = None) -> tupl
     return np.stack(views, axis=1), names
 
 
-CALIBRATION = ("camera_intrinsics", "camera_extrinsics")  # the fixed calibration's arrays, as fit arrays
-
-
 def camera_calibration(demos, cameras: list[str]) -> tuple[dict[str, np.ndarray], list[str]]:
     """The views' fixed calibration, as a robot would have measured it once -> ({"camera_intrinsics": [V, 3, 3],
     "camera_extrinsics": [V, 4, 4] camera-to-world}, the arrays read). A camera whose pose moves during the demos (one

@@ -133,8 +133,8 @@ class WindowDataset:
                     check_finite(self.view_arrays[key], demos.path, name, DemoStoreError, remake_demos)
                     self.demo_arrays.append(name)
             else:
-                raise ValueError(f"unknown observation key {key!r}; known: tokens, rgb, goal_pixels, goal, camera_calibration, "
-                                 f"{sorted(DEMO_ARRAYS)}")
+                raise ValueError(f"unknown observation key {key!r}; known: tokens, rgb, goal_pixels, goal, "
+                                 f"camera_calibration, {sorted(DEMO_ARRAYS)}")
         self.action = torch.from_numpy(demos["data/action"][:])
         check_finite(self.action, demos.path, "data/action", DemoStoreError, remake_demos)
         self.windows = torch.from_numpy(window_indices(demos.episode_ends, horizon, n_obs_steps - 1,
