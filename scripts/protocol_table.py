@@ -94,9 +94,9 @@ def summarise(folder: Path, seed: int = 0) -> dict:
     flat = [c for cells in tasks.values() for c in cells.values()]
     pooled = {}
     if flat:
-        pooled = {"cells": len(flat), "inflation": round(float(np.mean([c["inflation"] for c in flat])), 1),
-                  "inflation_ci95": centred_interval(float(np.mean([c["inflation"] for c in flat])),
-                                                     np.mean(boots, axis=0)),
+        inflation = float(np.mean([c["inflation"] for c in flat]))
+        pooled = {"cells": len(flat), "inflation": round(inflation, 1),
+                  "inflation_ci95": centred_interval(inflation, np.mean(boots, axis=0)),
                   "by_method": {m: round(float(np.mean([cells[m]["inflation"] for cells in tasks.values() if m in cells])), 1)
                                 for m in METHOD_ORDER if any(m in cells for cells in tasks.values())}}
     rankings = {task: {"paper_protocol": ranking(cells, lambda c: c["paper_protocol_mean"]),

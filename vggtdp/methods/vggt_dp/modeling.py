@@ -245,8 +245,8 @@ class VGGTDPEncoder(ObservationEncoder):
         # N_in = (1 - r) N_p + 1 (paper); rounded with Python's round (half to even), at least 1 patch.
         self.n_kept_patches = max(1, int(round((1.0 - prune_ratio) * n_pooled)))
 
-        self.token_norm = token_norm
-        if token_norm == "center":  # fitted on the training tokens (fit), saved with the policy
+        self.token_norm = token_norm if config.token_condition else "none"  # centring feeds the projector alone
+        if self.token_norm == "center":  # fitted on the training tokens (fit), saved with the policy
             self.register_buffer("token_mean", torch.zeros(n_views, n_patch_tokens + 1, token_dim))
             self.register_buffer("token_scale", torch.ones(()))
         self.token_condition = config.token_condition
