@@ -337,6 +337,13 @@ def _evaluation(out: Path) -> tuple[dict, dict, dict[str, bytes]]:
             {p.name: p.read_bytes() for p in sorted((out / "videos").iterdir())})
 
 
+def _newest_status(root: Path) -> str | None:
+    """The MLflow status of the store's latest run (None before any)."""
+    with sqlite3.connect(root / "mlflow.db") as db:
+        row = db.execute("SELECT status FROM runs ORDER BY start_time DESC LIMIT 1").fetchone()
+    return row and row[0]
+
+
 def _no_scratch(root: Path) -> None:
     leftovers = [str(p.relative_to(root)) for p in root.rglob("*") if ".tmp-" in p.name or ".partial" in p.name]
     assert not leftovers, leftovers
@@ -352,6 +359,7 @@ def test_evaluation_killed_anywhere_then_rerun_equals_an_uninterrupted_run(tmp_p
         record, headline, gifs = _evaluation(reference)
         assert record["episodes"] == 2 and len(gifs) == 2, (record, sorted(gifs))
         rng, moments, missed, left = np.random.default_rng(3), [], 0, collections.Counter()
+        finished_late = 0  # kills that landed after the stage's MLflow run had ended
         out = tmp_path / "killed"
         while len(moments) < EVAL_KILLS:
             moment = float(rng.uniform(0.0, working[-1]))  # within the latest whole run's working time
@@ -362,6 +370,9 @@ def test_evaluation_killed_anywhere_then_rerun_equals_an_uninterrupted_run(tmp_p
             else:
                 moments.append(moment)
                 left[len(list((out / "videos").glob("*.gif"))) if (out / "videos").is_dir() else "no folder"] += 1
+                if _newest_status(tmp_path) == "FINISHED":  # killed after its MLflow run ended: only the exit was left
+                    finished_late += 1
+                    assert _evaluation(out) == (record, headline, gifs), f"{point}: FINISHED in MLflow, outputs incomplete"
             working.append(server.run(out)["working_s"])
             have_record, have_headline, have_gifs = _evaluation(out)
             assert have_record == record, f"the rerun after {point}: the record differs"
@@ -374,9 +385,10 @@ def test_evaluation_killed_anywhere_then_rerun_equals_an_uninterrupted_run(tmp_p
     # every run that ended is FINISHED in MLflow; a killed one is KILLED (marked by the next run) or RUNNING
     with sqlite3.connect(tmp_path / "mlflow.db") as db:
         statuses = sorted(status for (status,) in db.execute("SELECT status FROM runs"))
-    finished = 1 + (len(moments) + missed) + missed  # the reference, each rerun, the runs that ended before their kill
+    # the reference, each rerun, the runs that ended before their kill, the kills after a run had ended
+    finished = 1 + (len(moments) + missed) + missed + finished_late
     assert statuses.count("FINISHED") == finished, statuses
     assert set(statuses) <= {"FINISHED", "KILLED", "RUNNING"}, statuses  # a run killed before it started has none
-    _report("eval", moments, working[0], ended_before_kill=missed,
+    _report("eval", moments, working[0], ended_before_kill=missed, killed_after_the_run_ended=finished_late,
             whole_runs_s=[round(min(working), 2), round(max(working), 2)],
             gifs_left_by_the_kills={str(k): v for k, v in sorted(left.items(), key=str)})
