@@ -8,6 +8,6 @@ scripts/bootstrap.sh
 export PATH="$PWD/.venv/bin:$PATH"
 if [ $# -gt 0 ]; then exec python -m pytest "$@"; fi
 status=0
-python -m pytest -n auto --dist loadfile --ignore=tests/benchmarks || status=$?
+python -m pytest -n auto --dist loadfile --no-loadscope-reorder --ignore=tests/benchmarks || status=$?
 python -m pytest -p no:xdist tests/benchmarks || status=$?
 exit $status

@@ -24,6 +24,13 @@ def pytest_configure(config):
         config.option.benchmark_storage = f"file://./.benchmarks/{slug}"
 
 
+def pytest_collection_modifyitems(items):
+    """The files that hold a `slow` or `faults` test first, each file's tests still together (their module
+    fixtures are built once): on parallel workers (scripts/test.sh) the long files start at once instead of last."""
+    long_files = {item.path for item in items if item.get_closest_marker("slow") or item.get_closest_marker("faults")}
+    items.sort(key=lambda item: item.path not in long_files)  # stable: the order within each group stays
+
+
 @pytest.fixture(autouse=True, scope="session")
 def _one_torch_thread():
     # Threads oversubscribe badly on a 2-core machine when another process is busy (REFERENCE.md).

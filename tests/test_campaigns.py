@@ -232,8 +232,11 @@ def test_on_a_ray_cluster_with_a_node_lost_and_the_driver_killed_the_results_equ
 
     serial_root, serial_s = serial
     root = _copy(tmp_path_factory.mktemp("ray"))
+    # a raylet starved of CPU (the suite runs on every core) answers its health checks late, not never: wait
+    # for it longer than Ray's default; a removed node's refused connection still fails at once
+    health = {"health_check_timeout_ms": 60_000, "health_check_failure_threshold": 10}
     cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0, "include_dashboard": False,
-                                                           "node_ip_address": "127.0.0.1"})
+                                                           "node_ip_address": "127.0.0.1", "_system_config": health})
     nodes = [cluster.add_node(num_cpus=1, node_ip_address="127.0.0.1") for _ in range(2)]
     cluster.wait_for_nodes()
     attempts = root / "campaigns" / "tiny" / ".ray-attempts"

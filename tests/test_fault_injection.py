@@ -337,11 +337,10 @@ def _evaluation(out: Path) -> tuple[dict, dict, dict[str, bytes]]:
             {p.name: p.read_bytes() for p in sorted((out / "videos").iterdir())})
 
 
-def _newest_status(root: Path) -> str | None:
-    """The MLflow status of the store's latest run (None before any)."""
+def _statuses(root: Path) -> list[str]:
+    """The MLflow status of every run in the store, oldest first (a run killed before it started has none)."""
     with sqlite3.connect(root / "mlflow.db") as db:
-        row = db.execute("SELECT status FROM runs ORDER BY start_time DESC LIMIT 1").fetchone()
-    return row and row[0]
+        return [status for (status,) in db.execute("SELECT status FROM runs ORDER BY start_time, rowid")]
 
 
 def _no_scratch(root: Path) -> None:
@@ -364,13 +363,14 @@ def test_evaluation_killed_anywhere_then_rerun_equals_an_uninterrupted_run(tmp_p
         while len(moments) < EVAL_KILLS:
             moment = float(rng.uniform(0.0, working[-1]))  # within the latest whole run's working time
             point = f"kill point {len(moments) + missed} (seed 3) at {moment:.3f} s"
+            before = _statuses(tmp_path)
             if not server.run(out, kill_at=moment)["killed"]:  # this run ended first: not a kill point
                 missed += 1
                 assert missed <= EVAL_KILLS, f"{missed} runs ended before their kill (working times {working})"
             else:
                 moments.append(moment)
                 left[len(list((out / "videos").glob("*.gif"))) if (out / "videos").is_dir() else "no folder"] += 1
-                if _newest_status(tmp_path) == "FINISHED":  # killed after its MLflow run ended: only the exit was left
+                if _statuses(tmp_path)[len(before):] == ["FINISHED"]:  # killed after its MLflow run ended: only the exit was left
                     finished_late += 1
                     assert _evaluation(out) == (record, headline, gifs), f"{point}: FINISHED in MLflow, outputs incomplete"
             working.append(server.run(out)["working_s"])
