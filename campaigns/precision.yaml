@@ -27,6 +27,7 @@ profiles:
   goal_frames: results/precision/profiles/goal_frames.yaml
   goal_demos: results/precision/profiles/goal_demos.yaml
   goal_frames_only: results/precision/profiles/goal_frames_only.yaml
+  goal_frames_only_seeds_23: results/precision/profiles/goal_frames_only_seeds_23.yaml
 cells:
 - profile: paper
   tasks:
@@ -218,6 +219,14 @@ cells:
   - pick-out-of-hole-v3
   methods:
   - vggt_dp
+- profile: goal_frames_only_seeds_23
+  tasks:
+  - reach-v3
+  - stick-pull-v3
+  - pick-out-of-hole-v3
+  methods:
+  - vggt_dp
+  - state
 results: results/precision/{profile}/{method}/{task}.json
 tables:
 - cmd: python scripts/precision.py summary

@@ -18,6 +18,7 @@ base:
 replications:
   paper: [paper, seeds_23]
   position_embed: [position_embed, position_embed_seeds_23]
+  goal_frames_only: [goal_frames_only, goal_frames_only_seeds_23]
 levers:
   paper: {}
   # closed-loop correction: the same weights, replanning every 4 or 2 env steps instead of 8
@@ -86,3 +87,7 @@ levers:
   # does the policy use a goal it is given? goal_frames without C_t: the views reach the condition only as the
   # estimate (3 numbers a frame) beside the state feature, so the policy cannot recall a demo from the tokens
   goal_frames_only: {methods: {vggt_dp: {goal_estimator: frames, token_condition: false}}, goal_frames: {episodes: 500}}
+  # its 3/24 in reach's far band (the paper's design 0/24) is inside the intervals: two more training seeds on
+  # other new seeds, pooled with it, to tell them apart
+  goal_frames_only_seeds_23: {methods: {vggt_dp: {goal_estimator: frames, token_condition: false}},
+                              goal_frames: {episodes: 500}, train: {seeds: [2, 3]}, eval: {seed: 600000}}
