@@ -383,8 +383,7 @@ def test_evaluation_killed_anywhere_then_rerun_equals_an_uninterrupted_run(tmp_p
     finally:
         server.close()
     # every run that ended is FINISHED in MLflow; a killed one is KILLED (marked by the next run) or RUNNING
-    with sqlite3.connect(tmp_path / "mlflow.db") as db:
-        statuses = sorted(status for (status,) in db.execute("SELECT status FROM runs"))
+    statuses = sorted(_statuses(tmp_path))
     # the reference, each rerun, the runs that ended before their kill, the kills after a run had ended
     finished = 1 + (len(moments) + missed) + missed + finished_late
     assert statuses.count("FINISHED") == finished, statuses
