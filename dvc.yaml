@@ -355,6 +355,7 @@ stages:
       - vggtdp/evaluation/probes.py
       - vggtdp/evaluation/protocol.py
       - vggtdp/evaluation/rollout.py
+      - vggtdp/evaluation/rollout_cache.py
       - vggtdp/headlines.py
       - vggtdp/methods/__init__.py
       - vggtdp/outputs.py
@@ -424,6 +425,7 @@ stages:
       - vggtdp/evaluation/probes.py
       - vggtdp/evaluation/protocol.py
       - vggtdp/evaluation/rollout.py
+      - vggtdp/evaluation/rollout_cache.py
       - vggtdp/headlines.py
       - vggtdp/methods/__init__.py
       - vggtdp/outputs.py
@@ -493,6 +495,7 @@ stages:
       - vggtdp/evaluation/probes.py
       - vggtdp/evaluation/protocol.py
       - vggtdp/evaluation/rollout.py
+      - vggtdp/evaluation/rollout_cache.py
       - vggtdp/headlines.py
       - vggtdp/methods/__init__.py
       - vggtdp/outputs.py

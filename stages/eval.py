@@ -1,7 +1,8 @@
 """DVC stage `eval@<method>-<task>` (and `eval_on_tokens@`): roll out every EMA snapshot of every training
 seed in MetaWorld and score them with the paper's protocol (vggtdp.evaluation.evaluate.run_protocol) -> the
 record (--details: per seed, snapshot and episode), its headline figures (--metrics), and GIFs of the first
-episodes of each snapshot (--videos)."""
+episodes of each snapshot (--videos). Finished rollouts wait in .cache/rollouts until the outputs are written:
+a killed run's rerun resumes from them."""
 
 import shutil
 import sys
@@ -13,6 +14,7 @@ import numpy as np
 from vggtdp import headlines, methods
 from vggtdp.data.demo_store import open_demo_store
 from vggtdp.evaluation.evaluate import run_protocol
+from vggtdp.evaluation.rollout_cache import RolloutCache
 from vggtdp.stage_cli import parse, run, stage_parser, token_store
 from vggtdp.tracking import log_rows, stage_run
 
@@ -37,10 +39,11 @@ def main() -> int:
     with stage_run(name, params.tracking, params={"method": args.method, "task": args.task,
                                                   "eval": asdict(params.eval)}, inputs=[args.params, str(models)], method=args.method) as mlflow_run:
         episodes = []  # every rolled-out episode, one row each: the run's episode table
+        cache = RolloutCache()
         result = run_protocol(params, args.method, args.task, models=models, demos=demos, tokens_path=tokens,
                               probe_frames=frames, videos=videos if params.eval.video_episodes else None,
                               log_metric=lambda key, value, step: mlflow.log_metric(key, value, step=step),
-                              log_episodes=episodes.extend)
+                              log_episodes=episodes.extend, cache=cache)
         log_rows(episodes, "episodes.json")
         pooled = {kind: result[kind] for kind in ("demo_seeds", "check_seeds") if kind in result}
         mlflow.log_metrics({"success_mean": result["success_mean"], "success_std": result["success_std"],
@@ -50,6 +53,7 @@ def main() -> int:
             mlflow.log_artifacts(str(videos), artifact_path="videos")
         result["mlflow_run"] = {"experiment_id": mlflow_run.info.experiment_id, "run_id": mlflow_run.info.run_id}  # the report links it
         headlines.write(result, headlines.evaluation(result), details=args.details, metrics=args.metrics)
+        cache.clear()
     low, high = result["ci95"]
     print(f"{name}: success {100 * result['success_mean']:.1f} +- {100 * result['success_std']:.1f} % "
           f"(top-{params.eval.top_k} over {result['n_seeds']} seeds; {result['successes']}/{result['episodes']} episodes, "

@@ -1,7 +1,8 @@
 """DVC stage `viewpoint`: rerun the best EMA snapshot of `viewpoint.method` on `viewpoint.task` with
 per-step camera orientation noise of +-d degrees (`viewpoint.degrees`) and with each camera turned by a fixed d
 degrees for the whole episode (`viewpoint.offsets`) -> the success curves (--details, --plot, each point's
-`mode`: noise or offset) and their points as headline figures (--metrics)."""
+`mode`: noise or offset) and their points as headline figures (--metrics). Each point's rollouts wait in
+.cache/rollouts until the outputs are written: a killed run's rerun resumes from the points it finished."""
 
 import json
 import sys
@@ -10,6 +11,7 @@ from pathlib import Path
 
 from vggtdp import headlines
 from vggtdp.evaluation.evaluate import Evaluator, snapshot_epochs
+from vggtdp.evaluation.rollout_cache import RolloutCache
 from vggtdp.outputs import write_json
 from vggtdp.tracking import stage_run
 from vggtdp.stage_cli import parse, run, stage_parser
@@ -33,7 +35,7 @@ def main() -> int:
 
     import mlflow
 
-    curve = []
+    curve, cache = [], RolloutCache()
     with stage_run("viewpoint", params.tracking, params={"viewpoint": asdict(cfg), "checkpoint": str(checkpoint)},
                    inputs=[args.params, str(checkpoint)], method=cfg.method):
         for mode, angles in (("noise", cfg.degrees), ("offset", cfg.offsets)):
@@ -48,7 +50,7 @@ def main() -> int:
                     continue
                 # the policy's provenance names the encoder its tokens came from (checked before it rolls out)
                 evaluator = Evaluator(params, cfg.method, cfg.task, noise_degrees=degrees, noise_cameras=cfg.cameras,
-                                      noise_held=mode == "offset", nominal_extrinsics=not cfg.calibrated)
+                                      noise_held=mode == "offset", nominal_extrinsics=not cfg.calibrated, cache=cache)
                 try:
                     summary = evaluator.evaluate(checkpoint, evaluator.protocol_seeds(cfg.n_episodes))
                 finally:
@@ -60,6 +62,7 @@ def main() -> int:
         headlines.write({"method": cfg.method, "task": cfg.task, "checkpoint": str(checkpoint), "curve": curve},
                         headlines.viewpoint(curve), details=args.details, metrics=args.metrics)
         write_json(args.plot, curve)
+        cache.clear()
     return 0
 
 

@@ -308,7 +308,7 @@ class _EvalServer:
         self.process.stdin.flush()
         line = self.process.stdout.readline()
         assert line, self.process.stderr.read()[-3000:]
-        ended = json.loads(line)
+        ended = {**json.loads(line), "log": log}
         if not ended["killed"]:
             assert ended["rc"] == 0, log.read_text()[-3000:]
         return ended
@@ -344,8 +344,11 @@ def _statuses(root: Path) -> list[str]:
 
 
 def _no_scratch(root: Path) -> None:
+    """No half-written file, and no kept rollout once a run has written its outputs."""
     leftovers = [str(p.relative_to(root)) for p in root.rglob("*") if ".tmp-" in p.name or ".partial" in p.name]
     assert not leftovers, leftovers
+    kept = [p.name for p in (root / ".cache" / "rollouts").glob("*")]
+    assert not kept, f"rollouts left in the cache after a finished run: {kept}"
 
 
 def test_evaluation_killed_anywhere_then_rerun_equals_an_uninterrupted_run(tmp_path, monkeypatch):
@@ -359,6 +362,7 @@ def test_evaluation_killed_anywhere_then_rerun_equals_an_uninterrupted_run(tmp_p
         assert record["episodes"] == 2 and len(gifs) == 2, (record, sorted(gifs))
         rng, moments, missed, left = np.random.default_rng(3), [], 0, collections.Counter()
         finished_late = 0  # kills that landed after the stage's MLflow run had ended
+        resumed = 0  # rollouts a rerun read from the cache instead of rolling them out again
         out = tmp_path / "killed"
         while len(moments) < EVAL_KILLS:
             moment = float(rng.uniform(0.0, working[-1]))  # within the latest whole run's working time
@@ -373,7 +377,9 @@ def test_evaluation_killed_anywhere_then_rerun_equals_an_uninterrupted_run(tmp_p
                 if _statuses(tmp_path)[len(before):] == ["FINISHED"]:  # killed after its MLflow run ended: only the exit was left
                     finished_late += 1
                     assert _evaluation(out) == (record, headline, gifs), f"{point}: FINISHED in MLflow, outputs incomplete"
-            working.append(server.run(out)["working_s"])
+            rerun = server.run(out)
+            working.append(rerun["working_s"])
+            resumed += rerun["log"].read_text().count(": resumed from ")
             have_record, have_headline, have_gifs = _evaluation(out)
             assert have_record == record, f"the rerun after {point}: the record differs"
             assert have_headline == headline, f"the rerun after {point}: the headline figures differ"
@@ -389,5 +395,6 @@ def test_evaluation_killed_anywhere_then_rerun_equals_an_uninterrupted_run(tmp_p
     assert statuses.count("FINISHED") == finished, statuses
     assert set(statuses) <= {"FINISHED", "KILLED", "RUNNING"}, statuses  # a run killed before it started has none
     _report("eval", moments, working[0], ended_before_kill=missed, killed_after_the_run_ended=finished_late,
+            rollouts_resumed=resumed,
             whole_runs_s=[round(min(working), 2), round(max(working), 2)],
             gifs_left_by_the_kills={str(k): v for k, v in sorted(left.items(), key=str)})

@@ -81,6 +81,30 @@ def remove_scratch(folder: str | Path) -> list[Path]:
     return stale
 
 
+def pid_alive(pid: int) -> bool:
+    """A process of this pid runs on this host (one of another user's counts)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_dead_scratch(folder: str | Path) -> list[Path]:
+    """Delete the scratch files in `folder` whose writer (the pid in their name) is gone: the lock-free
+    `remove_scratch`, for a folder that live writers share."""
+    def writer(path: Path) -> str:
+        return path.name.rsplit(".tmp-", 1)[1].split("-")[0]
+
+    stale = [path for path in (sorted(Path(folder).glob("*.tmp-*")) if Path(folder).is_dir() else [])
+             if writer(path).isdigit() and not pid_alive(int(writer(path)))]
+    for path in stale:
+        path.unlink(missing_ok=True)
+    return stale
+
+
 def write_text_atomic(path: str | Path, text: str) -> Path:
     """Write `text` under a scratch name and rename it onto `path` (made with its folders): a reader never
     sees half a file (metrics JSON, reports)."""

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any, Iterator
 
 from vggtdp.config import TrackingConfig
-from vggtdp.outputs import output_lock
+from vggtdp.outputs import output_lock, pid_alive
 from vggtdp.pipeline import code_deps
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
@@ -196,18 +196,8 @@ def _end_dead_runs(client, experiment_id: str, stage: str) -> None:
     host = socket.gethostname()
     for run in client.search_runs([experiment_id], f"tags.stage = '{stage}' and attributes.status = 'RUNNING'"):
         pid = run.data.tags.get("pid")
-        if run.data.tags.get("host") == host and pid and not _alive(int(pid)):
+        if run.data.tags.get("host") == host and pid and not pid_alive(int(pid)):
             client.set_terminated(run.info.run_id, "KILLED")
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 if __name__ == "__main__":  # `python -m vggtdp.tracking`: create the experiment up front

@@ -11,13 +11,14 @@ import torch
 import zarr
 
 from vggtdp import methods
-from vggtdp.config import Params
+from vggtdp.config import Params, to_dict
 from vggtdp.data.sequence import WindowDataset
 from vggtdp.data.token_store import TokenStoreError
 from vggtdp.encoders.tokens import FrozenVGGTEncoder, encoder_from_config
 from vggtdp.evaluation.policy_checks import goal_estimate_errors, keypoint_errors, policy_diagnostics
 from vggtdp.evaluation.protocol import aggregate_seeds, rate_summary, seed_score
 from vggtdp.evaluation.rollout import RolloutSummary, make_vector_env, run_episodes
+from vggtdp.evaluation.rollout_cache import RolloutCache
 from vggtdp.policies.diffusion import DiffusionPolicy, load_policy
 from vggtdp.runtime import resolve_device
 from vggtdp.tracking import git_commit
@@ -73,15 +74,19 @@ def snapshot_epochs(seed_dir: Path) -> dict[int, Path]:
 
 
 class Evaluator:
-    """One vector env (parallel processes) reused for every checkpoint of a (method, task)."""
+    """One vector env (parallel processes) reused for every checkpoint of a (method, task); with a `cache`,
+    each finished rollout is kept there and one already kept is read instead of rolled out again."""
 
     def __init__(self, params: Params, method: str, task: str, *, tokens_path: str | Path | None = None,
                  noise_degrees: float = 0.0, noise_cameras: list[str] | None = None, noise_held: bool = False,
-                 nominal_extrinsics: bool = False):
+                 nominal_extrinsics: bool = False, cache: RolloutCache | None = None):
         torch.set_num_threads(params.eval.threads)
-        self.params, self.method, self.task = params, methods.get(method), task
+        self.params, self.method, self.task, self.cache = params, methods.get(method), task, cache
         needs_cloud = self.method.reads_point_cloud
         self.encoder = closed_loop_encoder(params, tokens_path) if self.method.reads_tokens else None
+        self.context = {"params": to_dict(params), "method": method, "task": task,
+                        "cameras": [noise_degrees, noise_cameras, noise_held, nominal_extrinsics],
+                        "encoder": self.encoder.fingerprint_hash() if self.encoder is not None else None}
         self.vec_env = make_vector_env(task, params.env, self.method.cameras(params), n_envs=params.eval.n_envs,
                                        max_steps=params.eval.max_steps,
                                        point_cloud=params.point_cloud if needs_cloud else None,
@@ -105,7 +110,15 @@ class Evaluator:
         policy = self.load(checkpoint)
         if self.encoder is not None:
             require_same_encoder(policy, self.encoder, checkpoint)
-        return run_episodes(policy, self.method.keys(self.params.method(self.method.name)), self.vec_env, seeds, encoder=self.encoder, record=record)
+        key = self.cache.key(self.context, weights_digest(policy), seeds, record) if self.cache is not None else None
+        if key is not None and (kept := self.cache.get(key)) is not None:
+            print(f"{checkpoint} on seeds {seeds[0]}-{seeds[-1]}: resumed from {self.cache.path(key)}")
+            return kept
+        summary = run_episodes(policy, self.method.keys(self.params.method(self.method.name)), self.vec_env, seeds,
+                               encoder=self.encoder, record=record)
+        if key is not None:
+            self.cache.put(key, summary)
+        return summary
 
     def close(self) -> None:
         self.vec_env.close()
@@ -154,12 +167,13 @@ def write_videos(summary: RolloutSummary, folder: Path, prefix: str, every: int 
 
 def run_protocol(params: Params, method: str, task: str, *, models: Path, demos, tokens_path: Path | None,
                  probe_frames: dict | None, videos: Path | None, log=print, log_metric=None,
-                 log_episodes=None) -> dict:
+                 log_episodes=None, cache: RolloutCache | None = None) -> dict:
     """The eval stage's protocol: every EMA snapshot of every training seed on the protocol seeds, the
     paper's top-k score per seed, then each seed's best snapshot from its demo seeds and from check seeds
     nothing was chosen on; each set's phase table; the first `eval.video_episodes` episodes of every
     snapshot recorded as GIFs under `videos`; with `eval.diagnostics`, the best snapshot's open loop and
-    condition probe; `log_episodes` gets each evaluation's `episode_rows`. Returns the eval JSON."""
+    condition probe; `log_episodes` gets each evaluation's `episode_rows`; rollouts kept in `cache` are
+    read, not rolled out again (a killed run's). Returns the eval JSON."""
     cfg, p, spec = params.eval, params.policy, methods.get(method)
     snapshots = {seed: snapshot_epochs(models / f"seed_{seed}") for seed in params.train.seeds}
     digests = {}  # snapshots of equal weights on equal seeds are rolled out once (the rollout is seeded)
@@ -175,7 +189,7 @@ def run_protocol(params: Params, method: str, task: str, *, models: Path, demos,
     other_seeds = {"demo_seeds": demo_seeds[:cfg.demo_episodes],
                    "check_seeds": list(range(cfg.check_seed, cfg.check_seed + cfg.check_episodes))}
     name = f"{method} on {task}"
-    evaluator = Evaluator(params, method, task, tokens_path=tokens_path)
+    evaluator = Evaluator(params, method, task, tokens_path=tokens_path, cache=cache)
     per_seed, steps, wall, rolled_out, protocol_seeds = {}, 0, 0.0, {}, set()
     try:
         for seed, by_epoch in snapshots.items():
