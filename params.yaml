@@ -98,6 +98,7 @@ methods:                     # a method = an observation encoder and its setting
     keypoint_channels: 16    # the stem's width
     keypoint_frame: image    # or hand: each keypoint minus the hand's pixel (proprioception through the fixed calibration)
     goal_estimator: none     # or frames (the goal_frames stage's), demos (the control)
+    estimate_object: false   # the estimator also estimates the object's position (needs goal_estimator)
     token_condition: true    # C_t in the condition; false: views only through the goal estimate / keypoints
                              # token sits in its view (false: the paper's projector; results/precision)
   # The baselines, on the same train/eval/report stages. They train their encoders end to end, which a

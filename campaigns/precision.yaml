@@ -28,6 +28,7 @@ profiles:
   goal_demos: results/precision/profiles/goal_demos.yaml
   goal_frames_only: results/precision/profiles/goal_frames_only.yaml
   goal_frames_only_seeds_23: results/precision/profiles/goal_frames_only_seeds_23.yaml
+  goal_object_frames_only: results/precision/profiles/goal_object_frames_only.yaml
 cells:
 - profile: paper
   tasks:
@@ -227,6 +228,13 @@ cells:
   methods:
   - vggt_dp
   - state
+- profile: goal_object_frames_only
+  tasks:
+  - reach-v3
+  - stick-pull-v3
+  - pick-out-of-hole-v3
+  methods:
+  - vggt_dp
 results: results/precision/{profile}/{method}/{task}.json
 tables:
 - cmd: python scripts/precision.py summary

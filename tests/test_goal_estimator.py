@@ -1,5 +1,6 @@
-"""VGGT-DP's goal estimator (methods.vggt_dp.goal_estimator): a ridge from frozen tokens to the goal's position,
-fitted on the goal_frames stage's frames of new episodes (or on the demos, the control), fixed, in the condition."""
+"""VGGT-DP's goal estimator (methods.vggt_dp.goal_estimator): a ridge from frozen tokens to the goal's position (and,
+with estimate_object, the object's), fitted on the goal_frames stage's frames of new episodes (or on the demos, the
+control), fixed, in the condition."""
 
 import zarr
 import numpy as np
@@ -14,7 +15,7 @@ from vggtdp import methods
 from vggtdp.checks import ConfigError
 from vggtdp.config import EnvConfig
 from vggtdp.data.goal_frames import GoalFramesError, load_goal_frames, write_goal_frames
-from vggtdp.data.labels import GOAL
+from vggtdp.data.labels import GOAL, OBJECT
 from vggtdp.data.sequence import WindowDataset
 from vggtdp.encoders.tokens import build_frozen_encoder
 from vggtdp.evaluation.first_frames import moving_frames
@@ -83,6 +84,27 @@ def test_the_estimator_recovers_a_goal_the_tokens_carry_and_has_nothing_to_train
     assert list(estimator.parameters()) == []  # buffers only: the policy's loss cannot move it
 
 
+def test_with_the_object_the_estimator_recovers_both_positions_and_records_each_ones_error():
+    torch.manual_seed(0)
+    n, views, patches, dim = 240, 2, 4, 8
+    labels = torch.rand(n, 6) * 0.2  # goal, then object
+    tokens = torch.randn(n, views, 1 + patches, dim) * 0.02
+    tokens[:, 0, 0, :6] += labels * 10  # the camera token of view 0 holds both, linearly
+    estimator = GoalEstimator(goal_features(tokens[:1]).shape[-1], n_outputs=6)
+    estimator.fit(tokens.half(), labels)
+    estimate = estimator.metres(estimator(tokens.half()))
+    assert estimate.shape == (n, 6)
+    for columns in (slice(0, 3), slice(3, 6)):
+        assert (estimate[:, columns] - labels[:, columns]).norm(dim=1).median() < 0.01
+    assert float(estimator.validation_error_m) < 0.01 and float(estimator.object_validation_error_m) < 0.01
+    assert "object_validation_error_m" not in GoalEstimator(4).state_dict()  # the goal alone: as before
+
+
+def test_the_object_estimate_needs_a_goal_estimator():
+    with pytest.raises(ConfigError, match="estimate_object.*needs methods.vggt_dp.goal_estimator"):
+        methods.get("vggt_dp").config(estimate_object=True)
+
+
 def test_goal_frames_are_refused_for_another_task_another_encoder_or_when_empty(tmp_path):
     path = tmp_path / "reach-v3.npz"
     tokens, states = np.zeros((2, 1, 5, 4), np.float16), np.zeros((2, 39))
@@ -96,6 +118,13 @@ def test_goal_frames_are_refused_for_another_task_another_encoder_or_when_empty(
     write_goal_frames(path, tokens=tokens[:0], states=states[:0], episode=np.zeros(0), seeds=[], task="reach-v3",
                       fingerprint_hash="abc")
     with pytest.raises(GoalFramesError, match="goal_frames.episodes > 0"):
+        load_goal_frames(path, task="reach-v3", fingerprint_hash="abc")
+    import numpy  # a file of older code, without the object's label, is named with its fix
+
+    with open(path, "wb") as f:
+        numpy.savez(f, tokens=tokens, goal=np.zeros((2, 3)), episode=np.zeros(2), seeds=[7], task="reach-v3",
+                    fingerprint_hash="abc")
+    with pytest.raises(GoalFramesError, match="before goal frames held the object's position: rerun"):
         load_goal_frames(path, task="reach-v3", fingerprint_hash="abc")
 
 
@@ -142,6 +171,28 @@ def test_vggt_dp_fits_its_estimator_on_the_goal_frames_keeps_it_fixed_and_acts_w
     assert error["frames"] == 2 and np.isfinite(error["median_cm"]) and np.isfinite(error["validation_cm"])
 
 
+def test_the_object_estimate_joins_the_condition_fitted_on_the_goal_frames_objects(reach, frames, tmp_path):  # noqa: F811
+    params, spec, data = _policy(reach, "frames", estimate_object=True, token_condition=False)
+    encoder = _encoder()
+    fingerprint = zarr.open_group(reach[1], mode="r").attrs["fingerprint_hash"]
+    write_goal_frames(tmp_path / "reach-v3.npz", tokens=encode_frames(encoder, frames["rgb"]), states=frames["state"],
+                      episode=frames["episode"], seeds=[3_000_000, 3_000_001], task="reach-v3",
+                      fingerprint_hash=fingerprint)
+    goal_frames = load_goal_frames(tmp_path / "reach-v3.npz", task="reach-v3", fingerprint_hash=fingerprint)
+    np.testing.assert_array_equal(goal_frames["object"], frames["state"][:, OBJECT].astype(np.float32))
+    data.fit_arrays |= {"goal_frame_tokens": torch.from_numpy(goal_frames["tokens"]),
+                        "goal_frame_goals": torch.from_numpy(goal_frames["goal"]),
+                        "goal_frame_objects": torch.from_numpy(goal_frames["object"])}
+    policy = build_policy("vggt_dp", params, data)
+    assert policy.obs_encoder.output_dim == params.policy.n_obs_steps * (6 + 16)  # goal and object, the state feature
+    train_policy(policy, data, params.train, tmp_path / "seed_0", data_identity={}, progress=False)
+    goal = policy.obs_encoder.goal
+    labels = np.concatenate([frames["state"][:, GOAL], frames["state"][:, OBJECT]], axis=1)
+    torch.testing.assert_close(goal.goal_mean, torch.from_numpy(labels).float().mean(0))
+    error = goal_estimate_errors(policy, encoder, "reach-v3", params.env, CAMERAS, [300000, 300001])
+    assert error["frames"] == error["object"]["frames"] == 2 and np.isfinite(error["object"]["median_cm"])
+
+
 def test_the_demos_estimator_fits_on_the_demos_own_goals(reach):  # noqa: F811
     params, spec, data = _policy(reach, "demos")
     config = params.method("vggt_dp")
@@ -155,6 +206,8 @@ def test_the_demos_estimator_fits_on_the_demos_own_goals(reach):  # noqa: F811
     torch.testing.assert_close(goal.goal_mean, demo_goals.float().mean(0))
     estimate = goal.metres(goal(data.arrays["tokens"]))
     assert (estimate - demo_goals).norm(dim=1).median() < demo_goals.std(0).norm()
+    with_object, _, _ = _policy(reach, "demos", estimate_object=True)
+    assert "object" in spec.keys(with_object.method("vggt_dp"), training=True)
 
 
 def test_without_the_token_condition_the_policy_sees_the_views_only_through_the_goal_estimate(reach, tmp_path):  # noqa: F811

@@ -91,3 +91,8 @@ levers:
   # other new seeds, pooled with it, to tell them apart
   goal_frames_only_seeds_23: {methods: {vggt_dp: {goal_estimator: frames, token_condition: false}},
                               goal_frames: {episodes: 500}, train: {seeds: [2, 3]}, eval: {seed: 600000}}
+  # on stick-pull goal_frames_only lost the stick, not the goal (near it in a third of the episodes against three
+  # quarters with C_t): the same estimator also estimating the object's position from the same frames, so that
+  # the condition holds what the state policy's state holds about the scene (goal and object), read from pixels
+  goal_object_frames_only: {methods: {vggt_dp: {goal_estimator: frames, estimate_object: true, token_condition: false}},
+                            goal_frames: {episodes: 500}}

@@ -8,6 +8,7 @@ from vggtdp.data.demo_store import VIEW_COPIES
 from vggtdp.envs.pointcloud import project
 
 GOAL = slice(36, 39)  # MetaWorld v3's observation ends with the goal's world position
+OBJECT = slice(4, 7)  # after the hand (3) and gripper (1): the first object's world position
 OCCLUSION_M = 0.03  # a surface this much in front of the goal's depth hides it (the marker's own radius is less)
 
 

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from vggtdp.data.demo_store import VIEW_COPIES, DemoStore, DemoStoreError
-from vggtdp.data.labels import GOAL, camera_calibration, demo_goal_pixels
+from vggtdp.data.labels import GOAL, OBJECT, camera_calibration, demo_goal_pixels
 from vggtdp.data.token_store import TokenStoreError, open_token_store
 
 # obs key -> where it is read from: a demo store array, or the token store's "tokens"
@@ -120,8 +120,8 @@ class WindowDataset:
                 calibration, names = camera_calibration(demos, cameras or demos.cameras)
                 self.fit_arrays |= {k: torch.from_numpy(v) for k, v in calibration.items()}
                 self.demo_arrays += [n for n in names if n not in self.demo_arrays]
-            elif key == "goal":  # a training label: the goal's position [N, 3], from the state
-                self.arrays[key] = torch.from_numpy(demos["data/state"][:, GOAL])
+            elif key in ("goal", "object"):  # a training label: the goal's or the object's position [N, 3]
+                self.arrays[key] = torch.from_numpy(demos["data/state"][:, GOAL if key == "goal" else OBJECT])
                 self.demo_arrays += [n for n in ["data/state"] if n not in self.demo_arrays]
             elif key in DEMO_ARRAYS:
                 self.arrays[key] = torch.from_numpy(demos[DEMO_ARRAYS[key]][:])
@@ -170,7 +170,7 @@ class WindowDataset:
         """What the policy's normalizer (and its encoder's statistics) are fitted on: actions, low-dimensional
         observations and tokens, and `fit_arrays`."""
         out = {"action": self.action}
-        for key in ("proprio", "gripper", "state", "tokens", "goal"):
+        for key in ("proprio", "gripper", "state", "tokens", "goal", "object"):
             if key in self.arrays:
                 out[key] = self.arrays[key]
         return out | self.fit_arrays

@@ -235,8 +235,10 @@ def run_protocol(params: Params, method: str, task: str, *, models: Path, demos,
                 # the goal estimator's error on the probe stage's new first frames, before any rollout
                 per_seed[seed]["goal_estimate_error"] = goal_estimate_errors(
                     shipped, evaluator.encoder, task, params.env, spec.cameras(params), params.diagnose.seeds)
-                log(f"{name} seed {seed}: goal estimate {per_seed[seed]['goal_estimate_error']['median_cm']:.1f} cm "
-                    f"(median) on {len(params.diagnose.seeds)} new first frames")
+                error = per_seed[seed]["goal_estimate_error"]
+                log(f"{name} seed {seed}: goal estimate {error['median_cm']:.1f} cm (median)"
+                    + (f", object {error['object']['median_cm']:.1f} cm" if "object" in error else "")
+                    + f" on {len(params.diagnose.seeds)} new first frames")
             if cfg.diagnostics and isinstance(shipped, DiffusionPolicy):  # a lookup has no condition
                 # where the episode's information goes: open loop on its demos, its condition
                 data = WindowDataset(demos, spec.keys(params.method(method)), horizon=p.horizon, n_obs_steps=p.n_obs_steps,

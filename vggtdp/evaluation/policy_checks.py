@@ -16,7 +16,7 @@ import dataclasses
 import numpy as np
 import torch
 
-from vggtdp.data.labels import GOAL, goal_pixel_labels
+from vggtdp.data.labels import GOAL, OBJECT, goal_pixel_labels
 from vggtdp.envs.metaworld_env import MetaWorldEnv
 from vggtdp.evaluation.probes import encode_frames, episode_targets, ridge_r2
 
@@ -113,7 +113,8 @@ def keypoint_errors(policy, task: str, env_cfg, cameras: list[str], seeds: list[
 def goal_estimate_errors(policy, encoder, task: str, env_cfg, cameras: list[str], seeds: list[int]) -> dict:
     """A goal-estimator policy's (methods.vggt_dp.goal_estimator) estimate of the goal against the true goal on the
     first frame of new episodes, before any rollout, encoded by the closed loop's `encoder`: {"median_cm", "mean_cm",
-    "p90_cm", "frames", "validation_cm" (the estimator's own 5-fold figure on what it was fitted on)}."""
+    "p90_cm", "frames", "validation_cm" (the estimator's own 5-fold figure on what it was fitted on)}; with
+    methods.vggt_dp.estimate_object the same of the object's estimate under "object"."""
     goal = policy.obs_encoder.goal
     env = MetaWorldEnv(task, dataclasses.replace(env_cfg, cameras=list(cameras)), depth=False)
     rgb, truth = [], []
@@ -121,12 +122,18 @@ def goal_estimate_errors(policy, encoder, task: str, env_cfg, cameras: list[str]
         for seed in seeds:
             obs = env.reset(seed)
             rgb.append(np.stack([obs.rgb[c] for c in cameras]))
-            truth.append(obs.state[GOAL])
+            truth.append(np.concatenate([obs.state[GOAL], obs.state[OBJECT]]))
     finally:
         env.close()
     tokens = torch.from_numpy(encode_frames(encoder, np.stack(rgb))).to(goal.weight.device)
-    estimate = goal.metres(goal(tokens)).cpu().numpy()
-    errors = np.linalg.norm(estimate - np.stack(truth), axis=1) * 100
-    return {"median_cm": float(np.median(errors)), "mean_cm": float(errors.mean()),
-            "p90_cm": float(np.percentile(errors, 90)), "frames": len(seeds),
-            "validation_cm": float(goal.validation_error_m) * 100}
+    estimate, truth = goal.metres(goal(tokens)).cpu().numpy(), np.stack(truth)
+
+    def errors(columns: slice, validation) -> dict:
+        cm = np.linalg.norm(estimate[:, columns] - truth[:, columns], axis=1) * 100
+        return {"median_cm": float(np.median(cm)), "mean_cm": float(cm.mean()), "p90_cm": float(np.percentile(cm, 90)),
+                "frames": len(seeds), "validation_cm": float(validation) * 100}
+
+    out = errors(slice(0, 3), goal.validation_error_m)
+    if goal.n_outputs > 3:
+        out["object"] = errors(slice(3, 6), goal.object_validation_error_m)
+    return out

@@ -70,9 +70,11 @@ def open_training_data(params: Params, method: str, task: str, demos_path: Path,
                              f"data/goal_frames/{task}.npz (`dvc repro goal_frames@{task}`)")
         frames = load_goal_frames(goal_frames, task=task, fingerprint_hash=token_hash)
         data.fit_arrays |= {"goal_frame_tokens": torch.from_numpy(frames["tokens"]),
-                            "goal_frame_goals": torch.from_numpy(frames["goal"])}
+                            "goal_frame_goals": torch.from_numpy(frames["goal"]),
+                            "goal_frame_objects": torch.from_numpy(frames["object"])}
         digest = hashlib.sha256(frames["tokens"])  # the arrays' buffers, not a joined copy of them
         digest.update(frames["goal"])
+        digest.update(frames["object"])
         identity["goal_frames"] = digest.hexdigest()[:16]
     return data, identity
 

@@ -95,6 +95,7 @@ methods:
     keypoint_channels: 16
     keypoint_frame: image
     goal_estimator: demos
+    estimate_object: false
     token_condition: true
   dp:
     cameras:

@@ -93,6 +93,7 @@ methods:
     keypoint_channels: 16
     keypoint_frame: image
     goal_estimator: frames
+    estimate_object: false
     token_condition: false
   dp:
     cameras:

@@ -93,6 +93,7 @@ methods:
     keypoint_channels: 16
     keypoint_frame: hand
     goal_estimator: none
+    estimate_object: false
     token_condition: true
   dp:
     cameras:

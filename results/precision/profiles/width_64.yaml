@@ -102,6 +102,7 @@ methods:
     keypoint_channels: 16
     keypoint_frame: image
     goal_estimator: none
+    estimate_object: false
     token_condition: true
   dp:
     cameras:

@@ -10,7 +10,7 @@ from vggtdp.methods import register
 @register("vggt_dp", obs_keys=("tokens", "proprio", "gripper"), cameras=lambda params: params.encoder_cameras,
           extra_obs_keys=lambda config: ("rgb",) if config.keypoints else (),
           label_keys=lambda config: (("goal_pixels",) if config.keypoints and config.keypoint_loss_weight else ())
-          + (("goal",) if config.goal_estimator == "demos" else ())
+          + ((("goal", "object") if config.estimate_object else ("goal",)) if config.goal_estimator == "demos" else ())
           + (("camera_calibration",) if config.keypoint_frame == "hand" else ()),
           reads_goal_frames=lambda config: config.goal_estimator == "frames")
 @dataclass
@@ -47,6 +47,10 @@ class VGGTDPConfig:
     # the goal_frames stage's frames of many new episodes (beyond the paper's ten demos); demos: on the demo frames
     # alone (the control: ten goals); none: off (the paper)
     goal_estimator: Literal["none", "frames", "demos"] = "none"
+    # the goal estimator also estimates the (first) object's position, from the same features and frames: 3 more
+    # numbers in the condition, so that without C_t the views still say where the object is, as the state policy's
+    # state does (needs goal_estimator)
+    estimate_object: bool = False
     # the projector's C_t in the condition (true: the paper). false: the policy sees the views only through the goal
     # estimate and the keypoints (needs one of them): does it use a goal it is given, when it cannot recall a demo?
     token_condition: bool = True
@@ -61,6 +65,8 @@ class VGGTDPConfig:
               self.pool_coordinates, "needs methods.vggt_dp.pool: attention")
         check(self.goal_estimator in ("none", "frames", "demos"), "methods.vggt_dp.goal_estimator",
               self.goal_estimator, "must be none, frames or demos")
+        check(not self.estimate_object or self.goal_estimator != "none", "methods.vggt_dp.estimate_object",
+              self.estimate_object, "needs methods.vggt_dp.goal_estimator: frames or demos")
         check(self.token_condition or self.goal_estimator != "none" or self.keypoints > 0,
               "methods.vggt_dp.token_condition", self.token_condition,
               "false needs methods.vggt_dp.goal_estimator or keypoints (else the policy sees no view)")

@@ -111,20 +111,26 @@ def goal_features(tokens: Tensor) -> Tensor:
 
 
 class GoalEstimator(nn.Module):
-    """A ridge from goal_features to the goal's position (metres), fitted once (`fit`) and then fixed: its output is
-    the estimate standardised by the fitted goals' spread, a condition input no gradient reaches."""
+    """A ridge from goal_features to the goal's position (metres), and with `n_outputs` 6 the object's after it,
+    fitted once (`fit`) and then fixed: its output is the estimate standardised by the fitted labels' spread, a
+    condition input no gradient reaches (`goal_mean`, `goal_scale`: the labels' mean and spread)."""
 
-    def __init__(self, n_features: int):
+    def __init__(self, n_features: int, n_outputs: int = 3):
         super().__init__()
+        self.n_outputs = n_outputs
         for name, shape in (("feature_mean", (n_features,)), ("feature_scale", (n_features,)),
-                            ("weight", (n_features, 3)), ("goal_mean", (3,)), ("goal_scale", (3,))):
+                            ("weight", (n_features, n_outputs)), ("goal_mean", (n_outputs,)),
+                            ("goal_scale", (n_outputs,))):
             self.register_buffer(name, torch.zeros(shape) if name != "feature_scale" else torch.ones(shape))
-        self.register_buffer("validation_error_m", torch.full((), float("nan")))  # 5-fold RMS, a record
+        self.register_buffer("validation_error_m", torch.full((), float("nan")))  # the goal's 5-fold RMS, a record
+        if n_outputs > 3:
+            self.register_buffer("object_validation_error_m", torch.full((), float("nan")))
 
     @torch.no_grad()
     def fit(self, tokens: Tensor, goals: Tensor, folds: int = 5, batch: int = 256) -> None:
-        """tokens [N, V, 1 + N_p, D], goals [N, 3]. The ridge's lambda is chosen by `folds`-fold validation over
-        contiguous blocks of frames (an episode's frames share a goal: blocks keep most of one in one fold)."""
+        """tokens [N, V, 1 + N_p, D], goals [N, n_outputs] (the goal, then the object). The ridge's lambda is chosen
+        by `folds`-fold validation over contiguous blocks of frames (an episode's frames share a goal: blocks keep
+        most of one in one fold)."""
         X = torch.cat([goal_features(tokens[i:i + batch]) for i in range(0, len(tokens), batch)]).double()
         Y = goals.double()
         mean, scale = X.mean(0), X.std(0) + 1e-6
@@ -138,21 +144,23 @@ class GoalEstimator(nn.Module):
             gram = Xr @ Xr.T + lam * X.shape[1] / 1000.0 * torch.eye(len(Xr), dtype=X.dtype)
             return Xr.T @ torch.linalg.solve(gram, Y[rows])
 
-        def error(lam: float) -> float:
-            return float(sum((((X[fold == f] @ solve(fold != f, lam)) - Y[fold == f]) * goal_scale).pow(2).sum()
-                             for f in range(folds)) / len(X))
+        def error(lam: float) -> Tensor:  # per output, the mean squared error over the frames (metres^2)
+            return sum((((X[fold == f] @ solve(fold != f, lam)) - Y[fold == f]) * goal_scale).pow(2).sum(0)
+                       for f in range(folds)) / len(X)
 
         errors = {lam: error(lam) for lam in RIDGE_LAMBDAS}
-        best = min(errors, key=errors.get)
+        best = min(errors, key=lambda lam: float(errors[lam].sum()))
         self.weight.copy_(solve(torch.ones(len(X), dtype=torch.bool), best).float())
         self.feature_mean.copy_(mean.float())
         self.feature_scale.copy_(scale.float())
         self.goal_mean.copy_(goal_mean.float())
         self.goal_scale.copy_(goal_scale.float())
-        self.validation_error_m.fill_(math.sqrt(errors[best] / 3))
+        self.validation_error_m.fill_(math.sqrt(float(errors[best][:3].sum()) / 3))
+        if self.n_outputs > 3:
+            self.object_validation_error_m.fill_(math.sqrt(float(errors[best][3:].sum()) / 3))
 
     def forward(self, tokens: Tensor) -> Tensor:
-        """tokens [..., V, 1 + N_p, D] -> the standardised estimate [..., 3]."""
+        """tokens [..., V, 1 + N_p, D] -> the standardised estimate [..., n_outputs]."""
         with torch.autocast(tokens.device.type, enabled=False):
             return ((goal_features(tokens) - self.feature_mean) / self.feature_scale) @ self.weight
 
@@ -236,10 +244,11 @@ class VGGTDPEncoder(ObservationEncoder):
             self.register_buffer("camera_extrinsics", torch.eye(4).repeat(n_views, 1, 1))
             self.hand_normalizer = MinMaxNormalizer()  # the policy's min-max of x_t, to undo it
         self.goal_estimator = config.goal_estimator
-        self.goal = (GoalEstimator(n_views * (1 + GOAL_GRID ** 2) * token_dim) if config.goal_estimator != "none"
-                     else None)
+        self.estimate_object = config.estimate_object
+        self.goal = (GoalEstimator(n_views * (1 + GOAL_GRID ** 2) * token_dim, 6 if config.estimate_object else 3)
+                     if config.goal_estimator != "none" else None)
         self.output_dim = n_obs_steps * (condition_dim * config.token_condition + proprio_dim
-                                         + n_views * config.keypoints * 2 + (3 if self.goal is not None else 0))
+                                         + n_views * config.keypoints * 2 + (self.goal.n_outputs if self.goal is not None else 0))
         self.patch_pool = patch_pool
         n_pooled = n_patch_tokens // patch_pool ** 2  # the patches pruning draws from
         # N_in = (1 - r) N_p + 1 (paper); rounded with Python's round (half to even), at least 1 patch.
@@ -285,13 +294,19 @@ class VGGTDPEncoder(ObservationEncoder):
         return cls(config, token_dim=tokens.shape[-1], n_views=tokens.shape[1], n_obs_steps=n_obs_steps,
                    n_patch_tokens=tokens.shape[2] - 1, **shapes)
 
-    GOAL_INPUTS = {"frames": ("goal_frame_tokens", "goal_frame_goals"), "demos": ("tokens", "goal")}
+    GOAL_INPUTS = {"frames": ("goal_frame_tokens", "goal_frame_goals", "goal_frame_objects"),
+                   "demos": ("tokens", "goal", "object")}  # the estimator's tokens, then its labels
+
+    @property
+    def goal_inputs(self) -> tuple[str, ...]:
+        inputs = self.GOAL_INPUTS.get(self.goal_estimator, ())
+        return inputs if self.estimate_object else inputs[:2]
 
     @property
     def fit_keys(self) -> tuple[str, ...]:
         keys = ("tokens",) if self.token_norm == "center" else ()
         keys += ("proprio", "camera_intrinsics", "camera_extrinsics") if self.keypoint_frame == "hand" else ()
-        return keys + tuple(k for k in self.GOAL_INPUTS.get(self.goal_estimator, ()) if k not in keys)
+        return keys + tuple(k for k in self.goal_inputs if k not in keys)
 
     @torch.no_grad()
     def fit(self, arrays):
@@ -302,8 +317,8 @@ class VGGTDPEncoder(ObservationEncoder):
             self.camera_extrinsics.copy_(torch.as_tensor(arrays["camera_extrinsics"]))
             self.hand_normalizer.fit(torch.as_tensor(arrays["proprio"])[..., HAND])
         if self.goal is not None:
-            tokens, labels = (arrays[k] for k in self.GOAL_INPUTS[self.goal_estimator])
-            self.goal.fit(tokens, labels)
+            tokens, *labels = (arrays[k] for k in self.goal_inputs)
+            self.goal.fit(tokens, torch.cat([torch.as_tensor(label) for label in labels], dim=-1))
         self.fit_token_mean(arrays)
 
     @torch.no_grad()
