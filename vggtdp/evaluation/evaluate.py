@@ -79,9 +79,11 @@ class Evaluator:
 
     def __init__(self, params: Params, method: str, task: str, *, tokens_path: str | Path | None = None,
                  noise_degrees: float = 0.0, noise_cameras: list[str] | None = None, noise_held: bool = False,
-                 nominal_extrinsics: bool = False, cache: RolloutCache | None = None):
+                 nominal_extrinsics: bool = False, cache: RolloutCache | None = None,
+                 digests: dict[Path, str] | None = None):
         torch.set_num_threads(params.eval.threads)
         self.params, self.method, self.task, self.cache = params, methods.get(method), task, cache
+        self.digests = dict(digests or {})  # checkpoint -> weights_digest (the cache's keys), hashed once each
         needs_cloud = self.method.reads_point_cloud
         self.encoder = closed_loop_encoder(params, tokens_path) if self.method.reads_tokens else None
         self.context = {"params": to_dict(params), "method": method, "task": task,
@@ -110,7 +112,9 @@ class Evaluator:
         policy = self.load(checkpoint)
         if self.encoder is not None:
             require_same_encoder(policy, self.encoder, checkpoint)
-        key = self.cache.key(self.context, weights_digest(policy), seeds, record) if self.cache is not None else None
+        if self.cache is not None and checkpoint not in self.digests:
+            self.digests[checkpoint] = weights_digest(policy)
+        key = self.cache.key(self.context, self.digests[checkpoint], seeds, record) if self.cache is not None else None
         if key is not None and (kept := self.cache.get(key)) is not None:
             print(f"{checkpoint} on seeds {seeds[0]}-{seeds[-1]}: resumed from {self.cache.path(key)}")
             return kept
@@ -189,7 +193,7 @@ def run_protocol(params: Params, method: str, task: str, *, models: Path, demos,
     other_seeds = {"demo_seeds": demo_seeds[:cfg.demo_episodes],
                    "check_seeds": list(range(cfg.check_seed, cfg.check_seed + cfg.check_episodes))}
     name = f"{method} on {task}"
-    evaluator = Evaluator(params, method, task, tokens_path=tokens_path, cache=cache)
+    evaluator = Evaluator(params, method, task, tokens_path=tokens_path, cache=cache, digests=digests)
     per_seed, steps, wall, rolled_out, protocol_seeds = {}, 0, 0.0, {}, set()
     try:
         for seed, by_epoch in snapshots.items():
