@@ -29,6 +29,7 @@ profiles:
   goal_frames_only: results/precision/profiles/goal_frames_only.yaml
   goal_frames_only_seeds_23: results/precision/profiles/goal_frames_only_seeds_23.yaml
   goal_object_frames_only: results/precision/profiles/goal_object_frames_only.yaml
+  goal_object_frames_only_seeds_23: results/precision/profiles/goal_object_frames_only_seeds_23.yaml
 cells:
 - profile: paper
   tasks:
@@ -235,6 +236,14 @@ cells:
   - pick-out-of-hole-v3
   methods:
   - vggt_dp
+- profile: goal_object_frames_only_seeds_23
+  tasks:
+  - reach-v3
+  - stick-pull-v3
+  - pick-out-of-hole-v3
+  methods:
+  - vggt_dp
+  - state
 results: results/precision/{profile}/{method}/{task}.json
 tables:
 - cmd: python scripts/precision.py summary

@@ -19,6 +19,7 @@ replications:
   paper: [paper, seeds_23]
   position_embed: [position_embed, position_embed_seeds_23]
   goal_frames_only: [goal_frames_only, goal_frames_only_seeds_23]
+  goal_object_frames_only: [goal_object_frames_only, goal_object_frames_only_seeds_23]
 levers:
   paper: {}
   # closed-loop correction: the same weights, replanning every 4 or 2 env steps instead of 8
@@ -96,3 +97,8 @@ levers:
   # the condition holds what the state policy's state holds about the scene (goal and object), read from pixels
   goal_object_frames_only: {methods: {vggt_dp: {goal_estimator: frames, estimate_object: true, token_condition: false}},
                             goal_frames: {episodes: 500}}
+  # on stick-pull 21/40 against the paper design's 16/40 on the same new seeds (inside the intervals): two more
+  # training seeds on other new seeds, pooled with it
+  goal_object_frames_only_seeds_23: {methods: {vggt_dp: {goal_estimator: frames, estimate_object: true,
+                                                         token_condition: false}},
+                                     goal_frames: {episodes: 500}, train: {seeds: [2, 3]}, eval: {seed: 600000}}
