@@ -27,6 +27,18 @@ HEAD_IP=${HEAD_IP:-127.0.0.1}
 export RAY_ADDRESS="$HEAD_IP:$RAY_PORT"
 export MLFLOW_TRACKING_URI=${MLFLOW_TRACKING_URI:-http://$HEAD_IP:$MLFLOW_PORT}
 
+# Ray's token authentication (on by default) needs one token on the head, every worker and the driver: unless the
+# caller gives one (RAY_AUTH_TOKEN, RAY_AUTH_TOKEN_PATH), a fresh one for this job in the project folder, which every
+# node sees; srun passes the variable on
+TOKEN_FILE=""
+if [ -z "${RAY_AUTH_TOKEN:-}${RAY_AUTH_TOKEN_PATH:-}" ]; then
+  TOKEN_FILE="$PWD/ray-auth-token.$$"
+  (umask 077 && "$VENV/bin/python" -c \
+      "from ray._private.authentication.authentication_token_generator import generate_new_authentication_token as new
+print(new())" > "$TOKEN_FILE")
+  export RAY_AUTH_TOKEN_PATH="$TOKEN_FILE"
+fi
+
 echo "campaign $CAMPAIGN: head $HEAD ($HEAD_IP), ${SLURM_JOB_NUM_NODES:-1} nodes of $CPUS CPUs and $GPUS GPUs"
 "$VENV/bin/mlflow" server --backend-store-uri "sqlite:///$PWD/mlflow.db" --host "$HEAD_IP" --port "$MLFLOW_PORT" \
     --allowed-hosts "$HEAD_IP:$MLFLOW_PORT,$HEAD_IP,${HEAD}:$MLFLOW_PORT,localhost:$MLFLOW_PORT" \
@@ -42,6 +54,7 @@ WORKERS_PID=$!
 cleanup() {
   "$VENV/bin/ray" stop --force > /dev/null 2>&1 || true
   kill "$WORKERS_PID" "$MLFLOW_PID" 2> /dev/null || true
+  [ -z "$TOKEN_FILE" ] || rm -f "$TOKEN_FILE"
 }
 trap cleanup EXIT
 joined=no
