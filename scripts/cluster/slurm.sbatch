@@ -33,9 +33,7 @@ export MLFLOW_TRACKING_URI=${MLFLOW_TRACKING_URI:-http://$HEAD_IP:$MLFLOW_PORT}
 TOKEN_FILE=""
 if [ -z "${RAY_AUTH_TOKEN:-}${RAY_AUTH_TOKEN_PATH:-}" ]; then
   TOKEN_FILE="$PWD/ray-auth-token.$$"
-  (umask 077 && "$VENV/bin/python" -c \
-      "from ray._private.authentication.authentication_token_generator import generate_new_authentication_token as new
-print(new())" > "$TOKEN_FILE")
+  (umask 077 && "$VENV/bin/python" -c "import secrets; print(secrets.token_hex(32))" > "$TOKEN_FILE")  # as Ray makes one
   export RAY_AUTH_TOKEN_PATH="$TOKEN_FILE"
 fi
 
