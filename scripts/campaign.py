@@ -6,11 +6,11 @@
     .venv/bin/python scripts/campaign.py run campaigns/ten-task.yaml --ray [--address ...]  # a Ray cluster
 
 `status` and `run` write the campaign's dvc.yaml for the command (and remove it after; its dvc.lock stays, so
-the main pipeline's `dvc status` lists the main pipeline only), then `run` runs what DVC says is stale: on this machine `dvc repro
---allow-missing` cell by cell (a cell whose stores are only absent here, a fresh clone without the DVC cache,
-is not rerun), on Ray one task per stage (vggtdp/cluster.py). With --commit each finished cell's record is
-committed with the campaign's dvc.lock as it lands, so a stop loses at most the cells in progress. `record`
-is the cells' own stage (dvc.yaml calls it).
+the main pipeline's `dvc status` lists the main pipeline only), then `run` runs what DVC says is stale: on this
+machine `dvc repro --allow-missing` cell by cell (a cell whose stores are only absent here, a fresh clone without
+the DVC cache, is not rerun; absent stores that a rerun stage reads are made again first), on Ray one task per
+stage (vggtdp/cluster.py). With --commit each finished cell's record is committed with the campaign's dvc.lock
+as it lands, so a stop loses at most the cells in progress. The cells' own stage is stages/record.py.
 """
 
 from __future__ import annotations
@@ -24,7 +24,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from vggtdp.campaigns import Campaign, load_campaign, stale, write_dvc_yaml, write_record  # noqa: E402
+from vggtdp.campaigns import (Campaign, in_order, load_campaign, needed_by, plan, read_by, stages, stale,  # noqa: E402
+                              upstream, write_dvc_yaml)
 
 
 def commit(paths: list[str], message: str) -> None:
@@ -79,10 +80,22 @@ def selected(campaign: Campaign, cells: list[str] | None) -> list:
     return [c for c in campaign.cells if (c.profile, c.method, c.task) in named]
 
 
+def restore(campaign: Campaign, cell_stage: str) -> None:
+    """Bring back the absent outputs (no DVC cache here) that the stages this cell runs read: `dvc repro
+    --allow-missing` skips their stages and the reader then finds no file (treeverse/dvc#9818)."""
+    graph = upstream(stages(campaign))
+    runs, restorable = plan(campaign, ROOT)
+    for name in in_order(graph, read_by(graph, runs & needed_by(graph, {cell_stage}), restorable)):
+        print(f"campaign: restoring {name} (its outputs are not here; a stage that runs reads them)", flush=True)
+        subprocess.run([sys.executable, "-m", "dvc", "repro", "--single-item", f"{campaign.dvc_yaml.as_posix()}:{name}"],
+                       cwd=ROOT, check=True)
+
+
 def run_here(campaign: Campaign, commit_each: bool, cells: list[str] | None) -> int:
     for cell in selected(campaign, cells):
         target = f"{campaign.dvc_yaml.as_posix()}:cell.{cell.profile}.{cell.method}.{cell.task}"
         print(f"campaign: {target}", flush=True)
+        restore(campaign, f"cell.{cell.profile}.{cell.method}.{cell.task}")
         subprocess.run([sys.executable, "-m", "dvc", "repro", "--allow-missing", target], cwd=ROOT, check=True)
         if commit_each:
             commit([campaign.record(cell), (campaign.folder / "dvc.lock").as_posix()],
@@ -121,14 +134,7 @@ def main() -> int:
             command.add_argument("--ray", action="store_true", help="run the stages as Ray tasks")
             command.add_argument("--address", default=None, help="the Ray cluster (default: a local one, or $RAY_ADDRESS)")
             command.add_argument("--cells", nargs="+", help="only these cells, profile:method:task (and what they need)")
-    record = sub.add_parser("record", help="a cell's stage: its record from its eval and train records")
-    for flag in ("--profile", "--eval", "--train", "--out"):
-        record.add_argument(flag, required=True)
-    record.add_argument("--viewpoint", type=Path, help="the cell's viewpoint curves (a cell with `viewpoint: true`)")
     args = parser.parse_args()
-    if args.command == "record":
-        write_record(Path(args.eval), Path(args.train), args.profile, Path(args.out), viewpoint=args.viewpoint)
-        return 0
     campaign = load_campaign(args.campaign, ROOT)
     if args.command == "write":  # kept, for plain `dvc status` / `dvc repro` of it (delete it when done)
         print(f"wrote {write_dvc_yaml(campaign, ROOT)} ({len(campaign.cells)} cells)")

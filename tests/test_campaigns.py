@@ -18,7 +18,8 @@ import zarr
 
 from tests.conftest import PROJECT_ROOT
 from tests.test_pipeline import TINY, _merged
-from vggtdp.campaigns import VOLATILE, CampaignError, load_campaign, stable, stages
+from vggtdp.campaigns import CampaignError, in_order, load_campaign, plan_from_status, stages
+from vggtdp.records import VOLATILE, stable
 from vggtdp.policies.diffusion import load_policy
 
 TASKS = ["reach-v3", "button-press-topdown-v3"]
@@ -170,6 +171,38 @@ def test_a_viewpoint_cell_scores_its_own_method_and_task_under_camera_changes(de
     assert "--viewpoint" not in made["cell.tiny.vggt_dp.reach-v3"]["cmd"]
 
 
+# ---- what runs ------------------------------------------------------------------------------------------------
+
+# demos -> tokens -> VGGT-DP's train -> eval -> cell; demos -> the state policy's train -> eval -> cell
+GRAPH = {"demos": set(), "tokens": {"demos"}, "train.vggt_dp": {"demos", "tokens"}, "eval.vggt_dp": {"train.vggt_dp"},
+         "cell.vggt_dp": {"eval.vggt_dp"}, "train.state": {"demos"}, "eval.state": {"train.state"},
+         "cell.state": {"eval.state"}}
+ABSENT = {"changed outs": {"run/out": "not in cache"}}
+
+
+def test_a_clone_without_the_dvc_cache_has_nothing_to_run():
+    report = {f"dvc.yaml:{name}": [ABSENT] for name in GRAPH if not name.startswith("cell")}
+    report.update({f"dvc.yaml:{name}": [{"changed deps": {"run/details.json": "deleted"}}] for name in GRAPH
+                   if name.startswith("cell")})
+    assert plan_from_status(report, GRAPH) == (set(), set())
+
+
+def test_a_changed_stage_runs_with_what_follows_and_brings_back_the_absent_outputs_it_reads_and_nothing_else():
+    report = {f"dvc.yaml:{name}": [ABSENT] for name in GRAPH}
+    report["dvc.yaml:train.vggt_dp"] = [{"changed deps": {"params.yaml": {"methods.vggt_dp.prune_ratio": 0.25}}},
+                                        ABSENT]
+    runs, restore = plan_from_status(report, GRAPH)
+    assert runs == {"train.vggt_dp", "eval.vggt_dp", "cell.vggt_dp"}
+    assert restore == {"demos", "tokens"}  # the state policy's stages read the restored demos and stay done
+
+
+def test_stages_are_brought_back_after_the_stages_whose_outputs_they_read():
+    order = in_order(GRAPH, {"train.vggt_dp", "tokens", "demos", "train.state"})
+    assert sorted(order) == ["demos", "tokens", "train.state", "train.vggt_dp"]
+    assert order.index("demos") < order.index("tokens") < order.index("train.vggt_dp")
+    assert order.index("demos") < order.index("train.state")
+
+
 # ---- running it -----------------------------------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
@@ -219,6 +252,31 @@ def test_a_params_change_makes_exactly_the_cells_it_reaches_stale(serial, tmp_pa
         (root / PROFILE).write_text(before)
     lines = [line.split() for line in status.splitlines() if line.startswith(("stale", "done"))]
     assert {(m, t) for state, _, m, t, _ in lines if state == "stale"} == {("vggt_dp", t) for t in TASKS}
+
+
+@pytest.mark.slow
+def test_in_a_clone_without_the_dvc_cache_a_params_change_reruns_its_cells_and_brings_back_what_they_read(
+        serial, tmp_path):
+    """Another machine's clone: the lock and the records, none of the stores or models. A VGGT-DP param changes;
+    its cell runs after its demos and tokens come back, and the state policy's cells, which read the same demos,
+    stay done (the demos come back bit for bit, so DVC agrees)."""
+    serial_root, _ = serial
+    root = tmp_path / "clone"
+    shutil.copytree(serial_root, root, ignore=lambda folder, names: [
+        n for n in names if (Path(folder) / n) in (serial_root / "campaigns/tiny/run", serial_root / ".dvc/cache")])
+    profile = yaml.safe_load((root / PROFILE).read_text())
+    profile["methods"]["vggt_dp"]["prune_ratio"] = 0.25
+    (root / PROFILE).write_text(yaml.safe_dump(profile, sort_keys=False))
+
+    def stale_cells() -> set:
+        return {tuple(line.split()[2:4]) for line in _stale(root).splitlines() if line.startswith("stale")}
+
+    assert stale_cells() == {("vggt_dp", t) for t in TASKS}
+    ran = _campaign(root, "run", CAMPAIGN, "--cells", "tiny:vggt_dp:reach-v3")
+    out = ran.stdout + ran.stderr
+    assert "restoring demos.tiny.reach-v3" in out and "restoring tokens.tiny.reach-v3" in out
+    assert "Running stage 'campaigns/tiny/dvc.yaml:train.tiny.vggt_dp.reach-v3'" in out
+    assert stale_cells() == {("vggt_dp", "button-press-topdown-v3")}
 
 
 @pytest.mark.slow

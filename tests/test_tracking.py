@@ -12,7 +12,8 @@ import pytest
 from vggtdp.config import TrackingConfig
 from vggtdp.evaluation.evaluate import episode_rows
 from vggtdp.evaluation.rollout import EpisodeResult, RolloutSummary
-from vggtdp.tracking import EXPERIMENT_KIND, TableNotFound, ensure_experiment, load_rows, log_rows, stage_run
+from vggtdp.tracking import (EXPERIMENT_KIND, TableNotFound, ensure_experiment, git_commit, load_rows, log_rows,
+                             stage_run)
 
 STAGE = ("import sys, time\nfrom vggtdp.config import TrackingConfig\nfrom vggtdp.tracking import stage_run\n"
          "with stage_run('train@x', TrackingConfig(uri=sys.argv[1]), params={}, inputs=[]):\n"
@@ -95,3 +96,17 @@ def test_an_eval_runs_episodes_are_a_table_in_its_run(tmp_path, monkeypatch):
     assert kept["columns"] == list(table.columns) and [row[3] for row in kept["data"]] == [1000, 1001]
     with pytest.raises(TableNotFound, match="0" * 32):
         load_rows("0" * 32, "episodes.json", uri)
+
+
+def test_the_commit_is_dirty_for_an_edited_file_but_not_for_the_lock_files_dvc_rewrites_during_a_run(tmp_path):
+    (tmp_path / "campaigns" / "x").mkdir(parents=True)
+    for name in ("dvc.lock", "campaigns/x/dvc.lock", "params.yaml"):
+        (tmp_path / name).write_text("before\n")
+    for args in (["init", "-q"], ["add", "-A"], ["-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "i"]):
+        subprocess.run(["git", *args], cwd=tmp_path, check=True)
+    head = git_commit(tmp_path)
+    (tmp_path / "dvc.lock").write_text("after\n")
+    (tmp_path / "campaigns" / "x" / "dvc.lock").write_text("after\n")
+    assert git_commit(tmp_path) == head and len(head) == 40
+    (tmp_path / "params.yaml").write_text("after\n")
+    assert git_commit(tmp_path) == head + "-dirty"

@@ -33,19 +33,14 @@ import yaml
 
 from vggtdp import methods
 from vggtdp.config import Params, load_params
-from vggtdp.machine import describe as describe_machine
-from vggtdp.outputs import write_json, write_text_atomic
+from vggtdp.outputs import write_text_atomic
 from vggtdp.pipeline import ROOT, code_deps
-from vggtdp.tracking import TableNotFound, load_rows, tracking_uri
 
 MAIN_DVC_YAML = ROOT / "dvc.yaml"
 DVC = str(Path(sys.executable).with_name("dvc"))
 # the top folders of the main pipeline's data; a campaign puts each cell's under its own work folder
 DATA_ROOTS = ("data/", "models/", "details/", "metrics/", "videos/", "plots/", "bench/")
 SHARED = ("models/pretrained/",)  # read, never written, by the cells: the encoder's shipped weights
-# what a run of a record keeps that no rerun repeats: wall times, speeds, hosts, run ids, the commit
-VOLATILE = ("wall_s", "per_s", "mlflow_run", "machine", "commit", "host", "run_id", "samples_per_s", "cell_wall_s",
-            "train_stage_wall_s", "rollout_wall_s", "parallel_seeds")
 
 
 class CampaignError(ValueError):
@@ -234,10 +229,11 @@ def stages(campaign: Campaign) -> dict[str, dict]:
                 "viewpoint", {**values, "viewpoint.method": cell.method, "viewpoint.task": cell.task}, profile, work,
                 moved={**moved, **per_cell}, main=main)
         out[f"cell.{cell.profile}.{cell.method}.{cell.task}"] = {
-            "cmd": f"python scripts/campaign.py record --profile {profile.as_posix()} --eval {details}/eval/{cell.method}/"
+            "cmd": f"python stages/record.py --profile {profile.as_posix()} --eval {details}/eval/{cell.method}/"
                    f"{cell.task}.json --train {campaign.work(cell.trains)}/details/train/{cell.method}/{cell.task}.json "
                    + "".join(f"--viewpoint {c} " for c in curves) + f"--out {record}",
-            "deps": ["scripts/campaign.py", *code_deps("scripts/campaign.py"),
+            # the record's own code only: an edit to the scheduler leaves every finished cell done
+            "deps": [*code_deps("stages/record.py"),
                      f"{details}/eval/{cell.method}/{cell.task}.json",
                      f"{campaign.work(cell.trains)}/details/train/{cell.method}/{cell.task}.json", *curves],
             "outs": [{record: {"cache": False}}]}
@@ -280,11 +276,22 @@ def upstream(all_stages: dict[str, dict]) -> dict[str, set[str]]:
 
 
 def stale(campaign: Campaign, root: Path = ROOT) -> set[str]:
-    """The stages to run: those whose deps, params or command changed or that never ran (`dvc status`; an output
-    that is only absent here, e.g. on a fresh clone without the DVC cache, is not a change), what follows them,
-    and the absent outputs they need."""
+    """The stages to run: those `dvc status` says changed (deps, params or command) or never ran, what follows
+    them, and the absent outputs they need (`restore` of plan())."""
+    runs, restore = plan(campaign, root)
+    return runs | restore
+
+
+def plan(campaign: Campaign, root: Path = ROOT) -> tuple[set[str], set[str]]:
+    """(runs, restore): the stages that changed or never ran and what follows them; and the stages whose outputs
+    are only absent here (a clone without the DVC cache) that a stage which runs reads. An absent output is not a
+    change: what follows a restored stage stays done, as DVC would find it."""
     report = json.loads(dvc(root, "status", "--json", campaign.dvc_yaml.as_posix()) or "{}")
-    graph = upstream(stages(campaign))
+    return plan_from_status(report, upstream(stages(campaign)))
+
+
+def plan_from_status(report: dict, graph: dict[str, set[str]]) -> tuple[set[str], set[str]]:
+    """plan() from `dvc status --json` (stage -> what changed) and the stage graph (stage -> stages it reads)."""
     changed, absent = set(), set()
     for key, entries in report.items():
         name = key.split(":")[-1]
@@ -296,57 +303,45 @@ def stale(campaign: Campaign, root: Path = ROOT) -> set[str]:
                 if kind == "changed outs" and all(v in ("deleted", "not in cache") for v in paths.values()):
                     absent.add(name)
                 elif kind == "changed deps" and all(v == "deleted" for v in paths.values()):
-                    # its inputs are absent here: stale only if what makes them is
-                    continue
+                    continue  # its inputs are absent here: stale only if what makes them is
                 else:
                     changed.add(name)
-    todo, grew = set(changed), True
+    runs = downstream(graph, changed)
+    return runs, read_by(graph, runs, absent - runs)
+
+
+def read_by(graph: dict[str, set[str]], readers: set[str], among: set[str]) -> set[str]:
+    """The stages of `among` whose outputs `readers` read, directly or through others of `among` (a restored
+    stage reads its inputs too)."""
+    found, grew = set(), True
     while grew:
-        grew = False
-        for name, ups in graph.items():
-            if name not in todo and ups & todo:  # follows a stage that runs
-                todo.add(name)
-                grew = True
-            for up in ups if name in todo else ():
-                if up in absent and up not in todo:  # a stage that runs needs this one's outputs back
-                    todo.add(up)
-                    grew = True
-    return todo
+        more = {up for name in readers | found for up in graph[name] if up in among} - found
+        found, grew = found | more, bool(more)
+    return found
 
 
-# ---- a cell's record ------------------------------------------------------------------------------------------
-
-def cell_record(eval_details: Path, train_details: Path, profile: str, params: Params, root: Path,
-                viewpoint: Path | None = None) -> dict:
-    """One finished cell, as the campaign keeps it in git: the evaluation's record, the training's beside it (and
-    the viewpoint stage's curves, when the cell runs it), the profile and machine, and every episode's row from the
-    eval run's MLflow table (when the store has it)."""
-    result = json.loads(Path(eval_details).read_text())
-    result["train"] = json.loads(Path(train_details).read_text())
-    if viewpoint is not None:
-        result["viewpoint"] = json.loads(Path(viewpoint).read_text())
-    result["profile"] = profile
-    result["machine"] = describe_machine()
-    try:
-        result["episode_table"] = load_rows(result["mlflow_run"]["run_id"], "episodes.json",
-                                            tracking_uri(params.tracking, root))
-    except (TableNotFound, KeyError):  # the scores stand without it
-        result["episode_table"] = None
-    return result
+def downstream(graph: dict[str, set[str]], names: set[str]) -> set[str]:
+    """`names` and every stage that reads, directly or not, what one of them writes."""
+    found, grew = set(names), True
+    while grew:
+        more = {name for name, ups in graph.items() if ups & found} - found
+        found, grew = found | more, bool(more)
+    return found
 
 
-def write_record(eval_details: Path, train_details: Path, profile: str, out: Path, root: Path | None = None,
-                 viewpoint: Path | None = None) -> Path:
-    """The cell stage: its record from the eval and train stages' records (run from the project root)."""
-    root = root or Path.cwd()
-    return write_json(out, cell_record(eval_details, train_details, profile, load_params(root / profile), root,
-                                       viewpoint))
+def needed_by(graph: dict[str, set[str]], names: set[str]) -> set[str]:
+    """`names` and every stage whose outputs they read, directly or not."""
+    found, grew = set(names), True
+    while grew:
+        more = set().union(*(graph[name] for name in found)) - found
+        found, grew = found | more, bool(more)
+    return found
 
 
-def stable(record, volatile: tuple[str, ...] = VOLATILE):
-    """A record without what no rerun repeats (wall times, speeds, hosts, run ids): what two runs must agree on."""
-    if isinstance(record, dict):
-        return {k: stable(v, volatile) for k, v in record.items() if not any(s in k for s in volatile)}
-    if isinstance(record, list):
-        return [stable(v, volatile) for v in record]
-    return record
+def in_order(graph: dict[str, set[str]], names: set[str]) -> list[str]:
+    """`names`, each after the stages among them that it reads."""
+    ordered: list[str] = []
+    while len(ordered) < len(names):
+        left = names - set(ordered)
+        ordered += sorted(n for n in left if not graph[n] & left)
+    return ordered

@@ -23,7 +23,7 @@ from typing import Callable
 
 import ray
 
-from vggtdp.campaigns import Campaign, dvc, stages, stale, upstream, write_dvc_yaml
+from vggtdp.campaigns import Campaign, dvc, needed_by, stages, stale, upstream, write_dvc_yaml
 from vggtdp.config import Params
 from vggtdp.pipeline import ROOT
 from vggtdp.runtime import die_with_parent
@@ -75,11 +75,7 @@ def run_on_ray(campaign: Campaign, *, root: Path = ROOT, address: str | None = N
     all_stages, todo = stages(campaign), stale(campaign, root)
     graph = upstream(all_stages)
     if only:
-        needed, grew = set(only), True
-        while grew:
-            grew = bool(set().union(*(graph[s] for s in needed)) - needed)
-            needed |= set().union(*(graph[s] for s in needed))
-        todo &= needed
+        todo &= needed_by(graph, set(only))
     if not ray.is_initialized():
         if address or os.environ.get("RAY_ADDRESS"):
             ray.init(address=address, log_to_driver=False)

@@ -105,11 +105,14 @@ def load_rows(run_id: str, artifact_file: str, uri: str) -> dict:
 
 
 def git_commit(root: Path) -> str:
+    """HEAD, with "-dirty" when a tracked file differs from it; DVC's lock files do not count: `dvc repro` rewrites
+    them as each stage of a run finishes, so every later stage would otherwise report a dirty tree."""
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
                                 check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
-                               capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
+                                ":(exclude,glob)**/dvc.lock"], cwd=root, capture_output=True, text=True,
+                               check=True).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
     return commit + ("-dirty" if dirty else "")

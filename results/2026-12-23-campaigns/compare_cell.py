@@ -1,5 +1,5 @@
 """A committed ten-task cell against its recompute through the campaign: which keys agree less what no rerun
-repeats (vggtdp.campaigns.VOLATILE), and which differ.
+repeats (vggtdp.records.VOLATILE), and which differ.
 
     .venv/bin/python results/2026-12-23-campaigns/compare_cell.py COMMIT CELL RECOMPUTED --how "..." --out OUT.json
 
@@ -15,7 +15,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
-from vggtdp.campaigns import VOLATILE, stable  # noqa: E402
+from vggtdp.records import VOLATILE, stable  # noqa: E402
 
 
 def leaves(d, prefix=""):

@@ -1,4 +1,5 @@
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -58,6 +59,16 @@ def test_same_params_give_identical_arrays_also_when_rendered_in_parallel(reach_
     names += ["meta/episode_ends", "meta/episode_seeds"]
     for name in names:
         np.testing.assert_array_equal(store[name][:], other[name][:], err_msg=name)
+
+
+def test_the_same_params_make_the_same_bytes_so_what_reads_the_store_stays_done(reach_store, tmp_path):
+    store, _ = reach_store
+    again = tmp_path / "reach-v3.zarr"
+    generate_demos("reach-v3", again, demos=TINY, env_cfg=ENV, point_cloud=CLOUD, progress=False)
+    first = Path(store.path)
+    files = sorted(f.relative_to(first) for f in first.rglob("*") if f.is_file())
+    assert files == sorted(f.relative_to(again) for f in again.rglob("*") if f.is_file())
+    assert [f for f in files if (first / f).read_bytes() != (again / f).read_bytes()] == []
 
 
 def test_running_out_of_attempts_is_a_clear_error_and_leaves_no_store(tmp_path):

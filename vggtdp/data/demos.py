@@ -49,6 +49,9 @@ class DemoSummary:
     wall_s: float
 
 
+TIMINGS = ("recorded_steps_per_s", "probe_steps_per_s", "wall_s")  # DemoSummary's fields no rerun repeats
+
+
 def run_episode(env: MetaWorldEnv, seed: int, cfg: DemosConfig, *, render: bool,
                 record: dict[str, list] | None = None) -> EpisodeOutcome:
     """Roll out the expert from `seed` under the episode-length rule; append frames to `record` (with their
@@ -207,7 +210,9 @@ def generate_demos(task: str, out: str | Path, *, demos: DemosConfig, env_cfg: E
                 expert_success_rate=len(probes) / attempts, mean_length=float(np.mean(lengths)),
                 steps=int(sum(lengths)), recorded_steps_per_s=sum(lengths) / max(record_time, 1e-9),
                 probe_steps_per_s=probe_steps / max(probe_time, 1e-9), wall_s=time.perf_counter() - start)
-            writer.commit(asdict(summary))
+            # the store is a DVC output: made again it must be the same bytes, so the stages that read it stay
+            # done; the timings go to the stage's record
+            writer.commit({k: v for k, v in asdict(summary).items() if k not in TIMINGS})
     finally:
         env.close()
     return summary
