@@ -80,22 +80,25 @@ def selected(campaign: Campaign, cells: list[str] | None) -> list:
     return [c for c in campaign.cells if (c.profile, c.method, c.task) in named]
 
 
-def restore(campaign: Campaign, cell_stage: str) -> None:
-    """Bring back the absent outputs (no DVC cache here) that the stages this cell runs read: `dvc repro
-    --allow-missing` skips their stages and the reader then finds no file (treeverse/dvc#9818)."""
-    graph = upstream(stages(campaign))
-    runs, restorable = plan(campaign, ROOT)
-    for name in in_order(graph, read_by(graph, runs & needed_by(graph, {cell_stage}), restorable)):
+def restore(campaign: Campaign, names: list[str]) -> None:
+    """Make these stages' absent outputs again (no DVC cache here), in order: `dvc repro --allow-missing` would
+    skip them and the stage that reads them would find no file (treeverse/dvc#9818)."""
+    for name in names:
         print(f"campaign: restoring {name} (its outputs are not here; a stage that runs reads them)", flush=True)
-        subprocess.run([sys.executable, "-m", "dvc", "repro", "--single-item", f"{campaign.dvc_yaml.as_posix()}:{name}"],
-                       cwd=ROOT, check=True)
+        subprocess.run([sys.executable, "-m", "dvc", "repro", "--single-item",
+                        f"{campaign.dvc_yaml.as_posix()}:{name}"], cwd=ROOT, check=True)
 
 
 def run_here(campaign: Campaign, commit_each: bool, cells: list[str] | None) -> int:
+    graph = upstream(stages(campaign))
+    runs, restorable = plan(campaign, ROOT)  # once (a `dvc status` of the whole campaign), not per cell
     for cell in selected(campaign, cells):
-        target = f"{campaign.dvc_yaml.as_posix()}:cell.{cell.profile}.{cell.method}.{cell.task}"
+        stage = f"cell.{cell.profile}.{cell.method}.{cell.task}"
+        target = f"{campaign.dvc_yaml.as_posix()}:{stage}"
         print(f"campaign: {target}", flush=True)
-        restore(campaign, f"cell.{cell.profile}.{cell.method}.{cell.task}")
+        needed = read_by(graph, runs & needed_by(graph, {stage}), restorable)
+        restore(campaign, in_order(graph, needed))
+        restorable -= needed  # made again: the next cell reads them as they are
         subprocess.run([sys.executable, "-m", "dvc", "repro", "--allow-missing", target], cwd=ROOT, check=True)
         if commit_each:
             commit([campaign.record(cell), (campaign.folder / "dvc.lock").as_posix()],
