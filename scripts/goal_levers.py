@@ -9,7 +9,8 @@ demos its profile records: scripts/goal_bands.py probes them, and resets MetaWor
 Cells of one design on other seeds are pooled as results/precision/levers.yaml's `replications` say (the paper's
 design: `paper`); a cell without an episode table (the old scheduler's) is listed, not scored.
 Writes results/goal/summary.json (`tasks.<task>.<lever>`: steps, successes, episodes, far_successes,
-far_episodes, commit, with 95 % intervals) and summary.md.
+far_episodes, commit, with 95 % intervals, and a lever's own check before any rollout: per training seed, the goal
+keypoint's median pixel error or the goal estimate's median error in cm) and summary.md.
 """
 
 from __future__ import annotations
@@ -54,6 +55,19 @@ def score(rows: list[dict], nearest_cm: dict[str, float], radius_cm: float) -> d
     return {"successes": wins, "episodes": len(rows), "far_successes": far_wins, "far_episodes": len(far)}
 
 
+def goal_checks(record: dict) -> dict:
+    """Per training seed, the lever's check on the probe stage's new first frames before any rollout: the goal
+    keypoint's median pixel error (methods.vggt_dp.keypoints), the goal estimate's median error in cm
+    (methods.vggt_dp.goal_estimator); none for a design that has neither."""
+    checks = {}
+    for seed, facts in sorted(record.get("per_seed", {}).items()):
+        for key, name, unit in (("keypoint_error", "keypoint_median_px", "median_px"),
+                                ("goal_estimate_error", "goal_estimate_median_cm", "median_cm")):
+            if (facts.get(key) or {}).get(unit) is not None:
+                checks.setdefault(name, {})[seed] = round(facts[key][unit], 2)
+    return checks
+
+
 def _with_intervals(counts: dict) -> dict:
     out = dict(counts)
     out["ci95"] = [round(v, 4) for v in wilson_interval(counts["successes"], counts["episodes"])]
@@ -89,6 +103,8 @@ def summarise(precision: Path = PRECISION, bands=None) -> dict:
                 "far_episodes": 0, "commit": [], "cells": [], "radius_cm": facts["radius_cm"]})
             for name in ("successes", "episodes", "far_successes", "far_episodes"):
                 pooled[name] += counts[name]
+            for name, by_seed in goal_checks(record).items():
+                pooled.setdefault(name, {}).update(by_seed)
             pooled["commit"].append(record["commit"])
             pooled["cells"].append(path.relative_to(ROOT).as_posix())
     for cells in tasks.values():
@@ -103,15 +119,23 @@ def markdown(summary: dict) -> str:
              "Per task and design (replications pooled): successes on new seeds nothing was chosen on, and in the far "
              "band (new goals at or beyond the success radius from every demo goal), successes/episodes [95 % Wilson "
              "interval]. Written by scripts/goal_levers.py from the precision campaign's cells that keep their episode "
-             "tables.", "", "| task | design | steps | new seeds | far band | cells |", "|---|---|---|---|---|---|"]
+             "tables. Check: the lever's own figure on new first frames before any rollout, per training seed (the goal "
+             "keypoint's median pixel error, or the goal estimate's median error in cm).", "",
+             "| task | design | steps | new seeds | far band | check | cells |", "|---|---|---|---|---|---|---|"]
 
     def rate(n, d, ci):
         return f"{n}/{d} [{100 * ci[0]:.0f}-{100 * ci[1]:.0f}]" if d else "0/0"
 
+    def check(c):
+        parts = [f"{', '.join(f'{v:g}' for v in c[name].values())} {unit}"
+                 for name, unit in (("keypoint_median_px", "px"), ("goal_estimate_median_cm", "cm")) if name in c]
+        return "; ".join(parts) or "-"
+
     for task, cells in summary["tasks"].items():
         for design, c in sorted(cells.items()):
             lines.append(f"| {task} | {design} | {c['steps']} | {rate(c['successes'], c['episodes'], c['ci95'])} | "
-                         f"{rate(c['far_successes'], c['far_episodes'], c.get('far_ci95', [0, 0]))} | {len(c['cells'])} |")
+                         f"{rate(c['far_successes'], c['far_episodes'], c.get('far_ci95', [0, 0]))} | {check(c)} | "
+                         f"{len(c['cells'])} |")
     if summary["without_episode_table"]:
         lines += ["", "Not scored (made before cells kept their episode table): "
                   + ", ".join(summary["without_episode_table"]) + "."]

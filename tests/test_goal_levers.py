@@ -38,3 +38,10 @@ def test_the_committed_summary_reads_as_its_json_says():
         for design, c in designs.items():
             assert {"steps", "successes", "episodes", "far_successes", "far_episodes", "commit"} <= set(c)
             assert c["far_episodes"] <= c["episodes"] and c["far_successes"] <= c["successes"]
+
+
+def test_a_levers_check_before_any_rollout_is_kept_per_training_seed():
+    record = {"per_seed": {"0": {"keypoint_error": {"median_px": 3.456}}, "1": {"keypoint_error": {"median_px": None}},
+                           "2": {"goal_estimate_error": {"median_cm": 1.52}}, "3": {}}}
+    assert _script().goal_checks(record) == {"keypoint_median_px": {"0": 3.46}, "goal_estimate_median_cm": {"2": 1.52}}
+    assert _script().goal_checks({"per_seed": {"0": {}}}) == {}
