@@ -45,3 +45,13 @@ def test_a_levers_check_before_any_rollout_is_kept_per_training_seed():
                            "2": {"goal_estimate_error": {"median_cm": 1.52}}, "3": {}}}
     assert _script().goal_checks(record) == {"keypoint_median_px": {"0": 3.46}, "goal_estimate_median_cm": {"2": 1.52}}
     assert _script().goal_checks({"per_seed": {"0": {}}}) == {}
+
+
+def test_the_far_band_videos_show_the_first_training_seeds_far_episodes_successes_first():
+    far_rows = load_script(PROJECT_ROOT / "scripts" / "far_videos.py").far_rows
+    table = {"columns": ["train_seed", "seeds", "seed", "success"],
+             "data": [[1, "protocol", 10, True], [0, "protocol", 11, False], [0, "protocol", 12, True],
+                      [0, "protocol", 13, True], [0, "protocol", 14, False], [0, "demo_seeds", 3, True]]}
+    nearest = {"10": 9.0, "11": 8.0, "12": 1.0, "13": 7.5, "14": 7.0}
+    rows = far_rows({"episode_table": table}, nearest, radius_cm=7.0, n=3)
+    assert [(r["seed"], r["success"]) for r in rows] == [(13, True), (11, False), (14, False)]
