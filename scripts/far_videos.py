@@ -23,20 +23,15 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from vggtdp.config import load_params  # noqa: E402
 
-
-def _script(name: str):
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+sys.path.insert(0, str(ROOT / "scripts"))
+from goal_levers import new_seed_rows  # noqa: E402
+from keyframes import write_keyframes  # noqa: E402
 
 
 def far_rows(record: dict, nearest_cm: dict[str, float], radius_cm: float, n: int) -> list[dict]:
     """Up to `n` of the first training seed's episodes on new seeds in the far band, its successes first, each in
     seed order."""
-    rows = _script("goal_levers").new_seed_rows(record)
+    rows = new_seed_rows(record)
     first = min(r["train_seed"] for r in rows)
     far = [r for r in rows if r["train_seed"] == first and nearest_cm[str(r["seed"])] >= radius_cm]
     return sorted(far, key=lambda r: (not r["success"], r["seed"]))[:n]
@@ -51,6 +46,7 @@ def main() -> int:
     parser.add_argument("--view", type=int, default=0, help="the camera the figure shows (0: the first)")
     args = parser.parse_args()
 
+    from goal_bands import task_bands  # MetaWorld: only when rolling out
     from vggtdp.evaluation.evaluate import Evaluator, write_videos
 
     record = json.loads(args.cell.read_text())
@@ -58,8 +54,8 @@ def main() -> int:
         parser.error(f"{args.cell}: no episode_table (a campaign cell keeps it); nothing to choose far seeds from")
     method, task = args.cell.parent.name, args.cell.stem
     params = load_params(ROOT / record["profile"])
-    seeds = sorted({r["seed"] for r in _script("goal_levers").new_seed_rows(record)})
-    bands = _script("goal_bands").task_bands(task, params.demos_for(task), seeds)
+    seeds = sorted({r["seed"] for r in new_seed_rows(record)})
+    bands = task_bands(task, params.demos_for(task), seeds)
     rows = far_rows(record, bands["nearest_demo_cm"], bands["radius_cm"], args.episodes)
     if not rows:
         print(f"{args.cell}: no new seed in the far band (>= {bands['radius_cm']} cm from every demo goal)")
@@ -86,7 +82,7 @@ def main() -> int:
                  + (f", ended {100 * ended:.0f} cm from the goal" if ended is not None else "")
                  + f" (table: {'success' if row['success'] else 'failure'})")
         videos[label] = gif
-    _script("keyframes").write_keyframes(videos, args.out, view=args.view)
+    write_keyframes(videos, args.out, view=args.view)
     print(f"{len(videos)} far-band episodes of {args.cell} -> {args.out} (GIFs in {gifs[0].parent})")
     return 0
 

@@ -31,15 +31,6 @@ OUT = ROOT / "results" / "goal"
 TASKS = ("reach-v3", "pick-out-of-hole-v3", "stick-pull-v3")
 
 
-def _bands_script():
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("goal_bands", ROOT / "scripts" / "goal_bands.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def new_seed_rows(record: dict) -> list[dict]:
     """The episode table's rows on the seeds no choice was made on: the protocol seeds of a cell that scores its
     final snapshot only (the precision campaign), else its check seeds."""
@@ -77,7 +68,9 @@ def _with_intervals(counts: dict) -> dict:
 
 
 def summarise(precision: Path = PRECISION, bands=None) -> dict:
-    bands = bands or _bands_script()
+    if bands is None:
+        sys.path.insert(0, str(ROOT / "scripts"))
+        import goal_bands as bands  # MetaWorld: only when the bands are not given
     spec = yaml.safe_load((precision / "levers.yaml").read_text())
     design_of = {member: design for design, members in (spec.get("replications") or {}).items() for member in members}
     tasks: dict[str, dict] = {}
